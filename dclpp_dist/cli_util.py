@@ -1,0 +1,51 @@
+"""Small helpers shared by command modules: config flags, positive-int parsing, JSON output."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from typing import Any
+
+from dclpp_dist.config import VARIANTS, Config, load_config
+from dclpp_dist.errors import UserError
+
+
+def positive_int(text: str) -> int:
+    try:
+        value = int(text.replace("_", ""))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
+    return value
+
+
+def variant_name(text: str) -> str:
+    if text not in VARIANTS:
+        raise argparse.ArgumentTypeError(
+            f"unknown variant {text!r} (choose from {', '.join(VARIANTS)})"
+        )
+    return text
+
+
+def add_config_flags(parser: argparse.ArgumentParser) -> None:
+    """`--config FILE` (repeatable) and `--set section.key=value` (repeatable)."""
+    parser.add_argument("--config", action="append", default=[], metavar="FILE",
+                        help="YAML config file (repeatable; later files win)")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        dest="overrides", help="override one config key, e.g. sac.batch_size=256")
+
+
+def config_from_args(args: argparse.Namespace, extra: list[str] = ()) -> Config:
+    """The validated Config from `--config`, `--set` and command-specific overrides `extra`."""
+    return load_config(args.config, list(args.overrides) + list(extra)).checked()
+
+
+def print_json(obj: dict[str, Any]) -> None:
+    sys.stdout.write(json.dumps(obj, sort_keys=True) + "\n")
+    sys.stdout.flush()
+
+
+__all__ = ["UserError", "add_config_flags", "config_from_args", "positive_int", "print_json",
+           "variant_name"]

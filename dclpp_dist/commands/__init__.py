@@ -1,0 +1,1 @@
+"""One module per `dclpp-dist` subcommand, each with `register(subparsers)`."""

@@ -1,0 +1,16 @@
+"""`dclpp-dist bench <what>`: micro- and macro-benchmarks, each printing a JSON object last."""
+
+from __future__ import annotations
+
+import importlib
+
+BENCH_MODULES = (
+)
+
+
+def register(subparsers) -> None:
+    parser = subparsers.add_parser("bench", help="benchmarks (each prints a JSON object last)")
+    benches = parser.add_subparsers(dest="bench", metavar="WHAT", parser_class=type(parser))
+    benches.required = True
+    for name in BENCH_MODULES:
+        importlib.import_module(name).register(benches)

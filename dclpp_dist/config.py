@@ -1,0 +1,393 @@
+"""Run configuration: frozen dataclasses, one per concern, loaded from YAML and `--set` overrides.
+
+`load_config(files, overrides)` builds a `Config`; `Config.validate()` collects every problem at
+once so that a user sees all mistakes before anything starts. Unknown keys are errors.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import typing
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from dclpp_dist.errors import UserError
+
+VARIANTS = ("e3", "b0", "b0_prec", "f1", "g2")
+
+
+@dataclass(frozen=True)
+class ScenarioConfig:
+    """The paper's IR-SIM scenario (§IV-A)."""
+
+    world_size_m: float = 20.0
+    """Side of the square world [m]."""
+    step_time_s: float = 0.1
+    """Simulation, control and scanning interval [s] (10 Hz)."""
+    max_steps: int = 400
+    """Episode step limit; reaching it is `truncated`."""
+    robot_half_length_m: float = 0.30
+    """Rectangle half extent along body x, `a` in eq. (4) [m]."""
+    robot_half_width_m: float = 0.25
+    """Rectangle half extent along body y, `b` in eq. (4) [m]."""
+    v_max_mps: float = 1.0
+    """Linear speed limit; v is in [0, v_max] [m/s]."""
+    omega_max_radps: float = math.pi
+    """Angular speed limit; omega is in [-omega_max, omega_max] [rad/s]."""
+    accel_v_min_mps2: float = 0.5
+    """Lower end of the per-episode linear acceleration limit draw [m/s^2]."""
+    accel_v_max_mps2: float = 5.0
+    """Upper end of the per-episode linear acceleration limit draw [m/s^2]."""
+    accel_omega_min_radps2: float = math.pi / 6
+    """Lower end of the per-episode angular acceleration limit draw [rad/s^2]."""
+    accel_omega_max_radps2: float = 2 * math.pi
+    """Upper end of the per-episode angular acceleration limit draw [rad/s^2]."""
+    n_obstacles: int = 20
+    """Number of RVO obstacles."""
+    n_obstacles_consider_robot: int = 12
+    """How many of the obstacles treat the robot as an RVO neighbour."""
+    speed_limits_mps: tuple[float, ...] = (1.0, 2.0, 3.0)
+    """Preferred-speed limits L a task draws from [m/s]."""
+    min_start_goal_distance_m: float = 2.0
+    """Minimum start-to-goal distance [m]."""
+    max_start_goal_distance_m: float = 0.0
+    """Maximum start-to-goal distance [m]; 0 means unbounded (the paper)."""
+    min_start_clearance_m: float = 0.5
+    """Minimum initial clearance between the robot and any obstacle [m]."""
+    goal_threshold_m: float = 0.2
+    """Arrival radius around the goal [m]."""
+    lidar_beams: int = 540
+    """Number of LiDAR beams over 360 degrees."""
+    lidar_range_min_m: float = 0.02
+    """Minimum valid LiDAR range [m]."""
+    lidar_range_max_m: float = 15.0
+    """Maximum LiDAR range [m]."""
+    range_noise_uniform_m: float = 0.01
+    """Half width of the uniform range noise term [m]."""
+    range_noise_relative_std: float = 0.01
+    """Gaussian range noise standard deviation as a fraction of the clean range."""
+
+
+@dataclass(frozen=True)
+class ObservationConfig:
+    """Observation variant and pooling (§III-B, §III-C)."""
+
+    variant: str = "b0"
+    """One of e3, b0, b0_prec, f1, g2."""
+    n_bins: int = 90
+    """Number of contiguous angular bins the beams are pooled into."""
+    pooling_rule: str = "range"
+    """`range` (the paper's: min original range wins) or `clearance`."""
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Policy and critic networks (§III-D)."""
+
+    encoder_channels: tuple[int, ...] = (32, 64, 128)
+    """Widths of the shared 1x1 point layers."""
+    hidden_width: int = 128
+    """Width of the fully connected layers after pooling."""
+    n_hidden_layers: int = 4
+    """Number of fully connected layers after pooling."""
+    n_mixture_components: int = 4
+    """Gaussian mixture components of the actor."""
+    motion_warmup_updates: int = 30_000
+    """SAC updates over which the motion factor lambda rises linearly 0 -> 1."""
+
+
+@dataclass(frozen=True)
+class SACConfig:
+    """SAC update rule (§IV-A)."""
+
+    gamma: float = 0.99
+    """Discount."""
+    actor_lr: float = 1e-4
+    """Actor learning rate."""
+    critic_lr: float = 1e-4
+    """Critic learning rate."""
+    batch_size: int = 100
+    """Transitions per update."""
+    entropy_coef: float = 0.01
+    """Fixed entropy coefficient (alpha in SAC; not learned)."""
+    tau: float = 0.005
+    """Target network soft-update rate."""
+    utd_ratio: float = 1.0
+    """Target SAC updates per inserted environment transition."""
+    device: str = "cpu"
+    """Torch device of the learner (cpu, cuda, cuda:1, ...)."""
+
+
+@dataclass(frozen=True)
+class ReplayConfig:
+    """Replay buffer."""
+
+    capacity: int = 2_000_000
+    """Transitions kept (memory-mapped on disk under the run directory)."""
+    utd_tolerance: float = 0.2
+    """Relative band around the target update-to-data ratio before anyone waits."""
+
+
+@dataclass(frozen=True)
+class TransportConfig:
+    """Zenoh transport between learner and actors."""
+
+    listen: str = "tcp/127.0.0.1:7447"
+    """Endpoint the learner listens on."""
+    connect: str = "tcp/127.0.0.1:7447"
+    """Endpoint actors (and `status`) connect to."""
+    zenoh_config: str = ""
+    """Optional Zenoh JSON5 config file passed through (TLS, auth, routers)."""
+    chunk_transitions: int = 50
+    """Transitions per message an actor sends."""
+    weights_every_updates: int = 200
+    """Publish weights after this many updates..."""
+    weights_every_s: float = 2.0
+    """...or after this many seconds, whichever comes first."""
+    wait_before_close_ms: int = 600_000
+    """How long a blocked publisher waits for a stalled reader before Zenoh closes the link [ms]."""
+    status_every_s: float = 1.0
+    """Status message period [s]."""
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """A training run."""
+
+    env_steps: int = 200_000
+    """Environment steps of the whole run."""
+    actors: int = 2
+    """Local actor processes (`train`)."""
+    seed: int = 1
+    """Training seed; actor k uses seed + k for its task stream."""
+    warmup_episodes: int = 101
+    """Episodes, counted over the whole run, driven by the PID expert."""
+    checkpoint_every_env_steps: int = 10_000
+    """Checkpoint period in environment steps."""
+    run_dir: str = "runs/default"
+    """Directory of checkpoints, logs and the replay buffer."""
+    run_id: str = "default"
+    """Zenoh key prefix of this run: dclpp/<run_id>/..."""
+    logger: str = "csv"
+    """Scalar logger: csv or tensorboard."""
+
+
+@dataclass(frozen=True)
+class Config:
+    """Everything a run needs, one section per concern."""
+
+    scenario: ScenarioConfig = field(default_factory=ScenarioConfig)
+    observation: ObservationConfig = field(default_factory=ObservationConfig)
+    model: ModelConfig = field(default_factory=ModelConfig)
+    sac: SACConfig = field(default_factory=SACConfig)
+    replay: ReplayConfig = field(default_factory=ReplayConfig)
+    transport: TransportConfig = field(default_factory=TransportConfig)
+    run: RunConfig = field(default_factory=RunConfig)
+
+    def validate(self) -> list[str]:
+        """Every problem with this config, as one line each (empty when valid)."""
+        errors: list[str] = []
+
+        def check(ok: bool, message: str) -> None:
+            if not ok:
+                errors.append(message)
+
+        s, o, m, sac, r, t, run = (
+            self.scenario, self.observation, self.model, self.sac, self.replay, self.transport,
+            self.run,
+        )
+        check(s.world_size_m > 0, "scenario.world_size_m must be > 0")
+        check(s.step_time_s > 0, "scenario.step_time_s must be > 0")
+        check(s.max_steps >= 1, "scenario.max_steps must be >= 1")
+        check(s.robot_half_length_m > 0 and s.robot_half_width_m > 0,
+              "scenario robot half extents must be > 0")
+        check(s.v_max_mps > 0 and s.omega_max_radps > 0, "scenario speed limits must be > 0")
+        check(0 < s.accel_v_min_mps2 <= s.accel_v_max_mps2,
+              "scenario.accel_v_min_mps2 must be in (0, accel_v_max_mps2]")
+        check(0 < s.accel_omega_min_radps2 <= s.accel_omega_max_radps2,
+              "scenario.accel_omega_min_radps2 must be in (0, accel_omega_max_radps2]")
+        check(s.n_obstacles >= 0, "scenario.n_obstacles must be >= 0")
+        check(0 <= s.n_obstacles_consider_robot <= s.n_obstacles,
+              "scenario.n_obstacles_consider_robot must be in [0, n_obstacles]")
+        check(len(s.speed_limits_mps) >= 1 and all(v >= 0 for v in s.speed_limits_mps),
+              "scenario.speed_limits_mps must be a non-empty list of speeds >= 0")
+        check(s.min_start_goal_distance_m >= 0, "scenario.min_start_goal_distance_m must be >= 0")
+        check(s.max_start_goal_distance_m == 0
+              or s.max_start_goal_distance_m >= s.min_start_goal_distance_m,
+              "scenario.max_start_goal_distance_m must be 0 or >= min_start_goal_distance_m")
+        check(s.goal_threshold_m > 0, "scenario.goal_threshold_m must be > 0")
+        check(s.lidar_beams >= o.n_bins and s.lidar_beams % max(o.n_bins, 1) == 0,
+              "scenario.lidar_beams must be a positive multiple of observation.n_bins")
+        check(0 <= s.lidar_range_min_m < s.lidar_range_max_m,
+              "scenario lidar range must satisfy 0 <= range_min < range_max")
+        check(s.range_noise_uniform_m >= 0 and s.range_noise_relative_std >= 0,
+              "scenario range noise must be >= 0")
+        check(o.variant in VARIANTS,
+              f"observation.variant must be one of {', '.join(VARIANTS)} (got {o.variant!r})")
+        check(o.n_bins >= 1, "observation.n_bins must be >= 1")
+        check(o.pooling_rule in ("range", "clearance"),
+              "observation.pooling_rule must be 'range' or 'clearance'")
+        check(len(m.encoder_channels) >= 1 and all(c >= 1 for c in m.encoder_channels),
+              "model.encoder_channels must be positive widths")
+        check(m.hidden_width >= 1 and m.n_hidden_layers >= 1, "model hidden sizes must be >= 1")
+        check(m.n_mixture_components >= 1, "model.n_mixture_components must be >= 1")
+        check(m.motion_warmup_updates >= 0, "model.motion_warmup_updates must be >= 0")
+        check(0 <= sac.gamma <= 1, "sac.gamma must be in [0, 1]")
+        check(sac.actor_lr > 0 and sac.critic_lr > 0, "sac learning rates must be > 0")
+        check(sac.batch_size >= 1, "sac.batch_size must be >= 1")
+        check(sac.entropy_coef >= 0, "sac.entropy_coef must be >= 0")
+        check(0 < sac.tau <= 1, "sac.tau must be in (0, 1]")
+        check(sac.utd_ratio > 0, "sac.utd_ratio must be > 0")
+        check(sac.device == "cpu" or sac.device.startswith("cuda") or sac.device == "mps",
+              f"sac.device must be cpu, cuda[:N] or mps (got {sac.device!r})")
+        check(r.capacity >= sac.batch_size, "replay.capacity must be >= sac.batch_size")
+        check(r.utd_tolerance >= 0, "replay.utd_tolerance must be >= 0")
+        check(t.chunk_transitions >= 1, "transport.chunk_transitions must be >= 1")
+        check(t.weights_every_updates >= 1, "transport.weights_every_updates must be >= 1")
+        check(t.weights_every_s > 0, "transport.weights_every_s must be > 0")
+        check(t.wait_before_close_ms >= 1000, "transport.wait_before_close_ms must be >= 1000")
+        check(t.status_every_s > 0 and t.status_every_s <= 1.0,
+              "transport.status_every_s must be in (0, 1]")
+        check(t.zenoh_config == "" or Path(t.zenoh_config).is_file(),
+              f"transport.zenoh_config: no such file {t.zenoh_config!r}")
+        check(run.env_steps >= 1, "run.env_steps must be >= 1")
+        check(run.actors >= 1, "run.actors must be >= 1")
+        check(run.warmup_episodes >= 0, "run.warmup_episodes must be >= 0")
+        check(run.checkpoint_every_env_steps >= 1, "run.checkpoint_every_env_steps must be >= 1")
+        check(bool(run.run_id) and all(ch.isalnum() or ch in "-_" for ch in run.run_id),
+              "run.run_id must be non-empty letters, digits, '-' or '_'")
+        check(run.logger in ("csv", "tensorboard"), "run.logger must be 'csv' or 'tensorboard'")
+        return errors
+
+    def checked(self) -> "Config":
+        """This config, or a UserError listing every problem."""
+        errors = self.validate()
+        if errors:
+            raise UserError("invalid configuration: " + "; ".join(errors))
+        return self
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+def _coerce(value: Any, annotation: Any, where: str) -> Any:
+    """`value` converted to the field type `annotation`, or a UserError."""
+    origin = typing.get_origin(annotation)
+    if origin is tuple:
+        (item_type, *_rest) = typing.get_args(annotation)
+        if isinstance(value, str):
+            value = yaml.safe_load(value) if value.strip().startswith("[") else value.split(",")
+        if not isinstance(value, (list, tuple)):
+            raise UserError(f"{where}: expected a list, got {value!r}")
+        return tuple(_coerce(v, item_type, where) for v in value)
+    if annotation is bool:
+        if isinstance(value, bool):
+            return value
+        if isinstance(value, str) and value.lower() in ("true", "false", "1", "0", "yes", "no"):
+            return value.lower() in ("true", "1", "yes")
+        raise UserError(f"{where}: expected true or false, got {value!r}")
+    if annotation is int:
+        if isinstance(value, bool):
+            raise UserError(f"{where}: expected an integer, got {value!r}")
+        try:
+            if isinstance(value, str):
+                value = value.replace("_", "")
+            as_float = float(value)
+        except (TypeError, ValueError):
+            raise UserError(f"{where}: expected an integer, got {value!r}") from None
+        if not as_float.is_integer():
+            raise UserError(f"{where}: expected an integer, got {value!r}")
+        return int(as_float)
+    if annotation is float:
+        try:
+            result = float(value)
+        except (TypeError, ValueError):
+            raise UserError(f"{where}: expected a number, got {value!r}") from None
+        if not math.isfinite(result):
+            raise UserError(f"{where}: expected a finite number, got {value!r}")
+        return result
+    if annotation is str:
+        if not isinstance(value, (str, int, float)):
+            raise UserError(f"{where}: expected a string, got {value!r}")
+        return str(value)
+    return value
+
+
+def _section_types(cls: type) -> dict[str, Any]:
+    return typing.get_type_hints(cls)
+
+
+def apply_dict(config: Config, data: dict[str, Any], source: str) -> Config:
+    """`config` with the sections and keys of `data` replaced; unknown keys are UserErrors."""
+    if not isinstance(data, dict):
+        raise UserError(f"{source}: expected a mapping of sections, got {type(data).__name__}")
+    top_types = _section_types(Config)
+    changes: dict[str, Any] = {}
+    for section_name, section_data in data.items():
+        if section_name not in top_types:
+            known = ", ".join(top_types)
+            raise UserError(f"{source}: unknown section {section_name!r} (known: {known})")
+        if not isinstance(section_data, dict):
+            raise UserError(f"{source}: section {section_name!r} must be a mapping")
+        section_cls = top_types[section_name]
+        section = changes.get(section_name, getattr(config, section_name))
+        field_types = _section_types(section_cls)
+        updates = {}
+        for key, value in section_data.items():
+            if key not in field_types:
+                raise UserError(
+                    f"{source}: unknown key {section_name}.{key} "
+                    f"(known: {', '.join(field_types)})"
+                )
+            updates[key] = _coerce(value, field_types[key], f"{source}: {section_name}.{key}")
+        changes[section_name] = replace(section, **updates)
+    return replace(config, **changes)
+
+
+def parse_override(text: str) -> dict[str, Any]:
+    """`section.key=value` as a nested dict; the value is read as a YAML scalar or list."""
+    if "=" not in text:
+        raise UserError(f"--set {text!r}: expected section.key=value")
+    path, raw = text.split("=", 1)
+    parts = path.strip().split(".")
+    if len(parts) != 2 or not all(parts):
+        raise UserError(f"--set {text!r}: expected section.key=value (e.g. sac.batch_size=256)")
+    try:
+        value = yaml.safe_load(raw) if raw.strip() else ""
+    except yaml.YAMLError:
+        value = raw
+    return {parts[0]: {parts[1]: value}}
+
+
+def read_yaml(path: str | Path) -> dict[str, Any]:
+    """A YAML config file as a dict, or a UserError naming the file."""
+    p = Path(path)
+    if not p.is_file():
+        raise UserError(f"config file not found: {p}")
+    try:
+        data = yaml.safe_load(p.read_text()) or {}
+    except yaml.YAMLError as exc:
+        raise UserError(f"{p}: not valid YAML ({str(exc).splitlines()[0]})") from None
+    return data
+
+
+def load_config(
+    files: list[str | Path] = (), overrides: list[str] = (), base: Config | None = None
+) -> Config:
+    """Defaults, then each YAML file in order, then each `section.key=value` override."""
+    config = base or Config()
+    for f in files:
+        config = apply_dict(config, read_yaml(f), str(f))
+    for text in overrides:
+        config = apply_dict(config, parse_override(text), f"--set {text}")
+    return config
+
+
+def config_from_dict(data: dict[str, Any]) -> Config:
+    """A Config rebuilt from `Config.to_dict()` output (e.g. stored in a checkpoint)."""
+    return apply_dict(Config(), data, "stored config")
+

@@ -1,0 +1,52 @@
+import pytest
+
+from dclpp_dist.config import Config, load_config, parse_override
+from dclpp_dist.errors import UserError
+
+
+def test_defaults_are_the_papers_and_valid():
+    c = Config()
+    assert c.validate() == []
+    assert (c.sac.gamma, c.sac.actor_lr, c.sac.critic_lr, c.sac.batch_size) == (0.99, 1e-4, 1e-4, 100)
+    assert c.sac.entropy_coef == 0.01 and c.replay.capacity == 2_000_000
+    assert c.run.env_steps == 200_000 and c.run.warmup_episodes == 101
+    assert c.run.checkpoint_every_env_steps == 10_000
+    assert (c.scenario.robot_half_length_m, c.scenario.robot_half_width_m) == (0.30, 0.25)
+    assert c.scenario.lidar_beams == 540 and c.observation.n_bins == 90
+
+
+def test_set_overrides_coerce_types():
+    c = load_config([], ["sac.batch_size=256", "observation.variant=g2", "scenario.speed_limits_mps=[1,2]"])
+    assert c.sac.batch_size == 256 and c.observation.variant == "g2"
+    assert c.scenario.speed_limits_mps == (1.0, 2.0)
+
+
+@pytest.mark.parametrize("text", ["nosuch.key=1", "sac.nosuch=1", "sac.batch_size=abc", "sac", "sac.batch_size=1.5"])
+def test_bad_overrides_are_user_errors(text):
+    with pytest.raises(UserError):
+        load_config([], [text])
+
+
+def test_validate_collects_every_error():
+    c = load_config([], ["sac.batch_size=-1", "run.actors=0", "observation.variant=zz"])
+    errors = c.validate()
+    assert len(errors) == 3
+    with pytest.raises(UserError, match="batch_size"):
+        c.checked()
+
+
+def test_yaml_file(tmp_path):
+    p = tmp_path / "c.yaml"
+    p.write_text("sac:\n  batch_size: 64\nrun:\n  seed: 3\n")
+    c = load_config([p])
+    assert c.sac.batch_size == 64 and c.run.seed == 3
+    with pytest.raises(UserError, match="not found"):
+        load_config([tmp_path / "missing.yaml"])
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("sac: [1, 2\n")
+    with pytest.raises(UserError, match="YAML"):
+        load_config([bad])
+
+
+def test_parse_override():
+    assert parse_override("run.seed=7") == {"run": {"seed": 7}}
