@@ -18,6 +18,10 @@ import yaml
 from dclpp_dist.errors import UserError
 
 VARIANTS = ("e3", "b0", "b0_prec", "f1", "g2")
+VARIANT_CHANNELS = {"e3": 3, "b0": 3, "b0_prec": 3, "f1": 4, "g2": 6}
+"""Raw point-feature channels C of each variant's `(n_bins, C)` observation."""
+STATE_DIM = 8
+"""Length of the state vector s of eq. (2)."""
 
 
 @dataclass(frozen=True)
