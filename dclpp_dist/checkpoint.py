@@ -1,0 +1,91 @@
+"""Checkpoints: one file per save, written atomically, loaded with `weights_only=True` only.
+
+A checkpoint is a dict of tensors and plain values (never pickled objects):
+`{"format", "package_version", "variant", "config", "env_steps", "episodes", "learner", ...}`.
+Writing goes to a temporary file in the same directory, is fsynced, then renamed over the final
+name, so an interrupted write never replaces a good checkpoint.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from dclpp_dist import __version__
+from dclpp_dist.errors import UserError
+
+CHECKPOINT_FORMAT = 1
+CHECKPOINT_DIR = "checkpoints"
+_NAME = re.compile(r"^step_(\d{9})\.pt$")
+REQUIRED_KEYS = ("format", "package_version", "variant", "config", "env_steps", "learner")
+
+
+def checkpoint_name(env_steps: int) -> str:
+    return f"step_{env_steps:09d}.pt"
+
+
+def save_checkpoint(run_dir: str | Path, env_steps: int, payload: dict[str, Any]) -> Path:
+    """Write `payload` as `<run_dir>/checkpoints/step_<env_steps>.pt` atomically; returns the path."""
+    directory = Path(run_dir) / CHECKPOINT_DIR
+    directory.mkdir(parents=True, exist_ok=True)
+    final = directory / checkpoint_name(env_steps)
+    full = {"format": CHECKPOINT_FORMAT, "package_version": __version__, "env_steps": env_steps,
+            **payload}
+    fd, tmp_name = tempfile.mkstemp(prefix=".tmp-", suffix=".pt", dir=directory)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            torch.save(full, f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp_name, final)
+    except BaseException:
+        try:
+            os.unlink(tmp_name)
+        except FileNotFoundError:
+            pass
+        raise
+    dir_fd = os.open(directory, os.O_RDONLY)
+    try:
+        os.fsync(dir_fd)
+    finally:
+        os.close(dir_fd)
+    return final
+
+
+def list_checkpoints(run_dir: str | Path) -> list[Path]:
+    """The run's checkpoints, oldest first (temporary files of interrupted writes excluded)."""
+    directory = Path(run_dir) / CHECKPOINT_DIR
+    if not directory.is_dir():
+        return []
+    return sorted(p for p in directory.iterdir() if _NAME.match(p.name))
+
+
+def latest_checkpoint(run_dir: str | Path) -> Path | None:
+    found = list_checkpoints(run_dir)
+    return found[-1] if found else None
+
+
+def load_checkpoint(path: str | Path, expected_variant: str | None = None) -> dict[str, Any]:
+    """A checkpoint's dict, or a UserError for a missing, corrupt, foreign or mismatched file."""
+    p = Path(path)
+    if not p.is_file():
+        raise UserError(f"checkpoint not found: {p}")
+    try:
+        data = torch.load(p, map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises many types for corrupt files
+        reason = str(exc).strip().splitlines()[0][:120] if str(exc).strip() else type(exc).__name__
+        raise UserError(f"{p}: not a readable checkpoint ({reason})") from None
+    if not isinstance(data, dict) or any(k not in data for k in REQUIRED_KEYS):
+        raise UserError(f"{p}: not a dclpp-dist checkpoint (missing keys)")
+    if data["format"] != CHECKPOINT_FORMAT:
+        raise UserError(f"{p}: checkpoint format {data['format']} is not supported "
+                        f"(this version reads {CHECKPOINT_FORMAT})")
+    if expected_variant is not None and data["variant"] != expected_variant:
+        raise UserError(f"{p}: checkpoint is of variant {data['variant']!r}, "
+                        f"expected {expected_variant!r}")
+    return data
