@@ -5,6 +5,7 @@ from __future__ import annotations
 import importlib
 
 BENCH_MODULES = (
+    "dclpp_dist.benchmarks.obs",
 )
 
 
