@@ -15,6 +15,7 @@ from dclpp_dist.errors import UserError
 
 COMMAND_MODULES = (
     "dclpp_dist.commands.bench",
+    "dclpp_dist.commands.report",
 )
 
 

@@ -1,0 +1,130 @@
+import csv
+import subprocess
+import sys
+
+import pytest
+
+from dclpp_dist.errors import UserError
+from dclpp_dist.eval_results import write_eval_results
+from dclpp_dist.report import load_runs, make_report, markdown_table, table_rows
+
+# Final successes match the paper's Table I rows for E3 and B0; earlier checkpoints are lower.
+SUCCESS = {("e3", 1): (20, 30, 42), ("e3", 3): (25, 35, 42),
+           ("b0", 1): (30, 50, 64), ("b0", 3): (40, 60, 76)}
+STEPS = (10_000, 20_000, 30_000)
+
+
+def episodes(n_success, n=100):
+    out = []
+    for i in range(n):
+        limit = 1.0 if i < 33 else 2.0 if i < 66 else 3.0
+        out.append({"task_seed": 4_000_001 + i, "speed_limit_mps": limit, "steps": 150,
+                    "time_s": 15.0, "path_length_m": 11.0, "arrived": i < n_success,
+                    "collided": False, "left_world": False, "truncated": i >= n_success})
+    return out
+
+
+def write_run(run_dir, variant, seed, successes, steps=STEPS):
+    (run_dir / "checkpoints").mkdir(parents=True)
+    for env_steps, n_success in zip(steps, successes):
+        ckpt = run_dir / "checkpoints" / f"step_{env_steps:09d}.pt"
+        write_eval_results(ckpt, {"env_steps": env_steps, "variant": variant, "run_seed": seed},
+                           episodes(n_success))
+    return run_dir
+
+
+@pytest.fixture()
+def runs(tmp_path):
+    # Directory names deliberately say nothing: variant and seed must come from the files.
+    return [write_run(tmp_path / f"run{i}", v, s, succ)
+            for i, ((v, s), succ) in enumerate(SUCCESS.items())]
+
+
+def run_cli(*args):
+    return subprocess.run([sys.executable, "-m", "dclpp_dist", *map(str, args)],
+                          capture_output=True, text=True, timeout=120)
+
+
+def test_table_rows_use_final_checkpoint_of_every_seed(runs):
+    rows = {r["variant"]: r for r in table_rows(load_runs(runs))}
+    assert list(rows) == ["e3", "b0"]  # the package's variant order, not the argument order
+    assert rows["b0"]["seeds"] == {1: 64.0, 3: 76.0}
+    assert rows["b0"]["mean"] == pytest.approx(70.0)
+    # n = 2: half width = t(0.975, 1) * sd / sqrt(2) = 12.706205 * 6
+    assert rows["b0"]["ci_high"] == pytest.approx(70.0 + 76.23723, abs=1e-4)
+    assert rows["e3"]["seeds"] == {1: 42.0, 3: 42.0}
+    assert (rows["e3"]["ci_low"], rows["e3"]["ci_high"]) == (42.0, 42.0)
+    assert rows["e3"]["n_seeds"] == 2 and rows["e3"]["final_env_steps"] == [30_000]
+
+
+def test_markdown_table_lines(runs):
+    table = markdown_table(table_rows(load_runs(runs)))
+    lines = table.strip().splitlines()
+    assert lines[0] == ("| Variant | Seed 1 | Seed 3 | Mean | 95 % CI | n seeds | Env steps |")
+    assert lines[2] == "| Range (E3) | 42.0 | 42.0 | 42.0 | [42.0, 42.0] | 2 | 30,000 |"
+    assert lines[3] == "| Clearance (B0) | 64.0 | 76.0 | 70.0 | [-6.2, 146.2] | 2 | 30,000 |"
+    assert len(lines) == 4
+
+
+def test_seed_missing_from_one_variant_and_single_seed(tmp_path, runs):
+    extra = write_run(tmp_path / "g2_seed7", "g2", 7, (50, 70), steps=(10_000, 20_000))
+    table = markdown_table(table_rows(load_runs([*runs, extra])))
+    assert "| Oracle motion (G2) | — | — | 70.0 | 70.0 | n/a | 1 | 20,000 |" in table
+    assert "| Range (E3) | 42.0 | 42.0 | — | 42.0 |" in table
+
+
+def test_make_report_writes_png_markdown_csv(tmp_path, runs):
+    import matplotlib.image
+
+    out = tmp_path / "report"
+    result = make_report(runs, out)
+    png = out / "success_curves.png"
+    data = png.read_bytes()
+    assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 20_000
+    height, width = matplotlib.image.imread(png).shape[:2]
+    assert (width, height) == (1200, 750)
+    md = (out / "results.md").read_text()
+    assert result["table"] in md and "none was dropped" in md and "100 tasks" in md
+    rows = list(csv.DictReader((out / "results.csv").open()))
+    assert len(rows) == 4 * 3
+    finals = [r for r in rows if r["is_final"] == "True"]
+    assert sorted((r["variant"], r["run_seed"], float(r["success_rate"])) for r in finals) == [
+        ("b0", "1", 0.64), ("b0", "3", 0.76), ("e3", "1", 0.42), ("e3", "3", 0.42)]
+
+
+def test_same_run_twice_is_an_error(runs):
+    with pytest.raises(UserError, match="give each run once"):
+        load_runs([runs[0], runs[0]])
+
+
+def test_cli_report_prints_table(tmp_path, runs):
+    r = run_cli("report", *runs, "--out", tmp_path / "out")
+    assert r.returncode == 0, r.stderr
+    assert "| Clearance (B0) | 64.0 | 76.0 | 70.0 |" in r.stdout
+    assert (tmp_path / "out" / "success_curves.png").is_file()
+
+
+def test_cli_missing_run_dir_is_one_line_exit_2(tmp_path):
+    r = run_cli("report", tmp_path / "nope", "--out", tmp_path / "out")
+    assert r.returncode == 2
+    assert r.stderr.strip().count("\n") == 0 and "run directory not found" in r.stderr
+
+
+def test_cli_run_without_evaluations_is_one_line_exit_2(tmp_path):
+    (tmp_path / "run" / "checkpoints").mkdir(parents=True)
+    r = run_cli("report", tmp_path / "run", "--out", tmp_path / "out")
+    assert r.returncode == 2
+    assert r.stderr.strip().count("\n") == 0 and "dclpp-dist evaluate" in r.stderr
+
+
+def test_cli_corrupt_evaluation_is_one_line_exit_2(tmp_path, runs):
+    (runs[0] / "checkpoints" / "step_000010000.eval.json").write_text("{truncated")
+    r = run_cli("report", *runs, "--out", tmp_path / "out")
+    assert r.returncode == 2
+    assert r.stderr.strip().count("\n") == 0 and "not a readable" in r.stderr
+    assert "Traceback" not in r.stderr
+
+
+def test_cli_without_run_dir_is_usage_error():
+    r = run_cli("report")
+    assert r.returncode == 2 and r.stderr.strip().count("\n") == 0
