@@ -1,0 +1,144 @@
+"""Every Zenoh key expression of a run, built and parsed in this one module: `dclpp/<run_id>/...`.
+
+    transitions/<actor_id>   actor -> learner, reliable stream of transition chunks
+    weights                  learner -> actors, newest policy weights (broadcast)
+    weights/latest           learner queryable: the newest weights for a late joiner
+    control                  learner -> actors, pause/resume collection
+    status/<role>/<id>       periodic status of every process (role `learner` or `actor`)
+    alive/<role>/<id>        liveliness tokens
+
+Example:
+    >>> k = Keys("run1")
+    >>> k.transitions(3), k.transitions_all()
+    ('dclpp/run1/transitions/3', 'dclpp/run1/transitions/*')
+    >>> k.parse_transitions("dclpp/run1/transitions/3")
+    3
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+ROOT = "dclpp"
+ROLES = ("learner", "actor")
+LEARNER_ID = 0
+"""The learner's id in `status/learner/<id>` and `alive/learner/<id>` (there is one learner)."""
+
+
+class KeyFormatError(ValueError):
+    """A run id, role, id or received key that does not follow the layout above."""
+
+
+def valid_run_id(run_id: str) -> bool:
+    """True for a non-empty run id of ASCII letters, digits, '-' and '_'."""
+    return (isinstance(run_id, str) and bool(run_id) and run_id.isascii()
+            and all(ch.isalnum() or ch in "-_" for ch in run_id))
+
+
+def _parse_id(text: str, key: str) -> int:
+    # Canonical decimal only ("7", not "07" or "+7"), so that one process has one key.
+    if not (text.isascii() and text.isdigit()) or (len(text) > 1 and text[0] == "0"):
+        raise KeyFormatError(f"bad id {text!r} in key {key!r}")
+    return int(text)
+
+
+def _check_role_id(role: str, ident: int) -> None:
+    if role not in ROLES:
+        raise KeyFormatError(f"role must be one of {ROLES}, got {role!r}")
+    if isinstance(ident, bool) or not isinstance(ident, int) or ident < 0:
+        raise KeyFormatError(f"id must be an integer >= 0, got {ident!r}")
+    if role == "learner" and ident != LEARNER_ID:
+        raise KeyFormatError(f"the learner's id is {LEARNER_ID}, got {ident!r}")
+
+
+def matches(key_expr: str, key: str) -> bool:
+    """Whether the concrete `key` is matched by `key_expr` (`*` = one chunk, `**` = any chunks)."""
+    return _match(key_expr.split("/"), key.split("/"))
+
+
+def _match(expr: list[str], chunks: list[str]) -> bool:
+    if not expr:
+        return not chunks
+    head, rest = expr[0], expr[1:]
+    if head == "**":
+        return any(_match(rest, chunks[i:]) for i in range(len(chunks) + 1))
+    if not chunks:
+        return False
+    return (head == "*" or head == chunks[0]) and _match(rest, chunks[1:])
+
+
+@dataclass(frozen=True)
+class Keys:
+    """Key expressions of one run."""
+
+    run_id: str
+
+    def __post_init__(self) -> None:
+        if not valid_run_id(self.run_id):
+            raise KeyFormatError(
+                f"run id must be non-empty letters, digits, '-' or '_', got {self.run_id!r}")
+
+    @property
+    def prefix(self) -> str:
+        return f"{ROOT}/{self.run_id}"
+
+    def transitions(self, actor_id: int) -> str:
+        _check_role_id("actor", actor_id)
+        return f"{self.prefix}/transitions/{actor_id}"
+
+    def transitions_all(self) -> str:
+        return f"{self.prefix}/transitions/*"
+
+    def weights(self) -> str:
+        return f"{self.prefix}/weights"
+
+    def weights_latest(self) -> str:
+        return f"{self.prefix}/weights/latest"
+
+    def control(self) -> str:
+        return f"{self.prefix}/control"
+
+    def status(self, role: str, ident: int) -> str:
+        _check_role_id(role, ident)
+        return f"{self.prefix}/status/{role}/{ident}"
+
+    def status_all(self) -> str:
+        return f"{self.prefix}/status/**"
+
+    def alive(self, role: str, ident: int) -> str:
+        _check_role_id(role, ident)
+        return f"{self.prefix}/alive/{role}/{ident}"
+
+    def alive_all(self) -> str:
+        return f"{self.prefix}/alive/**"
+
+    def parse_transitions(self, key: str) -> int:
+        """The actor id of a `transitions/<actor_id>` key of this run, or KeyFormatError."""
+        (ident,) = self._tail(key, "transitions", 1)
+        return _parse_id(ident, key)
+
+    def parse_status(self, key: str) -> tuple[str, int]:
+        """(role, id) of a `status/<role>/<id>` key of this run, or KeyFormatError."""
+        return self._role_id(key, "status")
+
+    def parse_alive(self, key: str) -> tuple[str, int]:
+        """(role, id) of an `alive/<role>/<id>` key of this run, or KeyFormatError."""
+        return self._role_id(key, "alive")
+
+    def _role_id(self, key: str, channel: str) -> tuple[str, int]:
+        role, ident_text = self._tail(key, channel, 2)
+        ident = _parse_id(ident_text, key)
+        try:
+            _check_role_id(role, ident)
+        except KeyFormatError as exc:
+            raise KeyFormatError(f"{exc} in key {key!r}") from None
+        return role, ident
+
+    def _tail(self, key: str, channel: str, n: int) -> list[str]:
+        if not isinstance(key, str):
+            raise KeyFormatError(f"key must be a string, got {type(key).__name__}")
+        head = f"{self.prefix}/{channel}/"
+        parts = key[len(head):].split("/") if key.startswith(head) else []
+        if len(parts) != n or not all(parts):
+            raise KeyFormatError(f"not a {channel} key of run {self.run_id!r}: {key!r}")
+        return parts

@@ -1,0 +1,386 @@
+"""Typed messages on top of the codec: transition chunks, weights, control; validation.
+
+Transitions are a stream: each chunk carries (actor_id, incarnation, seq, first_transition_index)
+so that `SequenceTracker` can reject replays and count lost transitions exactly. Weights are
+state: the newest wins, identified by `version`. Every transition carries the policy version
+that produced it (-1: the warm-start expert). Decoding validates; a bad message raises
+`MessageError(reason)`, a CodecError, so one `except CodecError as e: rejected[e.reason] += 1`
+covers both layers. Status payloads belong to `dclpp_dist.status`.
+
+Example:
+    >>> spec = TransitionSpec(n_bins=90, channels=3)
+    >>> frame = encode_transitions(chunk)                      # actor
+    >>> chunk = decode_transitions(frame, spec, key_actor_id=keys.parse_transitions(key))
+"""
+
+from __future__ import annotations
+
+import enum
+import secrets
+from collections import OrderedDict
+from dataclasses import dataclass, field
+from typing import Any, Mapping, NamedTuple
+
+import numpy as np
+
+from dclpp_dist.transport.codec import MAX_BYTES, CodecError, Message, decode, encode
+
+
+class Kind(enum.IntEnum):
+    """Message kind codes of the frame header."""
+
+    TRANSITIONS = 1
+    WEIGHTS = 2
+    CONTROL = 3
+
+
+class MessageError(CodecError):
+    """A well-formed frame whose content is invalid; `reason` is machine-readable."""
+
+
+MESSAGE_REASONS = (
+    "wrong_kind", "bad_meta", "missing_array", "unexpected_array", "bad_dtype", "bad_shape",
+    "chunk_length", "non_finite", "action_out_of_range", "bad_version", "actor_id_mismatch",
+)
+"""Every `MessageError.reason` this module raises (on top of codec.REASONS)."""
+
+TRANSITION_ARRAYS = {
+    "policy_version": np.int64, "points": np.float32, "state": np.float32,
+    "action": np.float32, "next_points": np.float32, "next_state": np.float32,
+    "reward": np.float32, "terminated": np.bool_, "truncated": np.bool_,
+}
+"""Array name -> wire dtype of a transition chunk; every array has T rows."""
+MAX_INCARNATION = 2**64 - 1
+
+
+@dataclass(frozen=True)
+class TransitionSpec:
+    """What a learner expects of every transition chunk."""
+
+    n_bins: int = 90
+    """Angular bins of `points` (second axis)."""
+    channels: int = 3
+    """Point-feature channels C of `points` (third axis)."""
+    state_dim: int = 8
+    """Length of the state vector."""
+    action_dim: int = 2
+    """Length of the action vector, each entry in [-1, 1]."""
+    max_transitions: int = 10_000
+    """Largest chunk T accepted."""
+
+
+@dataclass(frozen=True)
+class TransitionChunk:
+    """T consecutive transitions of one actor; arrays are (T, ...) as in TRANSITION_ARRAYS.
+
+    Decoded chunks hold read-only views of the received frame: copy before changing them.
+    """
+
+    actor_id: int
+    incarnation: int
+    """Random 64-bit id of this actor process; a restarted actor starts seq at 0 again."""
+    seq: int
+    """Chunk number of this incarnation: 0, 1, 2, ..."""
+    first_transition_index: int
+    """Transitions this incarnation sent before this chunk."""
+    policy_version: np.ndarray
+    """(T,) int64 weights version that chose each action (-1 for the warm-start expert)."""
+    points: np.ndarray
+    """(T, n_bins, C) float32 observation points."""
+    state: np.ndarray
+    """(T, state_dim) float32."""
+    action: np.ndarray
+    """(T, action_dim) float32 normalised action in [-1, 1]."""
+    next_points: np.ndarray
+    """(T, n_bins, C) float32; the true next observation, also on truncation."""
+    next_state: np.ndarray
+    """(T, state_dim) float32."""
+    reward: np.ndarray
+    """(T,) float32."""
+    terminated: np.ndarray
+    """(T,) bool."""
+    truncated: np.ndarray
+    """(T,) bool."""
+    episodes: tuple[dict[str, Any], ...] = ()
+    """JSON summaries of the episodes that ended in this chunk (e.g. return, length, outcome)."""
+
+    @property
+    def n_transitions(self) -> int:
+        return int(self.reward.shape[0])
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The arrays by name (keys of TRANSITION_ARRAYS), e.g. for a replay buffer."""
+        return {name: getattr(self, name) for name in TRANSITION_ARRAYS}
+
+    @classmethod
+    def from_arrays(cls, actor_id: int, incarnation: int, seq: int, first_transition_index: int,
+                    arrays: Mapping[str, np.ndarray],
+                    episodes: Any = ()) -> "TransitionChunk":
+        """A chunk from a dict holding every name of TRANSITION_ARRAYS (cast to wire dtypes)."""
+        missing = [n for n in TRANSITION_ARRAYS if n not in arrays]
+        if missing:
+            raise _fail("missing_array", ", ".join(missing))
+        return cls(actor_id=actor_id, incarnation=incarnation, seq=seq,
+                   first_transition_index=first_transition_index, episodes=tuple(episodes),
+                   **{n: np.asarray(arrays[n], dtype=d) for n, d in TRANSITION_ARRAYS.items()})
+
+
+@dataclass(frozen=True)
+class Weights:
+    """Policy weights broadcast by the learner."""
+
+    version: int
+    """Learner weights version, >= 0, increasing."""
+    motion_lambda: float
+    """Motion factor lambda in [0, 1] that goes with these weights."""
+    warm_start_done: bool
+    """Whether actors should stop using the warm-start expert."""
+    arrays: dict[str, np.ndarray] = field(default_factory=dict)
+    """Parameter name -> float32 array."""
+
+
+@dataclass(frozen=True)
+class Control:
+    """Learner -> actors: pause or resume collection, with the learner's counters."""
+
+    pause: bool
+    learner_updates: int
+    """SAC updates done so far."""
+    learner_inserts: int
+    """Transitions inserted into replay so far."""
+
+
+def new_incarnation() -> int:
+    """A fresh random 63-bit incarnation id for an actor process."""
+    # Deliberately not from the run seed: a restarted actor with the same seed needs a new id.
+    return secrets.randbits(63)
+
+
+def _fail(reason: str, detail: str = "") -> MessageError:
+    return MessageError(reason, detail)
+
+
+def _message(payload: bytes, kind: Kind, secret, max_bytes: int) -> Message:
+    msg = decode(payload, secret=secret, max_bytes=max_bytes)
+    if msg.kind != kind:
+        raise _fail("wrong_kind", f"kind {msg.kind}, expected {int(kind)} ({kind.name})")
+    return msg
+
+
+def _int(meta: Mapping[str, Any], name: str, low: int = 0, high: int | None = None) -> int:
+    value = meta.get(name)
+    if (isinstance(value, bool) or not isinstance(value, int) or value < low
+            or (high is not None and value > high)):
+        raise _fail("bad_meta", f"{name} must be an integer in [{low}, {high}], got {value!r}")
+    return value
+
+
+def _bool(meta: Mapping[str, Any], name: str) -> bool:
+    value = meta.get(name)
+    if not isinstance(value, bool):
+        raise _fail("bad_meta", f"{name} must be true or false, got {value!r}")
+    return value
+
+
+# ---- transitions -------------------------------------------------------------------------------
+
+def encode_transitions(chunk: TransitionChunk, secret: bytes | str | None = None) -> bytes:
+    """The frame of `chunk`, arrays cast to their wire dtypes (no validation: the learner does)."""
+    meta = {"actor_id": chunk.actor_id, "incarnation": chunk.incarnation, "seq": chunk.seq,
+            "first_transition_index": chunk.first_transition_index,
+            "episodes": list(chunk.episodes)}
+    arrays = {name: np.asarray(getattr(chunk, name), dtype=dtype)
+              for name, dtype in TRANSITION_ARRAYS.items()}
+    return encode(Kind.TRANSITIONS, meta, arrays, secret=secret)
+
+
+def decode_transitions(payload: bytes, spec: TransitionSpec, *, key_actor_id: int | None = None,
+                       secret: bytes | str | None = None,
+                       max_bytes: int = MAX_BYTES) -> TransitionChunk:
+    """The validated chunk in `payload`; `key_actor_id` is the id parsed from the sample's key."""
+    msg = _message(payload, Kind.TRANSITIONS, secret, max_bytes)
+    meta = msg.meta
+    actor_id = _int(meta, "actor_id")
+    seq = _int(meta, "seq")
+    first = _int(meta, "first_transition_index", low=seq)
+    episodes = meta.get("episodes", [])
+    if not isinstance(episodes, list) or not all(isinstance(e, dict) for e in episodes):
+        raise _fail("bad_meta", "episodes must be a list of objects")
+    chunk = TransitionChunk(
+        actor_id=actor_id, incarnation=_int(meta, "incarnation", high=MAX_INCARNATION), seq=seq,
+        first_transition_index=first, episodes=tuple(episodes),
+        **_arrays(msg.arrays, TRANSITION_ARRAYS))
+    validate_transitions(chunk, spec, key_actor_id=key_actor_id)
+    return chunk
+
+
+def _arrays(arrays: Mapping[str, np.ndarray], dtypes: Mapping[str, Any]) -> dict[str, np.ndarray]:
+    missing = [n for n in dtypes if n not in arrays]
+    if missing:
+        raise _fail("missing_array", ", ".join(missing))
+    extra = [n for n in arrays if n not in dtypes]
+    if extra:
+        raise _fail("unexpected_array", ", ".join(extra))
+    return {n: arrays[n] for n in dtypes}
+
+
+def validate_transitions(chunk: TransitionChunk, spec: TransitionSpec, *,
+                         key_actor_id: int | None = None) -> None:
+    """None, or MessageError naming the first problem of `chunk` against `spec`."""
+    if key_actor_id is not None and chunk.actor_id != key_actor_id:
+        raise _fail("actor_id_mismatch", f"meta says {chunk.actor_id}, key says {key_actor_id}")
+    for name, dtype in TRANSITION_ARRAYS.items():
+        array = getattr(chunk, name)
+        if not isinstance(array, np.ndarray) or array.dtype != np.dtype(dtype):
+            raise _fail("bad_dtype", f"{name} must be {np.dtype(dtype).name}")
+    n = chunk.reward.shape[0] if chunk.reward.ndim == 1 else -1
+    if n == -1:
+        raise _fail("bad_shape", f"reward must be (T,), got {chunk.reward.shape}")
+    if not 1 <= n <= spec.max_transitions:
+        raise _fail("chunk_length", f"T = {n}, expected 1..{spec.max_transitions}")
+    expected = {
+        "policy_version": (n,), "points": (n, spec.n_bins, spec.channels),
+        "state": (n, spec.state_dim), "action": (n, spec.action_dim),
+        "next_points": (n, spec.n_bins, spec.channels), "next_state": (n, spec.state_dim),
+        "reward": (n,), "terminated": (n,), "truncated": (n,),
+    }
+    for name, shape in expected.items():
+        if getattr(chunk, name).shape != shape:
+            raise _fail("bad_shape", f"{name} is {getattr(chunk, name).shape}, expected {shape}")
+    for name in ("points", "state", "action", "next_points", "next_state", "reward"):
+        if not np.isfinite(getattr(chunk, name)).all():
+            raise _fail("non_finite", name)
+    if np.abs(chunk.action).max() > 1.0:
+        raise _fail("action_out_of_range", "actions must lie in [-1, 1]")
+    if chunk.policy_version.min() < -1:
+        raise _fail("bad_version", "policy_version must be >= -1 (-1: the expert)")
+
+
+# ---- weights -----------------------------------------------------------------------------------
+
+def encode_weights(weights: Weights, secret: bytes | str | None = None) -> bytes:
+    """The frame of `weights`, parameters cast to float32."""
+    meta = {"version": weights.version, "motion_lambda": float(weights.motion_lambda),
+            "warm_start_done": bool(weights.warm_start_done)}
+    arrays = {name: np.asarray(a, dtype=np.float32) for name, a in weights.arrays.items()}
+    return encode(Kind.WEIGHTS, meta, arrays, secret=secret)
+
+
+def decode_weights(payload: bytes, expected_shapes: Mapping[str, tuple[int, ...]] | None = None,
+                   *, secret: bytes | str | None = None, max_bytes: int = MAX_BYTES) -> Weights:
+    """The validated weights in `payload`; names and shapes checked if `expected_shapes`."""
+    msg = _message(payload, Kind.WEIGHTS, secret, max_bytes)
+    version = msg.meta.get("version")
+    if isinstance(version, bool) or not isinstance(version, int) or version < 0:
+        raise _fail("bad_version", f"version must be an integer >= 0, got {version!r}")
+    motion_lambda = msg.meta.get("motion_lambda")
+    if (isinstance(motion_lambda, bool) or not isinstance(motion_lambda, (int, float))
+            or not 0.0 <= motion_lambda <= 1.0):
+        raise _fail("bad_meta", f"motion_lambda must be in [0, 1], got {motion_lambda!r}")
+    weights = Weights(version=version, motion_lambda=float(motion_lambda),
+                      warm_start_done=_bool(msg.meta, "warm_start_done"), arrays=msg.arrays)
+    validate_weights(weights, expected_shapes)
+    return weights
+
+
+def validate_weights(weights: Weights,
+                     expected_shapes: Mapping[str, tuple[int, ...]] | None = None) -> None:
+    """None, or MessageError naming the first problem of `weights`."""
+    if expected_shapes is not None:
+        missing = [n for n in expected_shapes if n not in weights.arrays]
+        if missing:
+            raise _fail("missing_array", ", ".join(missing))
+        extra = [n for n in weights.arrays if n not in expected_shapes]
+        if extra:
+            raise _fail("unexpected_array", ", ".join(extra))
+    for name, array in weights.arrays.items():
+        if array.dtype != np.float32:
+            raise _fail("bad_dtype", f"{name} must be float32, got {array.dtype}")
+        if expected_shapes is not None and tuple(array.shape) != tuple(expected_shapes[name]):
+            raise _fail("bad_shape", f"{name} is {array.shape}, expected {expected_shapes[name]}")
+        if not np.isfinite(array).all():
+            raise _fail("non_finite", name)
+
+
+# ---- control --------------------------------------------------------------------------------
+
+def encode_control(control: Control, secret: bytes | str | None = None) -> bytes:
+    meta = {"pause": bool(control.pause), "learner_updates": control.learner_updates,
+            "learner_inserts": control.learner_inserts}
+    return encode(Kind.CONTROL, meta, {}, secret=secret)
+
+
+def decode_control(payload: bytes, *, secret: bytes | str | None = None) -> Control:
+    msg = _message(payload, Kind.CONTROL, secret, MAX_BYTES)
+    if msg.arrays:
+        raise _fail("unexpected_array", ", ".join(msg.arrays))
+    return Control(pause=_bool(msg.meta, "pause"),
+                   learner_updates=_int(msg.meta, "learner_updates"),
+                   learner_inserts=_int(msg.meta, "learner_inserts"))
+
+
+# ---- sequence tracking -------------------------------------------------------------------------
+
+class SeqVerdict(NamedTuple):
+    """What `SequenceTracker.observe` decided about one chunk."""
+
+    accepted: bool
+    reason: str
+    """ok | new_incarnation | joined_late | gap (accepted); replayed_seq | inconsistent_index."""
+    lost: int
+    """Transitions known lost just before this chunk (gap only)."""
+
+
+class SequenceTracker:
+    """Per (actor_id, incarnation): the next expected seq and transition index; counts loss.
+
+    A first chunk of an unseen incarnation with seq > 0 (the learner joined late, or restarted)
+    is accepted as `joined_late` without counting loss. Loss after the last received chunk of an
+    incarnation cannot be seen. Rejected chunks leave the state unchanged, so the transitions
+    of a rejected chunk are counted as lost once a later chunk arrives.
+    """
+
+    def __init__(self, max_streams: int = 4096) -> None:
+        self._next: OrderedDict[tuple[int, int], tuple[int, int]] = OrderedDict()
+        self._max_streams = max_streams
+        self.lost_transitions = 0
+        self.lost_chunks = 0
+        self.rejected = 0
+
+    def observe(self, actor_id: int, incarnation: int, seq: int, first_transition_index: int,
+                n_transitions: int) -> SeqVerdict:
+        """The verdict on one chunk; updates the expected seq and index when accepted."""
+        stream = (actor_id, incarnation)
+        expected = self._next.get(stream)
+        if expected is None:
+            fresh = seq == 0 and first_transition_index == 0
+            reason = "new_incarnation" if fresh else "joined_late"
+            self._advance(stream, seq, first_transition_index, n_transitions)
+            return SeqVerdict(True, reason, 0)
+        expected_seq, expected_index = expected
+        if seq < expected_seq:
+            self.rejected += 1
+            return SeqVerdict(False, "replayed_seq", 0)
+        lost = first_transition_index - expected_index
+        missing_chunks = seq - expected_seq
+        # Each missing chunk held at least one transition; anything else is a sender bug.
+        if lost < missing_chunks or (missing_chunks == 0 and lost != 0):
+            self.rejected += 1
+            return SeqVerdict(False, "inconsistent_index", 0)
+        self._advance(stream, seq, first_transition_index, n_transitions)
+        if missing_chunks == 0:
+            return SeqVerdict(True, "ok", 0)
+        self.lost_chunks += missing_chunks
+        self.lost_transitions += lost
+        return SeqVerdict(True, "gap", lost)
+
+    def expected(self, actor_id: int, incarnation: int) -> tuple[int, int] | None:
+        """(next seq, next transition index) of a stream, or None if never seen."""
+        return self._next.get((actor_id, incarnation))
+
+    def _advance(self, stream: tuple[int, int], seq: int, first: int, n: int) -> None:
+        self._next[stream] = (seq + 1, first + n)
+        self._next.move_to_end(stream)
+        while len(self._next) > self._max_streams:
+            self._next.popitem(last=False)
+

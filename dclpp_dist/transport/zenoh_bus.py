@@ -1,0 +1,319 @@
+"""`ZenohBus`: the `bus.Bus` protocol over Eclipse Zenoh; the only module that imports zenoh.
+
+The learner opens a `peer` listening on an endpoint; actors (and `status`) open `client`s that
+connect to it and retry forever, so actors may start first. Clients reach each other through
+the peer. Defaults are made safe: explicit endpoints, no multicast scouting, a long
+`wait_before_close` for BLOCK, no shared memory (which would flatter same-host benchmarks).
+
+Pitfalls (see shared/notes/zenoh.md): never fork after a session was opened (use the spawn
+start method and open the session in the child); DROP loses data silently at saturation (only
+`put_latest` uses it); a stalled FIFO reader holds back publishers until `wait_before_close`,
+then Zenoh closes the link and later puts are lost: sequence numbers count that loss.
+
+Example:
+    >>> learner = ZenohBus.open("peer", listen=["tcp/127.0.0.1:7447"])
+    >>> actor = ZenohBus.open("client", connect=["tcp/127.0.0.1:7447"])
+    >>> sub = learner.subscribe("dclpp/r/transitions/*", capacity=256)
+    >>> actor.put("dclpp/r/transitions/0", frame)
+    >>> sub.recv(timeout_s=1.0)
+    ('dclpp/r/transitions/0', b'...')
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import threading
+import time
+from pathlib import Path
+from typing import Any, Callable, Iterable, Sequence
+
+import zenoh
+from zenoh.handlers import FifoChannel, RingChannel
+
+from dclpp_dist.transport.bus import BusClosed, BusError
+
+MODES = ("peer", "client", "router")
+CLIENT_RETRY = {"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2}
+"""How often a client retries its connection [ms]: it picks up a late learner within ~1 s."""
+_POLL_MIN_S = 50e-6
+_POLL_MAX_S = 2e-3
+
+
+def _json(config: zenoh.Config, key: str) -> Any:
+    return json.loads(config.get_json(key))
+
+
+def _file_keys(path: str | None) -> set[str]:
+    """Names used as keys in a JSON5 file, comments removed (a cheap 'does the file set it')."""
+    if not path:
+        return set()
+    text = Path(path).read_text(encoding="utf-8", errors="replace")
+    text = re.sub(r"/\*.*?\*/", " ", text, flags=re.S)
+    text = re.sub(r"//[^\n]*", " ", text)
+    return set(re.findall(r"""["']?([A-Za-z_][A-Za-z0-9_]*)["']?\s*:""", text))
+
+
+def _set_unless_file_set(config: zenoh.Config, pristine: zenoh.Config, key: str, value: Any,
+                         file_keys: set[str], marker: str | None = None) -> None:
+    """Insert our `value` at `key` unless the file set it: a value other than Zenoh's default,
+    or a `marker` key named in the file (a file may repeat a default, e.g. shared memory on)."""
+    if marker in file_keys or _json(config, key) != _json(pristine, key):
+        return
+    config.insert_json5(key, json.dumps(value))
+
+
+def make_config(mode: str, listen: Sequence[str] = (), connect: Sequence[str] = (),
+                config_file: str | None = None, wait_before_close_ms: int = 600_000,
+                shared_memory: bool = False, connect_timeout_ms: int = -1) -> zenoh.Config:
+    """The session config: `config_file` (JSON5) if any, our safety keys on top where unset."""
+    if mode not in MODES:
+        raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+    pristine = zenoh.Config()
+    try:
+        config = zenoh.Config.from_file(config_file) if config_file else zenoh.Config()
+        file_keys = _file_keys(config_file)
+    except (zenoh.ZError, OSError) as exc:
+        raise BusError(f"cannot read zenoh config {config_file!r}: {exc}") from None
+    config.insert_json5("mode", json.dumps(mode))
+    if listen:
+        config.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    else:  # a default peer listens on every interface
+        _set_unless_file_set(config, pristine, "listen/endpoints", [], file_keys)
+    if connect:
+        config.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    # Zenoh's defaults of these two are null / per-mode: any value in the file differs.
+    _set_unless_file_set(config, pristine, "scouting/multicast/enabled", False, file_keys)
+    _set_unless_file_set(config, pristine,
+                         "transport/link/tx/queue/congestion_control/block/wait_before_close",
+                         int(wait_before_close_ms) * 1000,  # Zenoh counts it in microseconds
+                         file_keys, "wait_before_close")
+    _set_unless_file_set(config, pristine, "transport/shared_memory/enabled", shared_memory,
+                         file_keys, "shared_memory")
+    if mode == "client":
+        _set_unless_file_set(config, pristine, "connect/timeout_ms", connect_timeout_ms,
+                             file_keys)
+        _set_unless_file_set(config, pristine, "connect/retry", CLIENT_RETRY, file_keys)
+    return config
+
+
+def _matching(publisher: zenoh.Publisher) -> bool:
+    status = publisher.matching_status
+    return bool(getattr(status, "matching", status))
+
+
+class _Declared:
+    """Something declared on a ZenohBus; the bus holds it (Zenoh undeclares what is dropped)
+    until `close()` or the bus closes, so a caller may ignore the returned handle."""
+
+    def __init__(self, bus: "ZenohBus", entity: Any):
+        self._bus, self._entity = bus, entity
+        self._closed = False
+        bus._keep(self)
+
+    def close(self) -> None:
+        if not self._closed:
+            self._closed = True
+            _undeclare(self._entity)
+            self._bus._forget(self)
+
+
+class ZenohSubscription(_Declared):
+    """A subscriber with a FifoChannel (backpressure) or RingChannel (newest only)."""
+
+    def __init__(self, bus: "ZenohBus", subscriber: zenoh.Subscriber):
+        super().__init__(bus, subscriber)
+        self._subscriber = subscriber
+
+    def try_recv(self) -> tuple[str, bytes] | None:
+        while not self._closed:
+            try:
+                sample = self._subscriber.try_recv()
+            except zenoh.ZError:  # channel closed with its session
+                return None
+            if sample is None:
+                return None
+            if sample.kind == zenoh.SampleKind.PUT:
+                return str(sample.key_expr), sample.payload.to_bytes()
+        return None
+
+    def recv(self, timeout_s: float) -> tuple[str, bytes] | None:
+        # Handler.recv() has no timeout: poll, backing off so an idle wait costs little CPU.
+        deadline = time.monotonic() + timeout_s
+        pause = _POLL_MIN_S
+        while True:
+            item = self.try_recv()
+            if item is not None or self._closed:
+                return item
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return None
+            time.sleep(min(pause, left))
+            pause = min(pause * 2, _POLL_MAX_S)
+
+
+def _undeclare(entity: Any) -> None:
+    try:
+        entity.undeclare()
+    except zenoh.ZError:
+        pass  # already gone with its session
+
+
+class ZenohAliveWatcher(_Declared):
+    """Liveliness tokens under a key expression, kept current by liveliness events."""
+
+    def __init__(self, bus: "ZenohBus", session: zenoh.Session, key_expr: str,
+                 initial_timeout_s: float):
+        self.key_expr = key_expr
+        self._lock = threading.Lock()
+        self._alive: set[str] = set()
+        self._seen: set[str] = set()  # keys with an event: the initial get must not undo them
+        # A Python callback (on zenoh's Python callback thread, not its network thread) keeps the
+        # set current even if nobody reads it for a while; a channel could fill up or drop.
+        # Subscribe first, then get the members: no event falls between the two. (Not
+        # history=True: on a client, a get right after such a subscriber comes back empty.)
+        super().__init__(bus, session.liveliness().declare_subscriber(
+            key_expr, self._on_sample, history=False))
+        for reply in session.liveliness().get(key_expr, timeout=initial_timeout_s):
+            sample = reply.ok
+            if sample is not None:
+                with self._lock:
+                    key = str(sample.key_expr)
+                    if key not in self._seen:
+                        self._alive.add(key)
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        with self._lock:
+            self._seen.add(key)
+            if sample.kind == zenoh.SampleKind.PUT:
+                self._alive.add(key)
+            else:
+                self._alive.discard(key)
+
+    def alive(self) -> set[str]:
+        with self._lock:
+            return set() if self._closed else set(self._alive)
+
+
+class ZenohBus:
+    """One Zenoh session behind the `Bus` protocol; open with `ZenohBus.open`."""
+
+    def __init__(self, session: zenoh.Session):
+        self._session = session
+        self._lock = threading.Lock()
+        self._publishers: dict[tuple[str, bool], zenoh.Publisher] = {}
+        self._declared: set[_Declared] = set()
+        self._closed = False
+
+    @classmethod
+    def open(cls, mode: str, listen: Iterable[str] = (), connect: Iterable[str] = (),
+             config_file: str | None = None, wait_before_close_ms: int = 600_000,
+             shared_memory: bool = False, connect_timeout_ms: int = -1) -> "ZenohBus":
+        """A session; a client waits until it reaches `connect` (forever by default)."""
+        listen, connect = list(listen), list(connect)
+        config = make_config(mode, listen, connect, config_file, wait_before_close_ms,
+                             shared_memory, connect_timeout_ms)
+        try:
+            session = zenoh.open(config)
+        except zenoh.ZError as exc:
+            raise BusError(f"cannot open a zenoh {mode} session (listen={listen}, "
+                           f"connect={connect}): {exc}") from None
+        return cls(session)
+
+    def put(self, key: str, payload: bytes) -> None:
+        self._put(key, payload, block=True)
+
+    def put_latest(self, key: str, payload: bytes) -> None:
+        self._put(key, payload, block=False)
+
+    def has_subscribers(self, key: str) -> bool:
+        return _matching(self._publisher(key, block=True))
+
+    def subscribe(self, key_expr: str, capacity: int,
+                  newest_only: bool = False) -> ZenohSubscription:
+        if capacity < 1:
+            raise ValueError(f"capacity must be >= 1, got {capacity}")
+        channel = RingChannel(capacity) if newest_only else FifoChannel(capacity)
+        return ZenohSubscription(self, self._call(self._session.declare_subscriber, key_expr,
+                                                  channel))
+
+    def serve(self, key: str, get_payload: Callable[[], bytes | None]) -> _Declared:
+        def on_query(query: zenoh.Query) -> None:
+            try:
+                payload = get_payload()
+                if payload is not None:
+                    query.reply(key, payload)
+            finally:
+                query.drop()  # the final reply: the querier stops waiting now
+
+        return _Declared(self, self._call(self._session.declare_queryable, key, on_query,
+                                          complete=True))
+
+    def query(self, key: str, timeout_s: float) -> bytes | None:
+        replies = self._call(self._session.get, key, timeout=timeout_s)
+        result = None
+        for reply in replies:  # ends after the last reply or at the timeout
+            sample = reply.ok
+            if result is None and sample is not None:
+                result = sample.payload.to_bytes()
+        return result
+
+    def declare_alive(self, key: str) -> _Declared:
+        return _Declared(self, self._call(self._session.liveliness().declare_token, key))
+
+    def watch_alive(self, key_expr: str, initial_timeout_s: float = 1.0) -> ZenohAliveWatcher:
+        self._check_open()
+        try:
+            return ZenohAliveWatcher(self, self._session, key_expr, initial_timeout_s)
+        except zenoh.ZError as exc:
+            raise BusError(f"watch_alive({key_expr!r}): {exc}") from None
+
+    def close(self) -> None:
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+            self._publishers.clear()
+            declared, self._declared = list(self._declared), set()
+        for entity in declared:
+            entity._closed = True  # undeclared with the session
+        self._session.close()
+
+    def _keep(self, entity: _Declared) -> None:
+        with self._lock:
+            self._declared.add(entity)
+
+    def _forget(self, entity: _Declared) -> None:
+        with self._lock:
+            self._declared.discard(entity)
+
+    def _put(self, key: str, payload: bytes, block: bool) -> None:
+        publisher = self._publisher(key, block)
+        try:
+            publisher.put(payload)
+        except zenoh.ZError as exc:
+            raise BusError(f"put on {key!r}: {exc}") from None
+
+    def _publisher(self, key: str, block: bool) -> zenoh.Publisher:
+        with self._lock:
+            self._check_open()
+            publisher = self._publishers.get((key, block))
+            if publisher is None:
+                congestion = (zenoh.CongestionControl.BLOCK if block
+                              else zenoh.CongestionControl.DROP)
+                publisher = self._call(self._session.declare_publisher, key,
+                                       congestion_control=congestion)
+                self._publishers[(key, block)] = publisher
+            return publisher
+
+    def _call(self, fn: Callable[..., Any], *args: Any, **kwargs: Any) -> Any:
+        self._check_open()
+        try:
+            return fn(*args, **kwargs)
+        except zenoh.ZError as exc:
+            raise BusError(f"{getattr(fn, '__name__', fn)}: {exc}") from None
+
+    def _check_open(self) -> None:
+        if self._closed:
+            raise BusClosed("this ZenohBus is closed")

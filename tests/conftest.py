@@ -1,0 +1,18 @@
+"""Shared test fixtures."""
+
+import socket
+
+import pytest
+
+
+def _free_port() -> int:
+    """A TCP port on 127.0.0.1 that was free a moment ago."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture
+def free_port():
+    """`free_port()` returns a TCP port on 127.0.0.1 that was free a moment ago."""
+    return _free_port
