@@ -102,6 +102,10 @@ class ModelConfig:
     """Gaussian mixture components of the actor."""
     motion_warmup_updates: int = 30_000
     """SAC updates over which the motion factor lambda rises linearly 0 -> 1."""
+    log_std_min: float = -5.0
+    """Lower clamp of each mixture component's log standard deviation (pre-tanh units)."""
+    log_std_max: float = 2.0
+    """Upper clamp of each mixture component's log standard deviation (pre-tanh units)."""
 
 
 @dataclass(frozen=True)
@@ -124,6 +128,10 @@ class SACConfig:
     """Target SAC updates per inserted environment transition."""
     device: str = "cpu"
     """Torch device of the learner (cpu, cuda, cuda:1, ...)."""
+    compile: bool = False
+    """torch.compile the SAC update (first updates are slow while it compiles)."""
+    cudagraphs: bool = False
+    """On CUDA, capture the SAC update in a CUDA graph (tensordict's CudaGraphModule)."""
 
 
 @dataclass(frozen=True)
@@ -134,6 +142,8 @@ class ReplayConfig:
     """Transitions kept (memory-mapped on disk under the run directory)."""
     utd_tolerance: float = 0.2
     """Relative band around the target update-to-data ratio before anyone waits."""
+    prefetch_batches: int = 0
+    """Batches sampled ahead by background threads (0: none; worth it when the learner is on CUDA)."""
 
 
 @dataclass(frozen=True)
@@ -146,6 +156,8 @@ class TransportConfig:
     """Endpoint actors (and `status`) connect to."""
     zenoh_config: str = ""
     """Optional Zenoh JSON5 config file passed through (TLS, auth, routers)."""
+    secret_file: str = ""
+    """Optional file holding the run secret that authenticates messages (else $DCLPP_SECRET)."""
     chunk_transitions: int = 50
     """Transitions per message an actor sends."""
     weights_every_updates: int = 200

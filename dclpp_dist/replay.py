@@ -1,0 +1,96 @@
+"""Replay: a TorchRL ReplayBuffer over LazyMemmapStorage on disk, its save/restore, and the
+update-to-data rate limiter (in the spirit of Reverb's SampleToInsertRatio).
+
+    rb = make_replay(cfg.replay, run_dir / "replay", cfg.sac.batch_size, "cpu")
+    rb.extend(transitions)                # TensorDict (T,) with TorchRL keys
+    batch = rb.sample()                   # (batch_size,) on the given device
+    save_replay(rb, run_dir / "replay")   # zero-copy when the directory is the scratch dir
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+from torchrl.data import LazyMemmapStorage, RandomSampler, ReplayBuffer, RoundRobinWriter
+
+from dclpp_dist.config import ReplayConfig
+
+STORAGE_SUBDIR = "storage"
+"""The memmap files live in `<dir>/storage`, where `ReplayBuffer.dumps(<dir>)` writes them too."""
+
+
+def make_replay(cfg: ReplayConfig, scratch_dir: Path, batch_size: int,
+                device: str | torch.device = "cpu") -> ReplayBuffer:
+    """Uniform replay of `cfg.capacity` transitions memory-mapped under `scratch_dir/storage`.
+
+    Samples come as TensorDicts of `batch_size` transitions on `device`.
+    """
+    device = torch.device(device)
+    scratch = Path(scratch_dir).absolute()
+    scratch.mkdir(parents=True, exist_ok=True)
+    storage = LazyMemmapStorage(cfg.capacity, scratch_dir=scratch / STORAGE_SUBDIR, existsok=True)
+    transform = None
+    if device.type != "cpu":
+        from torchrl.envs.transforms import DeviceCastTransform
+
+        transform = DeviceCastTransform(device)
+    return ReplayBuffer(
+        storage=storage, sampler=RandomSampler(), writer=RoundRobinWriter(),
+        batch_size=batch_size, prefetch=cfg.prefetch_batches or None, transform=transform,
+        pin_memory=device.type == "cuda",
+    )
+
+
+def save_replay(rb: ReplayBuffer, directory: Path) -> None:
+    """Persist contents, write cursor and sampler state; no copy when `directory` is the scratch dir."""
+    rb.dumps(Path(directory).absolute())
+
+
+def load_replay(rb: ReplayBuffer, directory: Path) -> None:
+    """Restore what `save_replay` wrote into `rb` (a fresh buffer from `make_replay`)."""
+    directory = Path(directory).absolute()
+    if not (directory / "buffer_metadata.json").is_file():
+        raise FileNotFoundError(f"no saved replay buffer in {directory}")
+    rb.loads(directory)
+
+
+@dataclass(frozen=True)
+class UTDRateLimiter:
+    """Keeps SAC updates near `target_ratio` x inserted transitions without dropping data.
+
+    The band is `max(tolerance * target_ratio * inserts, 1)` updates either side of the target
+    `target_ratio * inserts`. The learner waits when one more update would overshoot the band or
+    fewer than `min_inserts` transitions arrived; actors pause when the learner lags by more than
+    the band. With a band of at least one update, some side may always proceed.
+    """
+
+    target_ratio: float
+    tolerance: float
+    min_inserts: int
+
+    def __post_init__(self) -> None:
+        if not (self.target_ratio > 0 and math.isfinite(self.target_ratio)):
+            raise ValueError(f"target_ratio must be a positive number, got {self.target_ratio}")
+        if not (self.tolerance >= 0 and math.isfinite(self.tolerance)):
+            raise ValueError(f"tolerance must be >= 0, got {self.tolerance}")
+        if self.min_inserts < 0:
+            raise ValueError(f"min_inserts must be >= 0, got {self.min_inserts}")
+
+    def band(self, inserts: int) -> float:
+        """Allowed deviation from the target, in updates."""
+        return max(self.tolerance * self.target_ratio * inserts, 1.0)
+
+    def learner_may_update(self, updates: int, inserts: int) -> bool:
+        """True when the learner may run one more update now."""
+        if inserts < max(self.min_inserts, 1):
+            return False
+        return updates + 1 - self.target_ratio * inserts <= self.band(inserts)
+
+    def collection_should_pause(self, updates: int, inserts: int) -> bool:
+        """True when actors should stop sending transitions until the learner catches up."""
+        if inserts < max(self.min_inserts, 1):
+            return False
+        return self.target_ratio * inserts - updates > self.band(inserts)

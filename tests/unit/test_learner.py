@@ -1,0 +1,320 @@
+"""Learner: SAC update properties, equivalence with TorchRL's SACLoss, state round trips, Policy."""
+
+import dataclasses
+import io
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from dclpp_dist.benchmarks.learner import synthetic_transitions
+from dclpp_dist.config import ModelConfig, SACConfig
+from dclpp_dist.learner import DCLPSACLoss, Learner, PolicyWeights, make_naive_loss, motion_lambda_at
+from dclpp_dist.models import Actor, Critic, QNetwork, mixture_mode
+from dclpp_dist.policy import Policy
+
+MODEL = ModelConfig(motion_warmup_updates=4)
+SAC = SACConfig()
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_torch_thread():
+    """Small CPU updates run fastest, and predictably on a shared machine, on one thread."""
+    previous = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(previous)
+
+
+def _batch(n=100, variant="b0", seed=0):
+    return synthetic_transitions(n, variant, seed=seed)
+
+
+def _critic_params(learner):
+    return {k: v.detach().clone() for k, v in learner.critic.named_parameters()}
+
+
+def test_step_gives_finite_losses_and_moves_every_parameter():
+    torch.manual_seed(0)
+    learner = Learner(MODEL, SAC, "b0")
+    before = {**{f"a.{k}": v.detach().clone() for k, v in learner.actor.named_parameters()},
+              **{f"c.{k}": v for k, v in _critic_params(learner).items()}}
+    metrics = learner.step(_batch())
+    for key in ("loss_actor", "loss_qvalue", "q1_mean", "q2_mean", "entropy", "motion_lambda"):
+        assert math.isfinite(metrics[key]), key
+    assert learner.updates == 1
+    after = {**{f"a.{k}": v for k, v in learner.actor.named_parameters()},
+             **{f"c.{k}": v for k, v in learner.critic.named_parameters()}}
+    unmoved = [k for k in before if torch.equal(before[k], after[k])]
+    assert unmoved == []
+
+
+def test_actor_loss_leaves_critic_gradients_untouched_and_vice_versa():
+    torch.manual_seed(0)
+    learner = Learner(MODEL, SAC, "g2")
+    learner.loss.motion_lambda.fill_(0.5)
+    out = learner.loss(_batch(variant="g2"))
+    out["loss_actor"].backward(retain_graph=True)
+    assert all(p.grad is None or not p.grad.any() for p in learner.critic.parameters())
+    assert any(p.grad is not None and p.grad.any() for p in learner.actor.parameters())
+    learner.actor.zero_grad(set_to_none=True)
+    out["loss_qvalue"].backward()
+    assert all(p.grad is None for p in learner.actor.parameters())
+    assert all(p.grad is not None and p.grad.any() for p in learner.critic.parameters())
+
+
+def test_target_critic_moves_by_tau():
+    torch.manual_seed(0)
+    learner = Learner(MODEL, SAC, "b0")
+    target = learner.loss.target_critic
+    old = {k: v.detach().clone() for k, v in target.state_dict().items()}
+    assert all(torch.equal(old[k], v) for k, v in learner.critic.state_dict().items())
+    learner.step(_batch())
+    learner.step(_batch(seed=1))
+    tau = SAC.tau
+    for k, new_source in learner.critic.state_dict().items():
+        assert not torch.equal(target.state_dict()[k], old[k])
+    # One more step: target <- (1 - tau) target + tau critic, checked against the update rule.
+    old = {k: v.detach().clone() for k, v in target.state_dict().items()}
+    learner.step(_batch(seed=2))
+    for k, source in learner.critic.state_dict().items():
+        torch.testing.assert_close(target.state_dict()[k], (1 - tau) * old[k] + tau * source)
+
+
+def test_motion_lambda_schedule():
+    assert motion_lambda_at(0, 30_000) == 0.0
+    assert motion_lambda_at(15_000, 30_000) == 0.5
+    assert motion_lambda_at(30_000, 30_000) == 1.0
+    assert motion_lambda_at(90_000, 30_000) == 1.0
+    assert motion_lambda_at(5, 0) == 1.0
+    torch.manual_seed(0)
+    learner = Learner(MODEL, SAC, "f1")
+    seen = [learner.step(_batch(variant="f1"))["motion_lambda"] for _ in range(6)]
+    assert seen == [0.0, 0.25, 0.5, 0.75, 1.0, 1.0]
+    assert learner.policy_weights().motion_lambda == 1.0
+
+
+def test_g2_motion_layer_does_not_learn_while_lambda_is_zero():
+    torch.manual_seed(0)
+    learner = Learner(ModelConfig(motion_warmup_updates=1000), SAC, "g2")
+    w = learner.critic.encoders[0].motion.weight.detach().clone()
+    learner.step(_batch(variant="g2"))
+    assert torch.equal(learner.critic.encoders[0].motion.weight, w)
+    learner.step(_batch(variant="g2"))
+    assert not torch.equal(learner.critic.encoders[0].motion.weight, w)
+
+
+def test_termination_stops_bootstrapping_but_truncation_does_not():
+    torch.manual_seed(0)
+    learner = Learner(MODEL, SAC, "b0")
+    batch = _batch()
+    reward = batch["next", "reward"]
+    for terminated, truncated in ((True, False), (False, True)):
+        b = batch.clone()
+        b["next", "terminated"].fill_(terminated)
+        b["next", "truncated"].fill_(truncated)
+        b["next", "done"].fill_(True)
+        target = learner.loss(b)["target_mean"].item()
+        if terminated:
+            assert target == pytest.approx(reward.mean().item(), abs=1e-6)
+        else:
+            assert abs(target - reward.mean().item()) > 1e-3
+
+
+def test_step_rejects_points_of_another_variant():
+    learner = Learner(MODEL, SAC, "g2")
+    with pytest.raises(ValueError, match="points"):
+        learner.step(_batch(variant="b0"))
+
+
+def test_policy_version_increases_only_after_updates():
+    torch.manual_seed(0)
+    learner = Learner(MODEL, SAC, "b0")
+    assert learner.policy_weights().version == 0
+    assert learner.policy_weights().version == 0
+    learner.step(_batch())
+    learner.step(_batch())
+    assert learner.policy_weights().version == 1
+    assert learner.policy_weights().version == 1
+    learner.step(_batch())
+    w = learner.policy_weights()
+    assert w.version == 2
+    assert all(a.dtype == np.float32 for a in w.arrays.values())
+    assert set(w.arrays) == set(learner.actor.state_dict())
+
+
+def test_state_dict_round_trip_resumes_identically():
+    torch.manual_seed(0)
+    a = Learner(MODEL, SAC, "g2")
+    for i in range(3):
+        a.step(_batch(variant="g2", seed=i))
+    a.policy_weights()
+    buf = io.BytesIO()
+    torch.save(a.state_dict(), buf)
+    buf.seek(0)
+    torch.manual_seed(123)
+    b = Learner(MODEL, SAC, "g2")
+    b.load_state_dict(torch.load(buf))
+    assert (b.updates, b.version, b.motion_lambda) == (a.updates, a.version, a.motion_lambda)
+
+    policies = []
+    for learner in (a, b):
+        p = Policy(MODEL, "g2")
+        p.load_weights(learner.policy_weights())
+        policies.append(p)
+    obs = _batch(5, "g2", seed=9)
+    for i in range(5):
+        pts, st = obs["points"][i].numpy(), obs["state"][i].numpy()
+        acts = [p.act(pts, st, deterministic=True) for p in policies]
+        np.testing.assert_array_equal(acts[0], acts[1])
+    assert policies[0].version == policies[1].version == a.version
+
+    batch = _batch(variant="g2", seed=5)
+    torch.manual_seed(7)
+    ma = a.step(batch.clone())
+    torch.manual_seed(7)
+    mb = b.step(batch.clone())
+    assert ma == mb
+    for (k, x), y in zip(a.loss.state_dict().items(), b.loss.state_dict().values()):
+        assert torch.equal(x, y), k
+    with pytest.raises(ValueError, match="variant"):
+        Learner(MODEL, SAC, "f1").load_state_dict(a.state_dict())
+
+
+def test_policy_acts_like_the_learner_actor():
+    torch.manual_seed(0)
+    learner = Learner(MODEL, SAC, "f1")
+    learner.step(_batch(variant="f1"))
+    policy = Policy(MODEL, "f1")
+    with pytest.raises(RuntimeError):
+        policy.act(np.zeros((90, 4), np.float32), np.zeros(8, np.float32), True)
+    w = learner.policy_weights()
+    policy.load_weights(w)
+    assert policy.motion_lambda == w.motion_lambda == 0.25
+    obs = _batch(3, "f1", seed=4)
+    lam = torch.tensor(w.motion_lambda)
+    with torch.no_grad():
+        logits, loc, _ = learner.actor(obs["points"], obs["state"], lam)
+        expected = mixture_mode(logits, loc).numpy()
+    for i in range(3):
+        act = policy.act(obs["points"][i].numpy(), obs["state"][i].numpy(), deterministic=True)
+        assert act.shape == (2,) and act.dtype == np.float32
+        np.testing.assert_allclose(act, expected[i], rtol=1e-5, atol=1e-6)
+        draws = [policy.act(obs["points"][i].numpy(), obs["state"][i].numpy(), False,
+                            np.random.default_rng(3)) for _ in range(2)]
+        np.testing.assert_array_equal(draws[0], draws[1])
+        assert np.all(np.abs(draws[0]) <= 1.0)
+        g1, g2 = torch.Generator().manual_seed(5), torch.Generator().manual_seed(5)
+        np.testing.assert_array_equal(policy.act(obs["points"][i].numpy(), obs["state"][i].numpy(), False, g1),
+                                      policy.act(obs["points"][i].numpy(), obs["state"][i].numpy(), False, g2))
+
+
+def test_policy_rejects_mismatched_weights():
+    learner = Learner(MODEL, SAC, "b0")
+    w = learner.policy_weights()
+    policy = Policy(MODEL, "b0")
+    name = next(iter(w.arrays))
+    missing = {k: v for k, v in w.arrays.items() if k != name}
+    extra = {**w.arrays, "surprise": np.zeros(3, np.float32)}
+    reshaped = {**w.arrays, name: np.zeros((7,), np.float32)}
+    for arrays in (missing, extra, reshaped):
+        with pytest.raises(ValueError):
+            policy.load_weights(dataclasses.replace(w, arrays=arrays))
+    with pytest.raises(ValueError):
+        policy.load_weights(dataclasses.replace(w, motion_lambda=float("nan")))
+    with pytest.raises(ValueError):
+        policy.load_weights(Learner(MODEL, SAC, "g2").policy_weights())
+    assert policy.version is None
+    policy.load_weights(w)
+    assert policy.version == 0
+
+
+# --- DCLPSACLoss against torchrl's SACLoss on an unshared critic ------------------------------
+
+def _copy_unshared_critic(critic: Critic, params) -> None:
+    """Write the two (encoder, head) halves of `critic` into SACLoss's stacked Q parameters."""
+    with torch.no_grad():
+        for i in range(2):
+            for name, value in critic.encoders[i].state_dict().items():
+                params.get(("module", "encoder", *name.split(".")))[i].copy_(value)
+            for layer_idx, layer in enumerate(critic.heads.hidden):
+                params.get(("module", "trunk", str(2 * layer_idx), "weight"))[i].copy_(layer.weight[i])
+                params.get(("module", "trunk", str(2 * layer_idx), "bias"))[i].copy_(layer.bias[i, 0])
+            params.get(("module", "out", "weight"))[i].copy_(critic.heads.out.weight[i])
+            params.get(("module", "out", "bias"))[i].copy_(critic.heads.out.bias[i, 0])
+
+
+@pytest.mark.filterwarnings("ignore:No target network updater")
+def test_dclp_loss_matches_torchrl_sacloss_on_an_unshared_critic():
+    torch.manual_seed(0)
+    variant, lam = "g2", 0.4
+    actor = Actor(MODEL, variant)
+    critic = Critic(MODEL, variant, shared_encoder=False)
+    ours = DCLPSACLoss(actor, critic, SAC)
+    with torch.no_grad():  # make the critic differ from its target (offsets stay >= 0)
+        for name, p in critic.named_parameters():
+            p.add_(0.05 * (torch.rand_like(p) if "encoding" in name else torch.randn_like(p)))
+    ours.motion_lambda.fill_(lam)
+    ref = make_naive_loss(actor, QNetwork(MODEL, variant, point_layer="linear"), SAC)
+    _copy_unshared_critic(critic, ref.qvalue_network_params)
+    _copy_unshared_critic(ours.target_critic, ref.target_qvalue_network_params)
+
+    batch = _batch(64, variant, seed=3)
+    batch["next", "terminated"][:8] = True
+    batch["next", "done"][:8] = True
+    ref_batch = batch.clone()
+    ref_batch["motion_lambda"] = torch.full((64, 1), lam)
+    ref_batch["next", "motion_lambda"] = torch.full((64, 1), lam)
+
+    results = []
+    for loss, data, critic_grads in (
+        (ours, batch, lambda: {k: p.grad for k, p in critic.named_parameters()}),
+        (ref, ref_batch, None),
+    ):
+        actor.zero_grad(set_to_none=True)
+        torch.manual_seed(11)
+        out = loss(data)
+        (out["loss_actor"] + out["loss_qvalue"]).backward()
+        actor_grads = {k: p.grad.clone() for k, p in actor.named_parameters()}
+        results.append((out, actor_grads))
+    (out_a, grads_a), (out_b, grads_b) = results
+    for key in ("loss_actor", "loss_qvalue", "entropy", "alpha"):
+        torch.testing.assert_close(out_a[key], out_b[key], rtol=1e-5, atol=1e-6)
+    for k in grads_a:
+        torch.testing.assert_close(grads_a[k], grads_b[k], rtol=1e-4, atol=1e-6)
+    # Critic gradients: ours per half, SACLoss stacked per Q network.
+    ref_grads = ref.qvalue_network_params.apply(lambda p: p.grad)
+    for i in range(2):
+        for name, p in critic.encoders[i].named_parameters():
+            torch.testing.assert_close(p.grad, ref_grads.get(("module", "encoder", *name.split(".")))[i],
+                                       rtol=1e-4, atol=1e-6)
+        out_w = ref_grads.get(("module", "out", "weight"))[i]
+        torch.testing.assert_close(critic.heads.out.weight.grad[i], out_w, rtol=1e-4, atol=1e-6)
+        first = ref_grads.get(("module", "trunk", "0", "weight"))[i]
+        torch.testing.assert_close(critic.heads.hidden[0].weight.grad[i], first, rtol=1e-4, atol=1e-6)
+    torch.testing.assert_close(batch["td_error"], ref_batch["td_error"], rtol=1e-5, atol=1e-5)
+
+
+def test_policy_weights_is_a_frozen_dataclass():
+    w = PolicyWeights(1, 0.5, {})
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        w.version = 2
+
+
+@pytest.mark.parametrize("flags", [[], ["--naive"], ["--compare"]])
+def test_learner_benchmark_prints_its_json_last(flags, capsys):
+    import argparse
+    import json
+
+    from dclpp_dist.benchmarks import learner as bench
+
+    parser = argparse.ArgumentParser()
+    bench.register(parser.add_subparsers())
+    argv = ["learner", "--updates", "5", "--warmup", "1", "--fill", "200", "--variant", "f1"]
+    args = parser.parse_args(argv + flags)
+    assert args.handler(args) == 0
+    result = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert result["updates_per_s"] > 0 and result["naive"] is ("--naive" in flags)
+    assert (result["batch_size"], result["device"], result["variant"], result["threads"]) == (100, "cpu", "f1", 1)
+    assert ("speedup" in result) is ("--compare" in flags)
