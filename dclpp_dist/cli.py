@@ -1,4 +1,4 @@
-"""`dclpp-dist` entry point: parses the command line and routes to one command module.
+"""dclpp-dist: distributed DCLP++ navigation training (learner + actors over Zenoh).
 
 Each command lives in `dclpp_dist/commands/<name>.py` with `register(subparsers)`; heavy imports
 (torch, irsim, zenoh) happen inside the handlers so that `dclpp-dist --help` stays instant.
@@ -14,8 +14,15 @@ from dclpp_dist import __version__
 from dclpp_dist.errors import UserError
 
 COMMAND_MODULES = (
+    "dclpp_dist.commands.train",
+    "dclpp_dist.commands.learner",
+    "dclpp_dist.commands.actor",
     "dclpp_dist.commands.bench",
     "dclpp_dist.commands.report",
+    "dclpp_dist.commands.evaluate",
+    "dclpp_dist.commands.render",
+    "dclpp_dist.commands.experiment",
+    "dclpp_dist.commands.status",
 )
 
 

@@ -5,7 +5,10 @@ from __future__ import annotations
 import importlib
 
 BENCH_MODULES = (
+    "dclpp_dist.benchmarks.learner",
     "dclpp_dist.benchmarks.obs",
+    "dclpp_dist.benchmarks.sim",
+    "dclpp_dist.benchmarks.transport",
 )
 
 

@@ -76,12 +76,15 @@ def make_config(mode: str, listen: Sequence[str] = (), connect: Sequence[str] = 
     except (zenoh.ZError, OSError) as exc:
         raise BusError(f"cannot read zenoh config {config_file!r}: {exc}") from None
     config.insert_json5("mode", json.dumps(mode))
-    if listen:
-        config.insert_json5("listen/endpoints", json.dumps(list(listen)))
-    else:  # a default peer listens on every interface
+    for name, endpoints in (("listen", listen), ("connect", connect)):
+        if endpoints:
+            try:
+                config.insert_json5(f"{name}/endpoints", json.dumps(list(endpoints)))
+            except zenoh.ZError:
+                raise BusError(f"bad {name} endpoint in {list(endpoints)}: expected "
+                               "<protocol>/<address>, e.g. tcp/127.0.0.1:7447") from None
+    if not listen:  # a default peer listens on every interface
         _set_unless_file_set(config, pristine, "listen/endpoints", [], file_keys)
-    if connect:
-        config.insert_json5("connect/endpoints", json.dumps(list(connect)))
     # Zenoh's defaults of these two are null / per-mode: any value in the file differs.
     _set_unless_file_set(config, pristine, "scouting/multicast/enabled", False, file_keys)
     _set_unless_file_set(config, pristine,
@@ -95,6 +98,17 @@ def make_config(mode: str, listen: Sequence[str] = (), connect: Sequence[str] = 
                              file_keys)
         _set_unless_file_set(config, pristine, "connect/retry", CLIENT_RETRY, file_keys)
     return config
+
+
+def file_connect_endpoints(config_file: str) -> list[str]:
+    """The endpoints a client opened with this Zenoh JSON5 config file connects to; [] if none."""
+    try:
+        endpoints = _json(zenoh.Config.from_file(config_file), "connect/endpoints")
+    except (zenoh.ZError, OSError) as exc:
+        raise BusError(f"cannot read zenoh config {config_file!r}: {exc}") from None
+    if isinstance(endpoints, dict):  # the per-mode form {router: [...], peer: [...], client: [...]}
+        endpoints = endpoints.get("client")
+    return [str(e) for e in endpoints or []]
 
 
 def _matching(publisher: zenoh.Publisher) -> bool:
@@ -172,15 +186,25 @@ class ZenohAliveWatcher(_Declared):
         # set current even if nobody reads it for a while; a channel could fill up or drop.
         # Subscribe first, then get the members: no event falls between the two. (Not
         # history=True: on a client, a get right after such a subscriber comes back empty.)
-        super().__init__(bus, session.liveliness().declare_subscriber(
-            key_expr, self._on_sample, history=False))
-        for reply in session.liveliness().get(key_expr, timeout=initial_timeout_s):
+        live = session.liveliness()
+        super().__init__(bus, live.declare_subscriber(key_expr, self._on_sample, history=False))
+        for reply in live.get(key_expr, timeout=initial_timeout_s):
             sample = reply.ok
             if sample is not None:
                 with self._lock:
                     key = str(sample.key_expr)
                     if key not in self._seen:
                         self._alive.add(key)
+        # Pitfall: a client only drops remote tokens when its own link fails (the learner is
+        # killed, a partition outlives the lease) if it learnt them as declarations, i.e.
+        # through a history subscriber; a get's replies are never withdrawn. This second
+        # subscriber makes Zenoh track them; its events repeat what the first one knows.
+        self._history = _Declared(bus, live.declare_subscriber(key_expr, self._on_sample,
+                                                               history=True))
+
+    def close(self) -> None:
+        super().close()
+        self._history.close()
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)

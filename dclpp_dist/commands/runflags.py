@@ -1,0 +1,75 @@
+"""Flags shared by `train`, `learner` and `actor`, and their translation into a Config."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from dclpp_dist.cli_util import add_config_flags, positive_int, variant_name
+from dclpp_dist.config import Config, apply_dict, load_config
+from dclpp_dist.errors import UserError
+
+
+def add_run_flags(parser: argparse.ArgumentParser, *, learner: bool) -> None:
+    parser.add_argument("--variant", type=variant_name, help="e3, b0 (default), b0_prec, f1, g2")
+    parser.add_argument("--run-id", help="Zenoh key prefix of the run (default: default)")
+    parser.add_argument("--zenoh-config", metavar="FILE",
+                        help="Zenoh JSON5 config passed through (TLS, auth, routers)")
+    if learner:
+        parser.add_argument("--env-steps", type=positive_int,
+                            help="environment steps of the run (default 200000)")
+        parser.add_argument("--run-dir", help="checkpoints, logs and replay (default runs/<run-id>)")
+        parser.add_argument("--device", help="learner device: cpu (default), cuda, cuda:N")
+        parser.add_argument("--resume", metavar="RUN_DIR",
+                            help="continue the run in RUN_DIR from its newest checkpoint")
+    add_config_flags(parser)
+
+
+def config_from_run_flags(args: argparse.Namespace, extra: dict | None = None) -> Config:
+    """Defaults < stored config (--resume) < --config files < --set < explicit flags."""
+    base = None
+    if getattr(args, "resume", None):
+        from dclpp_dist.launch.resume import resume_config
+
+        base = apply_dict(Config(), resume_config(Path(args.resume)), f"{args.resume} (stored)")
+    cfg = load_config(args.config, args.overrides, base=base)
+    flags: dict[str, dict] = {"run": {}, "observation": {}, "sac": {}, "transport": {}}
+    if args.variant:
+        flags["observation"]["variant"] = args.variant
+    if args.run_id:
+        flags["run"]["run_id"] = args.run_id
+    if getattr(args, "env_steps", None):
+        flags["run"]["env_steps"] = args.env_steps
+    if getattr(args, "device", None):
+        flags["sac"]["device"] = args.device
+    if getattr(args, "resume", None):
+        flags["run"]["run_dir"] = args.resume
+    elif getattr(args, "run_dir", None):
+        flags["run"]["run_dir"] = args.run_dir
+    elif args.run_id and cfg.run.run_dir == Config().run.run_dir:
+        flags["run"]["run_dir"] = f"runs/{args.run_id}"
+    if args.zenoh_config:
+        flags["transport"]["zenoh_config"] = args.zenoh_config
+    for section, values in (extra or {}).items():
+        flags.setdefault(section, {}).update(values)
+    cfg = apply_dict(cfg, {k: v for k, v in flags.items() if v}, "command line")
+    if getattr(args, "resume", None) and base is not None:
+        stored_variant = base.observation.variant
+        if cfg.observation.variant != stored_variant:
+            raise UserError(f"--resume {args.resume}: the run is of variant {stored_variant!r}, "
+                            f"not {cfg.observation.variant!r}")
+    return cfg.checked()
+
+
+def run_secret(cfg: Config) -> bytes | None:
+    """The run's HMAC secret (DCLPP_SECRET or transport.secret_file), or None with one warning."""
+    try:
+        from dclpp_dist.transport.secret import load_secret, warn_unauthenticated_once
+    except ImportError:  # the secret module lands with the reliability work
+        return None
+    import logging
+
+    secret = load_secret(getattr(cfg.transport, "secret_file", "") or None)
+    if secret is None:
+        warn_unauthenticated_once(logging.getLogger("dclpp"))
+    return secret

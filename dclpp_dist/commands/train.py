@@ -1,0 +1,74 @@
+"""`dclpp-dist train`: learner + N local actors (or `--serial`: one process) for one run."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from dclpp_dist.cli_util import positive_int
+from dclpp_dist.commands.runflags import add_run_flags, config_from_run_flags, run_secret
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("train", help="train one run: learner + N local actors over Zenoh")
+    add_run_flags(p, learner=True)
+    p.add_argument("--actors", type=positive_int, help="local actor processes (default 2)")
+    p.add_argument("--listen", default=None,
+                   help="endpoint the learner listens on (default tcp/127.0.0.1:7447)")
+    p.add_argument("--serial", action="store_true",
+                   help="learner and one actor in this process (debugging, tests)")
+    p.add_argument("--eval-every", type=positive_int, metavar="N", default=None,
+                   help="evaluate each new checkpoint in a separate process while training "
+                        "(N = validation tasks per checkpoint)")
+    p.set_defaults(handler=run)
+
+
+def run(args) -> int:
+    extra = {"run": {"actors": args.actors}} if args.actors else {}
+    if args.listen:
+        extra.setdefault("transport", {})["listen"] = args.listen
+    cfg = config_from_run_flags(args, extra)
+    run_dir = Path(cfg.run.run_dir)
+    from dclpp_dist.launch import wiring
+    from dclpp_dist.launch.resume import check_fresh_run_dir
+
+    if not args.resume:
+        check_fresh_run_dir(run_dir)
+    wiring.setup_logging()
+    if args.serial:
+        if args.resume:
+            from dclpp_dist.errors import UserError
+
+            raise UserError("--serial does not resume; drop --serial to continue a run")
+        from dclpp_dist.launch.processes import StopFlag
+        from dclpp_dist.launch.serial import run_serial
+
+        stop = StopFlag().install()
+        node = run_serial(cfg, run_dir, should_stop=stop)
+        print(f"serial run finished: {node.env_steps} env steps, {node.learner.updates} updates; "
+              f"checkpoints in {run_dir / 'checkpoints'}")
+        return 0
+    from dclpp_dist.launch.supervisor import run_training
+
+    eval_watcher = None
+    if args.eval_every:
+        eval_watcher = start_eval_watcher(run_dir, args.eval_every)
+    try:
+        return run_training(cfg, run_dir, cfg.transport.listen,
+                            zenoh_config=cfg.transport.zenoh_config, resume=bool(args.resume),
+                            secret=run_secret(cfg))
+    finally:
+        if eval_watcher is not None:
+            eval_watcher.terminate()
+            eval_watcher.join(600)
+
+
+def start_eval_watcher(run_dir: Path, tasks: int):
+    """A spawned process that evaluates each new checkpoint of `run_dir` as it appears."""
+    import multiprocessing as mp
+
+    from dclpp_dist.launch.eval_watcher import watcher_main
+
+    p = mp.get_context("spawn").Process(target=watcher_main, args=(str(run_dir), tasks),
+                                        name="dclpp-eval")
+    p.start()
+    return p

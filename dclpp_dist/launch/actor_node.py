@@ -1,0 +1,141 @@
+"""Actor node: runs an `Actor` against a bus — weights and control in, transition chunks out.
+
+The actor waits while no learner is alive (so nothing is sent into the void), fetches
+`weights/latest` whenever a learner (re)appears, obeys the learner's pause signal, and sends
+every chunk reliably with a per-incarnation sequence number.
+"""
+
+from __future__ import annotations
+
+import logging
+import secrets as pysecrets
+import time
+from typing import Any
+
+import numpy as np
+
+from dclpp_dist.actor import Actor
+from dclpp_dist.status import RateMeter, StatusPublisherState, encode_status
+from dclpp_dist.transport.codec import CodecError
+from dclpp_dist.transport.keys import Keys
+from dclpp_dist.transport.messages import (TransitionChunk, decode_control, decode_weights,
+                                           encode_transitions)
+
+log = logging.getLogger("dclpp.actor")
+
+IDLE_SLEEP_S = 0.005
+WEIGHTS_QUERY_TIMEOUT_S = 2.0
+
+
+class ActorNode:
+    """One actor's side of a run over any `Bus`."""
+
+    def __init__(self, run_id: str, bus, actor: Actor, *, status_every_s: float = 1.0,
+                 secret: bytes | None = None):
+        self.bus = bus
+        self.actor = actor
+        self.keys = Keys(run_id)
+        self.secret = secret
+        self.status_every_s = status_every_s
+        self.incarnation = pysecrets.randbits(63)
+        self.seq = 0
+        self.transitions_sent = 0
+        self.paused = False
+        self.learner_alive = False
+        self.weights_rejected = 0
+        self._expected_shapes = actor.policy.weight_shapes()
+        self._status = StatusPublisherState(run_id=run_id, role="actor", id=actor.actor_id)
+        self._rate = RateMeter()
+        self._status_time = 0.0
+        self._weights = bus.subscribe(self.keys.weights(), capacity=1, newest_only=True)
+        self._control = bus.subscribe(self.keys.control(), capacity=4, newest_only=True)
+        self._learner = bus.watch_alive(self.keys.alive("learner", 0))
+        self._token = bus.declare_alive(self.keys.alive("actor", actor.actor_id))
+
+    def _on_weights_frame(self, payload: bytes | None) -> None:
+        if payload is None:
+            return
+        try:
+            w = decode_weights(payload, self._expected_shapes, secret=self.secret)
+        except CodecError as exc:
+            self.weights_rejected += 1
+            log.warning("actor %d rejected weights: %s", self.actor.actor_id, exc.reason)
+            return
+        self.actor.on_weights(w, w.warm_start_done)
+
+    def _receive(self) -> None:
+        item = None
+        while (nxt := self._weights.try_recv()) is not None:
+            item = nxt
+        if item is not None:
+            self._on_weights_frame(item[1])
+        while (nxt := self._control.try_recv()) is not None:
+            try:
+                self.paused = decode_control(nxt[1], secret=self.secret).pause
+            except CodecError as exc:
+                log.warning("actor %d rejected control: %s", self.actor.actor_id, exc.reason)
+
+    def _check_learner(self) -> None:
+        alive = bool(self._learner.alive())
+        if alive and not self.learner_alive:
+            log.info("actor %d: learner is up, fetching weights", self.actor.actor_id)
+            self._on_weights_frame(self.bus.query(self.keys.weights_latest(),
+                                                  WEIGHTS_QUERY_TIMEOUT_S))
+        self.learner_alive = alive
+
+    def send(self, chunk) -> None:
+        frame = encode_transitions(TransitionChunk.from_arrays(
+            self.actor.actor_id, self.incarnation, self.seq, chunk.first_transition_index,
+            chunk.arrays, episodes=[_jsonable(e) for e in chunk.episodes]), secret=self.secret)
+        self.bus.put(self.keys.transitions(self.actor.actor_id), frame)
+        self.seq += 1
+        self.transitions_sent += chunk.length
+
+    def status_fields(self) -> dict[str, Any]:
+        return dict(
+            env_steps=self.actor.env_steps,
+            env_steps_per_s=self._rate.update(self.actor.env_steps),
+            episodes=self.actor.episodes,
+            policy_version=self.actor.policy_version,
+            transitions_sent=self.transitions_sent,
+            mode=self.actor.mode,
+            paused=self.paused,
+            learner_alive=self.learner_alive,
+            weights_rejected=self.weights_rejected,
+        )
+
+    def publish_status(self) -> None:
+        self._status_time = time.monotonic()
+        self.bus.put_latest(self.keys.status("actor", self.actor.actor_id),
+                            encode_status(self._status.message(**self.status_fields())))
+
+    def poll(self) -> bool:
+        """One round: receive, then one env step unless waiting; returns whether it stepped."""
+        self._check_learner()
+        self._receive()
+        stepped = False
+        if self.learner_alive and not self.paused:
+            chunk = self.actor.step()
+            stepped = True
+            if chunk is not None:
+                self.send(chunk)
+        if time.monotonic() - self._status_time >= self.status_every_s:
+            self.publish_status()
+        return stepped
+
+    def close(self) -> None:
+        """Send what was collected, then withdraw from the bus."""
+        chunk = self.actor.flush()
+        if chunk is not None and self.learner_alive:
+            self.send(chunk)
+        for h in (self._weights, self._control, self._learner, self._token):
+            h.close()
+
+
+def _jsonable(summary: dict[str, Any]) -> dict[str, Any]:
+    out = {}
+    for k, v in summary.items():
+        if isinstance(v, np.generic):
+            v = v.item()
+        out[k] = v
+    return out

@@ -1,0 +1,320 @@
+"""Learner node: drains transition chunks from a bus into replay, trains, publishes weights.
+
+`poll()` does one round: drain received chunks (outside the transport's delivery thread),
+at most one SAC update when the rate limiter allows it, then the periodic duties (weights,
+control, status, checkpoint). The node owns no process or signal handling; `learner_main`
+and serial mode drive it.
+"""
+
+from __future__ import annotations
+
+import collections
+import logging
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tensordict import TensorDict
+
+from dclpp_dist.checkpoint import save_checkpoint
+from dclpp_dist.config import STATE_DIM, VARIANT_CHANNELS, Config
+from dclpp_dist.status import RateMeter, StatusPublisherState, encode_status
+from dclpp_dist.transport.codec import CodecError
+from dclpp_dist.transport.keys import Keys, KeyFormatError
+from dclpp_dist.transport.messages import (Control, SequenceTracker, TransitionSpec, Weights,
+                                           decode_transitions, encode_control, encode_weights)
+
+log = logging.getLogger("dclpp.learner")
+
+MAX_CHUNKS_PER_POLL = 64
+CONTROL_EVERY_S = 0.5
+RECENT_EPISODES = 100
+
+
+def chunk_to_tensordict(chunk) -> TensorDict:
+    """A transition chunk as a TorchRL-style TensorDict of batch size [T]."""
+    t = chunk.n_transitions
+    # Decoded arrays are read-only views of the received frame: copy once into tensors.
+    done = np.logical_or(chunk.terminated, chunk.truncated)
+    return TensorDict(
+        {
+            "points": torch.tensor(chunk.points),
+            "state": torch.tensor(chunk.state),
+            "action": torch.tensor(chunk.action),
+            "policy_version": torch.tensor(chunk.policy_version),
+            "next": {
+                "points": torch.tensor(chunk.next_points),
+                "state": torch.tensor(chunk.next_state),
+                "reward": torch.tensor(chunk.reward).reshape(t, 1),
+                "terminated": torch.tensor(chunk.terminated).reshape(t, 1),
+                "truncated": torch.tensor(chunk.truncated).reshape(t, 1),
+                "done": torch.from_numpy(done).reshape(t, 1),
+            },
+        },
+        batch_size=[t],
+    )
+
+
+class LearnerNode:
+    """The learner's side of a run over any `Bus`."""
+
+    def __init__(self, cfg: Config, bus, learner, replay, limiter, run_dir: str | Path, *,
+                 secret: bytes | None = None, counters: dict[str, Any] | None = None,
+                 scalar_logger=None):
+        self.cfg = cfg
+        self.bus = bus
+        self.learner = learner
+        self.replay = replay
+        self.limiter = limiter
+        self.run_dir = Path(run_dir)
+        self.secret = secret
+        self.scalar_logger = scalar_logger
+        self.keys = Keys(cfg.run.run_id)
+        self.spec = TransitionSpec(n_bins=cfg.observation.n_bins,
+                                   channels=VARIANT_CHANNELS[cfg.observation.variant],
+                                   state_dim=STATE_DIM,
+                                   max_transitions=max(cfg.transport.chunk_transitions, 1) * 4)
+        c = counters or {}
+        self.env_steps = int(c.get("env_steps", 0))
+        self.episodes = int(c.get("episodes", 0))
+        self.transitions_lost = int(c.get("transitions_lost", 0))
+        self.messages_rejected = int(c.get("messages_rejected", 0))
+        self.rejected_by_reason: collections.Counter = collections.Counter(
+            c.get("rejected_by_reason", {}))
+        self.actor_restarts = int(c.get("actor_restarts", 0))
+        self.warm_start_done = bool(c.get("warm_start_done", False)) or (
+            self.episodes >= cfg.run.warmup_episodes)
+        self.next_checkpoint = (self.env_steps // cfg.run.checkpoint_every_env_steps + 1) * (
+            cfg.run.checkpoint_every_env_steps)
+        self.tracker = SequenceTracker()
+        self._members: set[int] = set()
+        self._departed: set[int] = set()
+        self.recent_outcomes: collections.deque = collections.deque(maxlen=RECENT_EPISODES)
+        self.recent_lag: collections.deque = collections.deque(maxlen=1000)
+        self.paused = False
+        self.finished = False
+        self.last_metrics: dict[str, float] = {}
+        self._latest_weights_frame: bytes | None = None
+        self.policy_version = 0
+        self._weights_updates = -1
+        self._weights_time = 0.0
+        self._control_time = 0.0
+        self._status_time = 0.0
+        self._update_rate = RateMeter()
+        self._insert_rate = RateMeter()
+        self._status = StatusPublisherState(run_id=cfg.run.run_id, role="learner", id=0)
+
+        self._chunks = bus.subscribe(self.keys.transitions_all(), capacity=256)
+        self._serving = bus.serve(self.keys.weights_latest(), lambda: self._latest_weights_frame)
+        self._alive = bus.watch_alive(self.keys.alive_all())
+        self._token = bus.declare_alive(self.keys.alive("learner", 0))
+        self.publish_weights()
+
+    # ---- inputs ------------------------------------------------------------------------------
+
+    def _reject(self, reason: str, key: str) -> None:
+        self.messages_rejected += 1
+        self.rejected_by_reason[reason] += 1
+        log.warning("rejected message on %s: %s", key, reason)
+
+    def _accept(self, key: str, payload: bytes) -> int:
+        try:
+            actor_id = self.keys.parse_transitions(key)
+            chunk = decode_transitions(payload, self.spec, key_actor_id=actor_id,
+                                       secret=self.secret)
+        except KeyFormatError:
+            self._reject("bad_key", key)
+            return 0
+        except CodecError as exc:
+            self._reject(exc.reason, key)
+            return 0
+        verdict = self.tracker.observe(chunk.actor_id, chunk.incarnation, chunk.seq,
+                                       chunk.first_transition_index, chunk.n_transitions)
+        if not verdict.accepted:
+            self._reject(verdict.reason, key)
+            return 0
+        if verdict.lost:
+            self.transitions_lost += verdict.lost
+            log.warning("actor %d: %d transitions lost before seq %d", chunk.actor_id,
+                        verdict.lost, chunk.seq)
+        self.replay.extend(chunk_to_tensordict(chunk))
+        n = chunk.n_transitions
+        self.env_steps += n
+        version = self.policy_version
+        lags = version - chunk.policy_version[chunk.policy_version >= 0]
+        self.recent_lag.extend(int(x) for x in lags)
+        for episode in chunk.episodes:
+            self.episodes += 1
+            self.recent_outcomes.append(bool(episode.get("arrived", False)))
+        if not self.warm_start_done and self.episodes >= self.cfg.run.warmup_episodes:
+            self.warm_start_done = True
+            log.info("warm start finished after %d episodes", self.episodes)
+            self.publish_weights()
+        return n
+
+    def drain(self, max_chunks: int = MAX_CHUNKS_PER_POLL) -> int:
+        """Insert up to `max_chunks` waiting chunks; returns the transitions inserted."""
+        inserted = 0
+        for _ in range(max_chunks):
+            item = self._chunks.try_recv()
+            if item is None:
+                break
+            inserted += self._accept(*item)
+        return inserted
+
+    # ---- outputs -----------------------------------------------------------------------------
+
+    def publish_weights(self) -> None:
+        w = self.learner.policy_weights()
+        self.policy_version = int(w.version)
+        frame = encode_weights(Weights(version=w.version, motion_lambda=w.motion_lambda,
+                                       warm_start_done=self.warm_start_done, arrays=w.arrays),
+                               secret=self.secret)
+        self._latest_weights_frame = frame
+        self._weights_updates = self.learner.updates
+        self._weights_time = time.monotonic()
+        self.bus.put_latest(self.keys.weights(), frame)
+
+    def publish_control(self) -> None:
+        self._control_time = time.monotonic()
+        self.bus.put(self.keys.control(), encode_control(
+            Control(pause=self.paused, learner_updates=self.learner.updates,
+                    learner_inserts=self.env_steps), secret=self.secret))
+
+    def update_membership(self) -> set[int]:
+        """Ids of the actors alive now; an id that left and came back counts as a restart."""
+        members = set()
+        for key in self._alive.alive():
+            try:
+                role, ident = self.keys.parse_alive(key)
+            except KeyFormatError:
+                continue
+            if role == "actor":
+                members.add(ident)
+        for ident in members - self._members:
+            if ident in self._departed:
+                self.actor_restarts += 1
+                self._departed.discard(ident)
+                log.info("actor %d is back (restart #%d)", ident, self.actor_restarts)
+        for ident in self._members - members:
+            self._departed.add(ident)
+            log.warning("actor %d left the run", ident)
+        self._members = members
+        return members
+
+    def actors_alive(self) -> int:
+        return len(self.update_membership())
+
+    def status_fields(self) -> dict[str, Any]:
+        now = time.monotonic()
+        updates = self.learner.updates
+        return dict(
+            updates=updates,
+            updates_per_s=self._update_rate.update(updates, now),
+            env_steps=self.env_steps,
+            transitions_per_s=self._insert_rate.update(self.env_steps, now),
+            replay_size=len(self.replay),
+            policy_version=self.policy_version,
+            actors_alive=self.actors_alive(),
+            transitions_lost=self.transitions_lost,
+            messages_rejected=self.messages_rejected,
+            utd_ratio=updates / self.env_steps if self.env_steps else 0.0,
+            policy_lag_mean=float(np.mean(self.recent_lag)) if self.recent_lag else 0.0,
+            episodes=self.episodes,
+            success_rate_recent=(float(np.mean(self.recent_outcomes))
+                                 if self.recent_outcomes else 0.0),
+            warm_start_done=self.warm_start_done,
+            actor_restarts=self.actor_restarts,
+            paused_collection=self.paused,
+            rejected_by_reason=dict(self.rejected_by_reason),
+        )
+
+    def publish_status(self) -> dict[str, Any]:
+        self._status_time = time.monotonic()
+        message = self._status.message(**self.status_fields())
+        self.bus.put_latest(self.keys.status("learner", 0), encode_status(message))
+        return message
+
+    # ---- checkpoints -------------------------------------------------------------------------
+
+    def counters(self) -> dict[str, Any]:
+        return dict(env_steps=self.env_steps, episodes=self.episodes,
+                    transitions_lost=self.transitions_lost,
+                    messages_rejected=self.messages_rejected,
+                    rejected_by_reason=dict(self.rejected_by_reason),
+                    actor_restarts=self.actor_restarts, warm_start_done=self.warm_start_done)
+
+    def checkpoint(self) -> Path:
+        weights = self.learner.policy_weights()
+        path = save_checkpoint(self.run_dir, self.env_steps, {
+            "policy": {name: torch.from_numpy(a) for name, a in weights.arrays.items()},
+            "policy_version": weights.version,
+            "motion_lambda": weights.motion_lambda,
+            "variant": self.cfg.observation.variant,
+            "config": self.cfg.to_dict(),
+            "episodes": self.episodes,
+            "counters": self.counters(),
+            "learner": self.learner.state_dict(),
+        })
+        # The replay snapshot follows the checkpoint: a resume restores both to about this point.
+        from dclpp_dist.replay import save_replay
+
+        if len(self.replay):
+            save_replay(self.replay, self.run_dir / "replay")
+        log.info("checkpoint %s", path)
+        return path
+
+    # ---- the loop ----------------------------------------------------------------------------
+
+    def _target_reached(self) -> bool:
+        return self.env_steps >= self.cfg.run.env_steps
+
+    def poll(self) -> bool:
+        """One round; returns whether anything was inserted or trained."""
+        inserted = self.drain()
+        self.update_membership()
+        updates, inserts = self.learner.updates, self.env_steps
+        trained = False
+        if (len(self.replay) >= self.cfg.sac.batch_size
+                and self.limiter.learner_may_update(updates, inserts)):
+            self.last_metrics = self.learner.step(self.replay.sample())
+            trained = True
+            if self.scalar_logger is not None and self.learner.updates % 100 == 0:
+                for name, value in self.last_metrics.items():
+                    self.scalar_logger.log_scalar(name, float(value), step=self.learner.updates)
+        now = time.monotonic()
+        pause = self._target_reached() or self.limiter.collection_should_pause(
+            self.learner.updates, self.env_steps)
+        if pause != self.paused or now - self._control_time >= CONTROL_EVERY_S:
+            self.paused = pause
+            self.publish_control()
+        t = self.cfg.transport
+        if self.learner.updates != self._weights_updates and (
+                self.learner.updates - self._weights_updates >= t.weights_every_updates
+                or now - self._weights_time >= t.weights_every_s):
+            self.publish_weights()
+        if now - self._status_time >= t.status_every_s:
+            self.publish_status()
+        if self.env_steps >= self.next_checkpoint:
+            self.checkpoint()
+            every = self.cfg.run.checkpoint_every_env_steps
+            self.next_checkpoint = (self.env_steps // every + 1) * every
+        if self._target_reached() and (
+                self.learner.updates >= int(self.cfg.sac.utd_ratio * self.env_steps)
+                or not self.limiter.learner_may_update(self.learner.updates, self.env_steps)):
+            self.finished = True
+        return bool(inserted or trained)
+
+    def close(self, final_checkpoint: bool = True) -> Path | None:
+        """Final checkpoint and status, then withdraw from the bus."""
+        path = self.checkpoint() if final_checkpoint else None
+        self.paused = True
+        try:
+            self.publish_control()
+            self.publish_status()
+        finally:
+            for h in (self._chunks, self._serving, self._alive, self._token):
+                h.close()
+        return path

@@ -1,0 +1,123 @@
+"""Process entry points: the learner process and an actor process over Zenoh.
+
+Each opens its Zenoh session inside the process (never inherited through fork), installs
+SIGINT/SIGTERM handlers that ask the loop to stop, and closes everything on the way out.
+"""
+
+from __future__ import annotations
+
+import logging
+import signal
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from dclpp_dist.config import Config, config_from_dict
+from dclpp_dist.launch import wiring
+
+log = logging.getLogger("dclpp.process")
+
+IDLE_SLEEP_S = 0.002
+
+
+class StopFlag:
+    """Set by SIGINT/SIGTERM; the loops check it between rounds."""
+
+    def __init__(self) -> None:
+        self.stopped = False
+        self.signal_name = ""
+
+    def install(self) -> "StopFlag":
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, self._on_signal)
+        return self
+
+    def _on_signal(self, signum, _frame) -> None:
+        self.stopped = True
+        self.signal_name = signal.Signals(signum).name
+
+    def __call__(self) -> bool:
+        return self.stopped
+
+
+@dataclass(frozen=True)
+class Endpoints:
+    """Where the learner listens / connects, and an optional Zenoh config file."""
+
+    listen: tuple[str, ...] = ()
+    connect: tuple[str, ...] = ()
+    zenoh_config: str = ""
+
+
+def open_bus(mode: str, endpoints: Endpoints, cfg: Config):
+    from dclpp_dist.transport.zenoh_bus import ZenohBus
+
+    return ZenohBus.open(mode, listen=endpoints.listen, connect=endpoints.connect,
+                         config_file=endpoints.zenoh_config or None,
+                         wait_before_close_ms=cfg.transport.wait_before_close_ms)
+
+
+def learner_main(cfg_dict: dict, run_dir: str, endpoints: Endpoints, *, resume: bool = False,
+                 secret: bytes | None = None, progress_every_s: float = 10.0,
+                 log_level: str = "INFO") -> int:
+    """Run the learner until the run's env steps are reached or a signal arrives."""
+    from dclpp_dist.launch.learner_node import LearnerNode
+    from dclpp_dist.launch.serial import progress_line
+    from dclpp_dist.launch.resume import restore_learner
+
+    wiring.setup_logging(log_level)
+    stop = StopFlag().install()
+    cfg = config_from_dict(cfg_dict)
+    run_dir_p = Path(run_dir)
+    wiring.write_run_config(cfg, run_dir_p)
+    learner = wiring.make_learner(cfg)
+    replay = wiring.make_replay(cfg, run_dir_p)
+    counters = restore_learner(run_dir_p, cfg, learner, replay) if resume else None
+    bus = open_bus("peer", endpoints, cfg)
+    node = LearnerNode(cfg, bus, learner, replay, wiring.make_limiter(cfg), run_dir_p,
+                       secret=secret, counters=counters,
+                       scalar_logger=wiring.make_scalar_logger(cfg, run_dir_p))
+    log.info("learner listening on %s (run %s, variant %s, device %s)",
+             ",".join(endpoints.listen) or "-", cfg.run.run_id, cfg.observation.variant,
+             cfg.sac.device)
+    started = last = time.monotonic()
+    try:
+        while not node.finished and not stop():
+            if not node.poll():
+                time.sleep(IDLE_SLEEP_S)
+            if time.monotonic() - last >= progress_every_s:
+                last = time.monotonic()
+                print(progress_line(node, started), file=sys.stderr, flush=True)
+    finally:
+        node.drain()
+        path = node.close(final_checkpoint=True)
+        bus.close()
+    print(progress_line(node, started), file=sys.stderr, flush=True)
+    why = f"stopped by {stop.signal_name}" if stop() else "finished"
+    log.info("learner %s; final checkpoint %s", why, path)
+    return 0
+
+
+def actor_main(cfg_dict: dict, actor_id: int, endpoints: Endpoints, *,
+               secret: bytes | None = None, log_level: str = "INFO") -> int:
+    """Run one actor until a signal arrives (it waits for, and outlives, any learner)."""
+    wiring.set_actor_threads()
+    from dclpp_dist.launch.actor_node import ActorNode
+
+    wiring.setup_logging(log_level)
+    stop = StopFlag().install()
+    cfg = config_from_dict(cfg_dict)
+    actor = wiring.make_actor(cfg, actor_id)
+    bus = open_bus("client", endpoints, cfg)
+    node = ActorNode(cfg.run.run_id, bus, actor, status_every_s=cfg.transport.status_every_s,
+                     secret=secret)
+    log.info("actor %d connected to %s", actor_id, ",".join(endpoints.connect))
+    try:
+        while not stop():
+            if not node.poll():
+                time.sleep(IDLE_SLEEP_S)
+    finally:
+        node.close()
+        bus.close()
+    return 0

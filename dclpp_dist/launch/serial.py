@@ -1,0 +1,58 @@
+"""Serial mode: the learner node and one actor node in one process over `LocalBus`.
+
+The same components as the distributed runtime, interleaved by one loop: the debugging path and
+the fast end-to-end test.
+"""
+
+from __future__ import annotations
+
+import logging
+import sys
+import time
+from pathlib import Path
+
+from dclpp_dist.config import Config
+from dclpp_dist.launch import wiring
+from dclpp_dist.launch.actor_node import ActorNode
+from dclpp_dist.launch.learner_node import LearnerNode
+from dclpp_dist.transport.local_bus import LocalBus
+
+log = logging.getLogger("dclpp.serial")
+
+
+def progress_line(node: LearnerNode, started: float) -> str:
+    f = node.status_fields()
+    elapsed = time.monotonic() - started
+    return (f"[{elapsed:7.0f}s] env_steps {f['env_steps']}/{node.cfg.run.env_steps}  "
+            f"episodes {f['episodes']}  success(last {len(node.recent_outcomes)}) "
+            f"{100 * f['success_rate_recent']:.0f}%  updates {f['updates']} "
+            f"({f['updates_per_s']:.1f}/s)  {'policy' if node.warm_start_done else 'pid warm-start'}")
+
+
+def run_serial(cfg: Config, run_dir: str | Path, *, progress_every_s: float = 10.0,
+               out=sys.stderr, should_stop=lambda: False) -> LearnerNode:
+    """Train to `cfg.run.env_steps` in this process; returns the closed learner node."""
+    run_dir = Path(run_dir)
+    wiring.write_run_config(cfg, run_dir)
+    bus = LocalBus()
+    learner = wiring.make_learner(cfg)
+    node = LearnerNode(cfg, bus, learner, wiring.make_replay(cfg, run_dir),
+                       wiring.make_limiter(cfg), run_dir,
+                       scalar_logger=wiring.make_scalar_logger(cfg, run_dir))
+    actor = ActorNode(cfg.run.run_id, bus, wiring.make_actor(cfg, actor_id=0),
+                      status_every_s=cfg.transport.status_every_s)
+    started = last_progress = time.monotonic()
+    try:
+        while not node.finished and not should_stop():
+            actor.poll()
+            node.poll()
+            if time.monotonic() - last_progress >= progress_every_s:
+                last_progress = time.monotonic()
+                print(progress_line(node, started), file=out, flush=True)
+    finally:
+        actor.close()
+        node.drain()
+        node.close()
+        bus.close()
+    print(progress_line(node, started), file=out, flush=True)
+    return node

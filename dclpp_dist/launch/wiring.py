@@ -1,0 +1,98 @@
+"""Every builder of a run in one place: each `make_*` takes only the config it needs.
+
+Entry points (serial mode, learner process, actor process, evaluation) read like a table of
+contents of these builders; nothing else constructs the core objects.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import sys
+from pathlib import Path
+
+from dclpp_dist.config import Config
+from dclpp_dist.errors import UserError
+
+
+def make_env(cfg: Config, actor_id: int):
+    from dclpp_dist.env import NavEnv
+
+    return NavEnv(cfg.scenario, cfg.observation, run_seed=cfg.run.seed, actor_id=actor_id)
+
+
+def make_policy(cfg: Config):
+    from dclpp_dist.policy import Policy
+
+    return Policy(cfg.model, cfg.observation.variant)
+
+
+def make_actor(cfg: Config, actor_id: int):
+    from dclpp_dist.actor import Actor
+    from dclpp_dist.expert import PIDExpert
+
+    return Actor(make_env(cfg, actor_id), make_policy(cfg), PIDExpert(dt_s=cfg.scenario.step_time_s),
+                 actor_id=actor_id, chunk_transitions=cfg.transport.chunk_transitions,
+                 seed=cfg.run.seed * 1_000_003 + actor_id)
+
+
+def make_learner(cfg: Config):
+    import torch
+
+    from dclpp_dist.learner import Learner
+
+    device = cfg.sac.device
+    if device.startswith("cuda") and not torch.cuda.is_available():
+        raise UserError(f"--device {device}: CUDA is not available in this torch build "
+                        f"(torch {torch.__version__}); install a CUDA build or use --device cpu")
+    return Learner(cfg.model, cfg.sac, cfg.observation.variant, device=device)
+
+
+def make_replay(cfg: Config, run_dir: Path):
+    from dclpp_dist.replay import make_replay as _make
+
+    return _make(cfg.replay, Path(run_dir) / "replay", cfg.sac.batch_size, cfg.sac.device)
+
+
+def make_limiter(cfg: Config):
+    from dclpp_dist.replay import UTDRateLimiter
+
+    return UTDRateLimiter(cfg.sac.utd_ratio, cfg.replay.utd_tolerance, cfg.sac.batch_size)
+
+
+def make_scalar_logger(cfg: Config, run_dir: Path):
+    """TorchRL's CSV logger (default) or TensorBoard logger under `<run_dir>/logs`."""
+    from torchrl.record.loggers import CSVLogger
+
+    log_dir = str(Path(run_dir) / "logs")
+    if cfg.run.logger == "tensorboard":
+        try:
+            from torchrl.record.loggers import TensorboardLogger
+
+            return TensorboardLogger(exp_name="train", log_dir=log_dir)
+        except Exception as exc:  # tensorboard is an optional extra
+            raise UserError(f"run.logger=tensorboard needs `pip install tensorboard` ({exc})") from None
+    return CSVLogger(exp_name="train", log_dir=log_dir)
+
+
+def write_run_config(cfg: Config, run_dir: Path) -> None:
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2, sort_keys=True))
+
+
+def set_actor_threads() -> None:
+    """One BLAS and torch thread per actor process (two fighting for a core swing the rate 3x)."""
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    os.environ.setdefault("MKL_NUM_THREADS", "1")
+    os.environ.setdefault("MPLBACKEND", "Agg")
+    import torch
+
+    torch.set_num_threads(1)
+
+
+def setup_logging(level: str = "INFO") -> None:
+    logging.basicConfig(stream=sys.stderr, level=getattr(logging, level.upper(), logging.INFO),
+                        format="%(asctime)s %(name)s %(levelname)s %(message)s")

@@ -1,0 +1,90 @@
+"""Shared by the integration tests that run real dclpp-dist processes over loopback."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Callable
+
+from dclpp_dist.status import decode_status
+from dclpp_dist.transport.keys import Keys
+from dclpp_dist.transport.zenoh_bus import ZenohBus
+
+TINY = [
+    "--set", "scenario.n_obstacles=4", "--set", "scenario.n_obstacles_consider_robot=2",
+    "--set", "scenario.max_steps=40", "--set", "run.warmup_episodes=2",
+    "--set", "replay.capacity=20000", "--set", "transport.chunk_transitions=10",
+    "--set", "transport.weights_every_updates=10", "--set", "transport.weights_every_s=1",
+]
+"""A small scenario and fast cadence: warm start over in seconds, weights every second."""
+
+
+def child_env() -> dict:
+    return dict(os.environ, MPLBACKEND="Agg", OPENBLAS_NUM_THREADS="1", PYTHONUNBUFFERED="1")
+
+
+def spawn_cli(args: list[str], log_path: Path, prefix: list[str] = ()) -> subprocess.Popen:
+    """`python -m dclpp_dist ARGS` in its own process group, output to `log_path`."""
+    log = open(log_path, "w")
+    try:
+        return subprocess.Popen([*prefix, sys.executable, "-m", "dclpp_dist", *args], stdout=log,
+                                stderr=subprocess.STDOUT, env=child_env(), start_new_session=True)
+    finally:
+        log.close()
+
+
+def kill_group(proc: subprocess.Popen) -> None:
+    if proc.poll() is None:
+        try:
+            os.killpg(proc.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+        proc.wait(10)
+
+
+class StatusWatcher:
+    """A Zenoh client that keeps the newest status object of every process of a run."""
+
+    def __init__(self, endpoint: str, run_id: str):
+        self.keys = Keys(run_id)
+        self.bus = ZenohBus.open("client", connect=[endpoint], connect_timeout_ms=60_000)
+        self.sub = self.bus.subscribe(self.keys.status_all(), capacity=64, newest_only=True)
+        self.latest: dict[str, dict] = {}
+        self.invalid: list[bytes] = []
+
+    def pump(self, seconds: float) -> None:
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            item = self.sub.recv(min(0.2, max(0.01, deadline - time.monotonic())))
+            if item is not None:
+                msg = decode_status(item[1])
+                if msg is None:
+                    self.invalid.append(item[1])
+                else:
+                    self.latest[item[0]] = msg
+
+    def wait_for(self, predicate: Callable[["StatusWatcher"], bool], timeout_s: float) -> bool:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            self.pump(0.2)
+            if predicate(self):
+                return True
+        return False
+
+    @property
+    def learner(self) -> dict | None:
+        found = [m for m in self.latest.values() if m["role"] == "learner"]
+        return found[0] if found else None
+
+    def actors(self, fresh_s: float = 3.0) -> list[dict]:
+        now = time.time()
+        return sorted((m for m in self.latest.values()
+                       if m["role"] == "actor" and now - m["time"] < fresh_s),
+                      key=lambda m: m["id"])
+
+    def close(self) -> None:
+        self.bus.close()
