@@ -180,40 +180,44 @@ class ZenohAliveWatcher(_Declared):
                  initial_timeout_s: float):
         self.key_expr = key_expr
         self._lock = threading.Lock()
+        self._changed = threading.Condition(self._lock)
         self._alive: set[str] = set()
-        self._seen: set[str] = set()  # keys with an event: the initial get must not undo them
-        # A Python callback (on zenoh's Python callback thread, not its network thread) keeps the
-        # set current even if nobody reads it for a while; a channel could fill up or drop.
-        # Subscribe first, then get the members: no event falls between the two. (Not
-        # history=True: on a client, a get right after such a subscriber comes back empty.)
+        self._seen: set[str] = set()  # keys the subscriber reported (PUT or DELETE)
+        deadline = time.monotonic() + initial_timeout_s
+        # Only the subscriber's events change the set. Pitfall: a client withdraws a remote
+        # token when its link fails (the learner is killed, a partition outlives the lease)
+        # only if it learnt it as a declaration, through a history subscriber; a get's replies
+        # are never withdrawn, so a key taken from one could stay alive forever. The get is a
+        # barrier only: it lists the members now (and, made first, it is never answered empty
+        # as a get right after a history subscriber on a client can be), then we wait until
+        # the subscriber has reported each of them, so none is untracked when we return.
+        # A member that goes between the get and the subscriber is never reported: after the
+        # timeout it is left out, rightly. One that comes in between is in the history.
         live = session.liveliness()
-        super().__init__(bus, live.declare_subscriber(key_expr, self._on_sample, history=False))
+        expected = set()
         for reply in live.get(key_expr, timeout=initial_timeout_s):
             sample = reply.ok
             if sample is not None:
-                with self._lock:
-                    key = str(sample.key_expr)
-                    if key not in self._seen:
-                        self._alive.add(key)
-        # Pitfall: a client only drops remote tokens when its own link fails (the learner is
-        # killed, a partition outlives the lease) if it learnt them as declarations, i.e.
-        # through a history subscriber; a get's replies are never withdrawn. This second
-        # subscriber makes Zenoh track them; its events repeat what the first one knows.
-        self._history = _Declared(bus, live.declare_subscriber(key_expr, self._on_sample,
-                                                               history=True))
-
-    def close(self) -> None:
-        super().close()
-        self._history.close()
+                expected.add(str(sample.key_expr))
+        # A Python callback (on zenoh's Python callback thread, not its network thread) keeps the
+        # set current even if nobody reads it for a while; a channel could fill up or drop.
+        super().__init__(bus, live.declare_subscriber(key_expr, self._on_sample, history=True))
+        with self._changed:
+            while not expected <= self._seen:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    break
+                self._changed.wait(left)
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
-        with self._lock:
+        with self._changed:
             self._seen.add(key)
             if sample.kind == zenoh.SampleKind.PUT:
                 self._alive.add(key)
             else:
                 self._alive.discard(key)
+            self._changed.notify_all()
 
     def alive(self) -> set[str]:
         with self._lock:

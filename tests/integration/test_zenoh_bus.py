@@ -266,3 +266,61 @@ def test_transport_bench_counts_every_chunk(capsys):
     assert result["lost"] == 0 and result["rejected"] == 0 and result["shared_memory"] is False
     assert result["chunks_received"] == result["chunks_sent"] > 0
     assert result["chunk_transitions"] == 5 and result["transitions_per_s"] > 0
+
+
+def test_bad_endpoint_is_a_bus_error():
+    from dclpp_dist.transport.bus import BusError
+
+    with pytest.raises(BusError, match="bad connect endpoint"):
+        make_config("client", connect=["nonsense"])
+    with pytest.raises(BusError, match="bad listen endpoint"):
+        make_config("peer", listen=["127.0.0.1:7447"])
+
+
+def test_file_connect_endpoints(tmp_path):
+    from dclpp_dist.transport.bus import BusError
+    from dclpp_dist.transport.zenoh_bus import file_connect_endpoints
+
+    path = tmp_path / "c.json5"
+    path.write_text('{ connect: { endpoints: ["tls/127.0.0.1:7447"] } }')
+    assert file_connect_endpoints(str(path)) == ["tls/127.0.0.1:7447"]
+    path.write_text('{ connect: { endpoints: { client: ["tcp/10.0.0.1:7447"], peer: [] } } }')
+    assert file_connect_endpoints(str(path)) == ["tcp/10.0.0.1:7447"]
+    path.write_text("{ mode: 'client' }")
+    assert file_connect_endpoints(str(path)) == []
+    with pytest.raises(BusError, match="cannot read zenoh config"):
+        file_connect_endpoints(str(tmp_path / "missing.json5"))
+
+
+def _alive_peer(endpoint, key, ready):
+    bus = ZenohBus.open("peer", listen=[endpoint])
+    bus.declare_alive(key)
+    ready.set()
+    time.sleep(60)  # killed long before
+    bus.close()
+
+
+def test_a_client_sees_the_token_of_its_killed_peer_go(endpoint):
+    """Regression: a client that learnt the learner's token only from a liveliness get kept it
+    forever after the learner was killed (Zenoh withdraws only tokens it got as declarations)."""
+    ctx = multiprocessing.get_context("spawn")
+    ready = ctx.Event()
+    child = ctx.Process(target=_alive_peer, args=(endpoint, K.alive("learner", 0), ready),
+                        daemon=True)
+    child.start()
+    client = None
+    try:
+        assert ready.wait(30)
+        client = ZenohBus.open("client", connect=[endpoint], connect_timeout_ms=5000)
+        watcher = client.watch_alive(K.alive("learner", 0))
+        assert watcher.alive() == {K.alive("learner", 0)}
+        killed_at = time.monotonic()
+        os.kill(child.pid, signal.SIGKILL)
+        assert wait_until(lambda: watcher.alive() == set(), 2.0)
+        assert time.monotonic() - killed_at < 2.0
+    finally:
+        if child.is_alive():
+            child.kill()
+        child.join(10)
+        if client is not None:
+            client.close()
