@@ -43,6 +43,7 @@ class ActorNode:
         self.paused = False
         self.learner_alive = False
         self.weights_rejected = 0
+        self.control_rejected = 0
         self._expected_shapes = actor.policy.weight_shapes()
         self._status = StatusPublisherState(run_id=run_id, role="actor", id=actor.actor_id)
         self._rate = RateMeter()
@@ -73,6 +74,7 @@ class ActorNode:
             try:
                 self.paused = decode_control(nxt[1], secret=self.secret).pause
             except CodecError as exc:
+                self.control_rejected += 1
                 log.warning("actor %d rejected control: %s", self.actor.actor_id, exc.reason)
 
     def _check_learner(self) -> None:
@@ -102,6 +104,7 @@ class ActorNode:
             paused=self.paused,
             learner_alive=self.learner_alive,
             weights_rejected=self.weights_rejected,
+            control_rejected=self.control_rejected,
         )
 
     def publish_status(self) -> None:
@@ -128,6 +131,8 @@ class ActorNode:
         chunk = self.actor.flush()
         if chunk is not None and self.learner_alive:
             self.send(chunk)
+        # A last status with the final counters, so observers can account for every transition.
+        self.publish_status()
         for h in (self._weights, self._control, self._learner, self._token):
             h.close()
 

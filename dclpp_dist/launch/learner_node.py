@@ -62,8 +62,10 @@ class LearnerNode:
 
     def __init__(self, cfg: Config, bus, learner, replay, limiter, run_dir: str | Path, *,
                  secret: bytes | None = None, counters: dict[str, Any] | None = None,
-                 scalar_logger=None):
+                 scalar_logger=None, collect_only: bool = False):
         self.cfg = cfg
+        # Benchmarks only (`bench scaling`): insert but never update nor pause collection.
+        self.collect_only = collect_only
         self.bus = bus
         self.learner = learner
         self.replay = replay
@@ -179,7 +181,9 @@ class LearnerNode:
 
     def publish_control(self) -> None:
         self._control_time = time.monotonic()
-        self.bus.put(self.keys.control(), encode_control(
+        # Latest-value state, republished every CONTROL_EVERY_S: it must never block the learner
+        # behind a stalled link to one actor (a reliable put waits for queue space).
+        self.bus.put_latest(self.keys.control(), encode_control(
             Control(pause=self.paused, learner_updates=self.learner.updates,
                     learner_inserts=self.env_steps), secret=self.secret))
 
@@ -277,7 +281,7 @@ class LearnerNode:
         self.update_membership()
         updates, inserts = self.learner.updates, self.env_steps
         trained = False
-        if (len(self.replay) >= self.cfg.sac.batch_size
+        if (not self.collect_only and len(self.replay) >= self.cfg.sac.batch_size
                 and self.limiter.learner_may_update(updates, inserts)):
             self.last_metrics = self.learner.step(self.replay.sample())
             trained = True
@@ -285,8 +289,8 @@ class LearnerNode:
                 for name, value in self.last_metrics.items():
                     self.scalar_logger.log_scalar(name, float(value), step=self.learner.updates)
         now = time.monotonic()
-        pause = self._target_reached() or self.limiter.collection_should_pause(
-            self.learner.updates, self.env_steps)
+        pause = self._target_reached() or (not self.collect_only and (
+            self.limiter.collection_should_pause(self.learner.updates, self.env_steps)))
         if pause != self.paused or now - self._control_time >= CONTROL_EVERY_S:
             self.paused = pause
             self.publish_control()
@@ -302,7 +306,8 @@ class LearnerNode:
             every = self.cfg.run.checkpoint_every_env_steps
             self.next_checkpoint = (self.env_steps // every + 1) * every
         if self._target_reached() and (
-                self.learner.updates >= int(self.cfg.sac.utd_ratio * self.env_steps)
+                self.collect_only
+                or self.learner.updates >= int(self.cfg.sac.utd_ratio * self.env_steps)
                 or not self.limiter.learner_may_update(self.learner.updates, self.env_steps)):
             self.finished = True
         return bool(inserted or trained)

@@ -19,6 +19,7 @@ from dclpp_dist.launch import wiring
 log = logging.getLogger("dclpp.process")
 
 IDLE_SLEEP_S = 0.002
+FLUSH_BEFORE_CLOSE_S = 0.5
 
 
 class StopFlag:
@@ -60,8 +61,11 @@ def open_bus(mode: str, endpoints: Endpoints, cfg: Config):
 
 def learner_main(cfg_dict: dict, run_dir: str, endpoints: Endpoints, *, resume: bool = False,
                  secret: bytes | None = None, progress_every_s: float = 10.0,
-                 log_level: str = "INFO") -> int:
-    """Run the learner until the run's env steps are reached or a signal arrives."""
+                 log_level: str = "INFO", collect_only: bool = False) -> int:
+    """Run the learner until the run's env steps are reached or a signal arrives.
+
+    `collect_only` (benchmarks only): insert transitions, never update, never pause actors.
+    """
     from dclpp_dist.launch.learner_node import LearnerNode
     from dclpp_dist.launch.serial import progress_line
     from dclpp_dist.launch.resume import restore_learner
@@ -77,7 +81,8 @@ def learner_main(cfg_dict: dict, run_dir: str, endpoints: Endpoints, *, resume: 
     bus = open_bus("peer", endpoints, cfg)
     node = LearnerNode(cfg, bus, learner, replay, wiring.make_limiter(cfg), run_dir_p,
                        secret=secret, counters=counters,
-                       scalar_logger=wiring.make_scalar_logger(cfg, run_dir_p))
+                       scalar_logger=wiring.make_scalar_logger(cfg, run_dir_p),
+                       collect_only=collect_only)
     log.info("learner listening on %s (run %s, variant %s, device %s)",
              ",".join(endpoints.listen) or "-", cfg.run.run_id, cfg.observation.variant,
              cfg.sac.device)
@@ -119,5 +124,7 @@ def actor_main(cfg_dict: dict, actor_id: int, endpoints: Endpoints, *,
                 time.sleep(IDLE_SLEEP_S)
     finally:
         node.close()
+        # Closing the session at once can discard the last chunk and status still queued.
+        time.sleep(FLUSH_BEFORE_CLOSE_S)
         bus.close()
     return 0

@@ -1,0 +1,132 @@
+"""Learner and actor on two "machines" (network namespaces joined by a veth pair), partitioned.
+
+Needs root and `ip netns`; skipped with the reason otherwise. Everything observed goes through
+the product's own `dclpp-dist status --json`, run inside the learner's namespace.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+
+from tests import netns
+from tests.runtime_helpers import TINY, child_env
+
+pytestmark = pytest.mark.slow
+
+RUN_ID = "twohosts"
+PORT = 7447
+
+
+class NsStatus:
+    """`dclpp-dist status --json` inside a namespace; keeps the newest object per process."""
+
+    def __init__(self, hosts, endpoint: str):
+        self.proc = subprocess.Popen(
+            hosts.exec_argv(hosts.learner_ns, [sys.executable, "-m", "dclpp_dist", "status",
+                                               "--connect", endpoint, "--run-id", RUN_ID,
+                                               "--json", "--timeout", "120"]),
+            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=child_env())
+        self.latest: dict[tuple[str, int], dict] = {}
+        self._lock = threading.Lock()
+        self._thread = threading.Thread(target=self._read, daemon=True)
+        self._thread.start()
+
+    def _read(self) -> None:
+        for line in self.proc.stdout:
+            try:
+                msg = json.loads(line)
+            except ValueError:
+                continue
+            with self._lock:
+                self.latest[(msg["role"], msg["id"])] = msg
+
+    def get(self, role: str, ident: int) -> dict | None:
+        with self._lock:
+            return self.latest.get((role, ident))
+
+    def wait_for(self, predicate, timeout_s: float) -> bool:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if predicate(self):
+                return True
+            time.sleep(0.2)
+        return False
+
+    def close(self) -> None:
+        self.proc.kill()
+        self.proc.wait(10)
+
+
+def spawn_in(hosts, ns: str, args: list[str], log_path):
+    with open(log_path, "w") as log:
+        return subprocess.Popen(hosts.exec_argv(ns, [sys.executable, "-m", "dclpp_dist", *args]),
+                                stdout=log, stderr=subprocess.STDOUT, env=child_env())
+
+
+def test_learner_and_actor_on_two_hosts_survive_a_10s_partition(tmp_path):
+    ok, why = netns.netns_available()
+    if not ok:
+        pytest.skip(why)
+    with netns.two_hosts() as hosts:
+        endpoint = hosts.endpoint(PORT)
+        common = ["--run-id", RUN_ID, *TINY, "--set", "run.checkpoint_every_env_steps=1000000"]
+        learner = spawn_in(hosts, hosts.learner_ns,
+                           ["learner", "--listen", endpoint, "--run-dir", str(tmp_path / "run"),
+                            "--env-steps", "1000000", *common], tmp_path / "learner.log")
+        actor = spawn_in(hosts, hosts.actor_ns,
+                         ["actor", "--connect", endpoint, "--actors", "1", "--actor-id-base", "3",
+                          *common], tmp_path / "actor.log")
+        status = NsStatus(hosts, endpoint)
+        try:
+            def training(s):
+                lr, ac = s.get("learner", 0), s.get("actor", 3)
+                return (lr is not None and ac is not None and lr["actors_alive"] == 1
+                        and lr["env_steps"] >= 100 and ac["mode"] == "policy")
+
+            assert status.wait_for(training, 180), (tmp_path / "learner.log").read_text()[-2000:]
+            before = status.get("learner", 0)["env_steps"]
+            hosts.cut()
+            time.sleep(10)
+            hosts.heal()
+            assert learner.poll() is None and actor.poll() is None
+
+            def resumed(s):
+                lr = s.get("learner", 0)
+                return lr["env_steps"] >= before + 100 and lr["actors_alive"] == 1
+
+            assert status.wait_for(resumed, 90), (
+                (tmp_path / "actor.log").read_text()[-2000:] + "\n---\n"
+                + (tmp_path / "learner.log").read_text()[-2000:] + "\n---\n"
+                + json.dumps([status.get("learner", 0), status.get("actor", 3)]))
+            assert learner.poll() is None and actor.poll() is None
+            # Stop the actor: its last status carries its final count of transitions sent.
+            actor.send_signal(signal.SIGTERM)
+            assert actor.wait(60) == 0
+
+            def accounted(s):
+                lr, ac = s.get("learner", 0), s.get("actor", 3)
+                return lr["env_steps"] + lr["transitions_lost"] == ac["transitions_sent"]
+
+            assert status.wait_for(accounted, 15), (status.get("learner", 0),
+                                                    status.get("actor", 3))
+            lr, sent = status.get("learner", 0), status.get("actor", 3)["transitions_sent"]
+            print(f"partition: sent {sent}, inserted {lr['env_steps']}, "
+                  f"counted lost {lr['transitions_lost']}")
+            assert lr["messages_rejected"] == 0
+            learner.send_signal(signal.SIGTERM)
+            assert learner.wait(120) == 0
+        finally:
+            status.close()
+            for p in (learner, actor):
+                if p.poll() is None:
+                    p.kill()
+                    p.wait(10)
+    assert "Traceback" not in (tmp_path / "learner.log").read_text()
+    assert "Traceback" not in (tmp_path / "actor.log").read_text()
