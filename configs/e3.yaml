@@ -1,0 +1,3 @@
+# Variant e3: direction + reciprocal sensor range
+observation:
+  variant: e3

@@ -1,0 +1,10 @@
+# Zenoh transport. For actors on other machines, listen on an address they can reach, e.g.
+#   dclpp-dist learner --listen tcp/0.0.0.0:7447 --config configs/transport.yaml
+transport:
+  listen: tcp/127.0.0.1:7447
+  connect: tcp/127.0.0.1:7447
+  chunk_transitions: 50
+  weights_every_updates: 200
+  weights_every_s: 2.0
+  wait_before_close_ms: 600000
+  status_every_s: 1.0
