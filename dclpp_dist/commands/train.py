@@ -33,6 +33,10 @@ def run(args) -> int:
 
     if not args.resume:
         check_fresh_run_dir(run_dir)
+    if not args.serial:
+        from dclpp_dist.launch.supervisor import check_listen_endpoint
+
+        check_listen_endpoint(cfg.transport.listen)
     wiring.setup_logging()
     if args.serial:
         if args.resume:
