@@ -2,7 +2,7 @@
 #   docker compose -p dclpp -f docker/compose.yaml up --build --scale actor=4
 # Checkpoints and evaluations land in the named volume `runs` (/runs/default in the learner).
 # Actors on other hosts join through the router's published port 7447:
-#   dclpp-dist actor --connect tcp/<docker-host>:7447 --actors 8
+#   dclpp-dist actor --connect tcp/<docker-host>:7447 --actors 8 --actor-id-base 1000
 x-dclpp-image: &dclpp-image
   # Both our services name the same image and how to build it, so that neither tries to pull it.
   image: dclpp-dist:cpu
@@ -37,7 +37,8 @@ services:
   actor:
     # Scaled with `--scale actor=N`: no container_name and no host ports, so replicas never clash.
     <<: *dclpp-image
-    command: ["actor", "--connect", "tcp/router:7447", "--actors", "1"]
+    # Container host names differ, so `auto` gives every replica its own actor ids.
+    command: ["actor", "--connect", "tcp/router:7447", "--actors", "1", "--actor-id-base", "auto"]
     init: true
     depends_on:
       - router

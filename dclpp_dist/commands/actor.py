@@ -12,9 +12,24 @@ def register(subparsers) -> None:
     p.add_argument("--connect", action="append", default=None, metavar="ENDPOINT",
                    help="learner (or router) endpoint, e.g. tcp/10.0.0.5:7447 (repeatable)")
     p.add_argument("--actors", type=positive_int, default=1, help="actor processes (default 1)")
-    p.add_argument("--actor-id-base", type=int, default=0, metavar="K",
-                   help="ids K..K+N-1; give each machine its own range (default 0)")
+    p.add_argument("--actor-id-base", type=actor_id_base, default=0, metavar="K",
+                   help="ids K..K+N-1; give each machine its own range (default 0); 'auto' "
+                        "derives K from the host name (for scaled containers)")
     p.set_defaults(handler=run)
+
+
+def actor_id_base(text: str) -> int:
+    """An integer, or `auto`: a base from the host name, so replicas never share actor ids."""
+    import argparse
+    import socket
+    import zlib
+
+    if text == "auto":
+        return zlib.crc32(socket.gethostname().encode()) % 1_000_000 * 100
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer or 'auto', got {text!r}") from None
 
 
 def run(args) -> int:
