@@ -63,13 +63,11 @@ def config_from_run_flags(args: argparse.Namespace, extra: dict | None = None) -
 
 def run_secret(cfg: Config) -> bytes | None:
     """The run's HMAC secret (DCLPP_SECRET or transport.secret_file), or None with one warning."""
-    try:
-        from dclpp_dist.transport.secret import load_secret, warn_unauthenticated_once
-    except ImportError:  # the secret module lands with the reliability work
-        return None
     import logging
 
-    secret = load_secret(getattr(cfg.transport, "secret_file", "") or None)
+    from dclpp_dist.transport.secret import load_secret, warn_unauthenticated_once
+
+    secret = load_secret(cfg.transport.secret_file or None)
     if secret is None:
         warn_unauthenticated_once(logging.getLogger("dclpp"))
     return secret
