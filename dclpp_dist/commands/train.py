@@ -17,8 +17,8 @@ def register(subparsers) -> None:
     p.add_argument("--serial", action="store_true",
                    help="learner and one actor in this process (debugging, tests)")
     p.add_argument("--eval-every", type=positive_int, metavar="N", default=None,
-                   help="evaluate each new checkpoint in a separate process while training "
-                        "(N = validation tasks per checkpoint)")
+                   help="while training, evaluate a checkpoint every N env steps on the 100 "
+                        "validation tasks, in a separate process")
     p.set_defaults(handler=run)
 
 
@@ -66,13 +66,14 @@ def run(args) -> int:
             eval_watcher.join(600)
 
 
-def start_eval_watcher(run_dir: Path, tasks: int):
-    """A spawned process that evaluates each new checkpoint of `run_dir` as it appears."""
+def start_eval_watcher(run_dir: Path, every_env_steps: int, tasks: int = 100):
+    """A spawned process that evaluates new checkpoints of `run_dir` as they appear."""
     import multiprocessing as mp
 
     from dclpp_dist.launch.eval_watcher import watcher_main
 
     p = mp.get_context("spawn").Process(target=watcher_main, args=(str(run_dir), tasks),
+                                        kwargs={"every_env_steps": every_env_steps},
                                         name="dclpp-eval")
     p.start()
     return p

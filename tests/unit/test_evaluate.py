@@ -188,3 +188,12 @@ def test_watcher_evaluates_a_checkpoint_written_after_it_started_and_stops(tmp_p
         thread.join(30)
     assert not thread.is_alive()
     assert result["done"] == [path]
+
+
+def test_eval_every_spacing_picks_one_checkpoint_per_interval(tmp_path):
+    from dclpp_dist.launch.eval_watcher import spaced
+
+    names = [tmp_path / f"step_{n:09d}.pt" for n in (5000, 10000, 15000, 20000, 30000)]
+    chosen = spaced(names, 10000, -1)
+    assert [int(p.stem[5:]) for p in chosen] == [5000, 10000, 20000, 30000]
+    assert [int(p.stem[5:]) for p in spaced(names, 10000, 10000)] == [20000, 30000]
