@@ -7,7 +7,9 @@ import importlib
 BENCH_MODULES = (
     "dclpp_dist.benchmarks.learner",
     "dclpp_dist.benchmarks.obs",
+    "dclpp_dist.benchmarks.scaling",
     "dclpp_dist.benchmarks.sim",
+    "dclpp_dist.benchmarks.soak",
     "dclpp_dist.benchmarks.transport",
 )
 

@@ -107,10 +107,11 @@ class ActorNode:
             control_rejected=self.control_rejected,
         )
 
-    def publish_status(self) -> None:
+    def publish_status(self, reliable: bool = False) -> None:
         self._status_time = time.monotonic()
-        self.bus.put_latest(self.keys.status("actor", self.actor.actor_id),
-                            encode_status(self._status.message(**self.status_fields())))
+        put = self.bus.put if reliable else self.bus.put_latest
+        put(self.keys.status("actor", self.actor.actor_id),
+            encode_status(self._status.message(**self.status_fields())))
 
     def poll(self) -> bool:
         """One round: receive, then one env step unless waiting; returns whether it stepped."""
@@ -132,7 +133,7 @@ class ActorNode:
         if chunk is not None and self.learner_alive:
             self.send(chunk)
         # A last status with the final counters, so observers can account for every transition.
-        self.publish_status()
+        self.publish_status(reliable=True)
         for h in (self._weights, self._control, self._learner, self._token):
             h.close()
 

@@ -97,9 +97,12 @@ def test_learner_and_actor_on_two_hosts_survive_a_10s_partition(tmp_path):
             hosts.heal()
             assert learner.poll() is None and actor.poll() is None
 
+            healed_at = time.time()
+
             def resumed(s):
-                lr = s.get("learner", 0)
-                return lr["env_steps"] >= before + 100 and lr["actors_alive"] == 1
+                lr, ac = s.get("learner", 0), s.get("actor", 3)
+                return (lr["env_steps"] >= before + 100 and lr["actors_alive"] == 1
+                        and ac["time"] > healed_at + 1)
 
             assert status.wait_for(resumed, 90), (
                 (tmp_path / "actor.log").read_text()[-2000:] + "\n---\n"
