@@ -31,6 +31,7 @@ log = logging.getLogger("dclpp.learner")
 MAX_CHUNKS_PER_POLL = 64
 CONTROL_EVERY_S = 0.5
 RECENT_EPISODES = 100
+LOG_EVERY_UPDATES = 100
 
 
 def chunk_to_tensordict(chunk) -> TensorDict:
@@ -97,7 +98,6 @@ class LearnerNode:
         self.recent_lag: collections.deque = collections.deque(maxlen=1000)
         self.paused = False
         self.finished = False
-        self.last_metrics: dict[str, float] = {}
         self._latest_weights_frame: bytes | None = None
         self.policy_version = 0
         self._weights_updates = -1
@@ -165,6 +165,11 @@ class LearnerNode:
                 break
             inserted += self._accept(*item)
         return inserted
+
+    @property
+    def last_metrics(self) -> dict[str, float]:
+        """The latest update's metrics as floats (a host sync on CUDA; empty before any update)."""
+        return self.learner.last_metrics()
 
     # ---- outputs -----------------------------------------------------------------------------
 
@@ -250,9 +255,24 @@ class LearnerNode:
                     rejected_by_reason=dict(self.rejected_by_reason),
                     actor_restarts=self.actor_restarts, warm_start_done=self.warm_start_done)
 
-    def checkpoint(self) -> Path:
+    def nominal_step(self, final: bool) -> int:
+        """The step a checkpoint is filed under: its interval boundary, or the run's target.
+
+        Chunks make the inserted count overshoot boundaries by a few transitions; filing
+        checkpoints under the boundary lets curves of different seeds line up (the exact count is
+        kept in the checkpoint's counters).
+        """
+        target = self.cfg.run.env_steps
+        if self.env_steps >= target:
+            return target
+        if final:
+            return self.env_steps
+        every = self.cfg.run.checkpoint_every_env_steps
+        return self.env_steps // every * every
+
+    def checkpoint(self, final: bool = False) -> Path:
         weights = self.learner.policy_weights()
-        path = save_checkpoint(self.run_dir, self.env_steps, {
+        path = save_checkpoint(self.run_dir, self.nominal_step(final), {
             "policy": {name: torch.from_numpy(a) for name, a in weights.arrays.items()},
             "policy_version": weights.version,
             "motion_lambda": weights.motion_lambda,
@@ -283,10 +303,11 @@ class LearnerNode:
         trained = False
         if (not self.collect_only and len(self.replay) >= self.cfg.sac.batch_size
                 and self.limiter.learner_may_update(updates, inserts)):
-            self.last_metrics = self.learner.step(self.replay.sample())
+            # No host sync per update (CUDA): metrics are read only when they are logged.
+            self.learner.update(self.replay.sample())
             trained = True
-            if self.scalar_logger is not None and self.learner.updates % 100 == 0:
-                for name, value in self.last_metrics.items():
+            if self.scalar_logger is not None and self.learner.updates % LOG_EVERY_UPDATES == 0:
+                for name, value in self.learner.last_metrics().items():
                     self.scalar_logger.log_scalar(name, float(value), step=self.learner.updates)
         now = time.monotonic()
         pause = self._target_reached() or (not self.collect_only and (
@@ -314,7 +335,7 @@ class LearnerNode:
 
     def close(self, final_checkpoint: bool = True) -> Path | None:
         """Final checkpoint and status, then withdraw from the bus."""
-        path = self.checkpoint() if final_checkpoint else None
+        path = self.checkpoint(final=True) if final_checkpoint else None
         self.paused = True
         try:
             self.publish_control()
