@@ -8,15 +8,14 @@ name, so an interrupted write never replaces a good checkpoint.
 
 from __future__ import annotations
 
-import os
 import re
-import tempfile
 from pathlib import Path
 from typing import Any
 
 import torch
 
 from dclpp_dist import __version__
+from dclpp_dist.atomic import write_atomic
 from dclpp_dist.errors import UserError
 
 CHECKPOINT_FORMAT = 1
@@ -36,24 +35,7 @@ def save_checkpoint(run_dir: str | Path, env_steps: int, payload: dict[str, Any]
     final = directory / checkpoint_name(env_steps)
     full = {"format": CHECKPOINT_FORMAT, "package_version": __version__, "env_steps": env_steps,
             **payload}
-    fd, tmp_name = tempfile.mkstemp(prefix=".tmp-", suffix=".pt", dir=directory)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            torch.save(full, f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp_name, final)
-    except BaseException:
-        try:
-            os.unlink(tmp_name)
-        except FileNotFoundError:
-            pass
-        raise
-    dir_fd = os.open(directory, os.O_RDONLY)
-    try:
-        os.fsync(dir_fd)
-    finally:
-        os.close(dir_fd)
+    write_atomic(final, lambda f: torch.save(full, f))
     return final
 
 

@@ -17,12 +17,11 @@ from __future__ import annotations
 import csv
 import io
 import json
-import os
 import re
-import tempfile
 from pathlib import Path
 from typing import Any
 
+from dclpp_dist.atomic import write_atomic
 from dclpp_dist.checkpoint import CHECKPOINT_DIR
 from dclpp_dist.errors import UserError
 from dclpp_dist.metrics import EPISODE_FIELDS, outcome, summarize_episodes
@@ -77,19 +76,7 @@ def _json_default(obj: Any) -> Any:
 
 
 def _write_atomic(path: Path, text: str) -> None:
-    fd, tmp_name = tempfile.mkstemp(prefix=".tmp-", suffix=path.suffix, dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp_name, path)
-    except BaseException:
-        try:
-            os.unlink(tmp_name)
-        except FileNotFoundError:
-            pass
-        raise
+    write_atomic(path, lambda f: f.write(text), binary=False)
 
 
 def write_eval_results(checkpoint_path: str | Path, meta: dict[str, Any],
