@@ -223,7 +223,11 @@ class Learner:
         return metrics
 
     def update(self, batch: TensorDictBase) -> None:
-        """One SAC update on `batch` (B transitions, TorchRL keys) with no host synchronisation."""
+        """One SAC update on `batch` (B transitions, TorchRL keys) with no host synchronisation.
+
+        A batch on another device is copied with `non_blocking=True`: from pinned CPU memory
+        (`make_replay` for a CUDA learner) the copy overlaps the previous update.
+        """
         self._check_batch(batch)
         if batch.device != self.device:
             batch = batch.to(self.device, non_blocking=True)

@@ -162,9 +162,15 @@ class PointEncoder(nn.Module):
         z = self.point_features(points, motion_lambda)
         if self.point_layer == "conv1d":
             return self._forward_conv(z, points, motion_lambda)
-        h = self.layers[0](z)
+        first = self.layers[0]
+        if len(self.layers) == 1 and self.motion is None:
+            return torch.relu(max_pool_linear(z, first.weight, first.bias))
+        h = first(z)
         if self.motion is not None:
             h = h + _lambda_for_points(motion_lambda) * self.motion(points[..., 3:6])
+        if len(self.layers) == 1:
+            # The motion term joins the only layer's output, so that layer cannot fuse the pool.
+            return torch.relu(h).amax(-2)
         for layer in self.layers[1:-1]:
             h = layer(torch.relu(h))
         last = self.layers[-1]

@@ -3,7 +3,7 @@ update-to-data rate limiter (in the spirit of Reverb's SampleToInsertRatio).
 
     rb = make_replay(cfg.replay, run_dir / "replay", cfg.sac.batch_size, "cpu")
     rb.extend(transitions)                # TensorDict (T,) with TorchRL keys
-    batch = rb.sample()                   # (batch_size,) on the given device
+    batch = rb.sample()                   # (batch_size,) on the CPU; pinned for a CUDA learner
     save_replay(rb, run_dir / "replay")   # zero-copy when the directory is the scratch dir
 """
 
@@ -26,20 +26,19 @@ def make_replay(cfg: ReplayConfig, scratch_dir: Path, batch_size: int,
                 device: str | torch.device = "cpu") -> ReplayBuffer:
     """Uniform replay of `cfg.capacity` transitions memory-mapped under `scratch_dir/storage`.
 
-    Samples come as TensorDicts of `batch_size` transitions on `device`.
+    Samples are TensorDicts of `batch_size` transitions on the CPU. For a learner on CUDA
+    (`device`) they are in pinned memory, so that `Learner.update`'s non-blocking copy runs
+    asynchronously behind the previous update; `cfg.prefetch_batches` threads gather them ahead.
     """
+    # Why no DeviceCastTransform: TorchRL applies it before pinning, so the copy would read
+    # pageable memory and block the host on every sample.
     device = torch.device(device)
     scratch = Path(scratch_dir).absolute()
     scratch.mkdir(parents=True, exist_ok=True)
     storage = LazyMemmapStorage(cfg.capacity, scratch_dir=scratch / STORAGE_SUBDIR, existsok=True)
-    transform = None
-    if device.type != "cpu":
-        from torchrl.envs.transforms import DeviceCastTransform
-
-        transform = DeviceCastTransform(device)
     return ReplayBuffer(
         storage=storage, sampler=RandomSampler(), writer=RoundRobinWriter(),
-        batch_size=batch_size, prefetch=cfg.prefetch_batches or None, transform=transform,
+        batch_size=batch_size, prefetch=cfg.prefetch_batches or None,
         pin_memory=device.type == "cuda",
     )
 

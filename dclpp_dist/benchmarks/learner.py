@@ -4,7 +4,8 @@ Fills a memmap replay buffer with synthetic transitions of the variant's shapes,
 `sample -> update` loops. `--naive` times the baseline instead: TorchRL's plain SACLoss with a
 Conv1d encoder per Q estimate (and per actor), every forward pass recomputed; `--compare`
 times both in interleaved rounds and reports the speedup.
-On CUDA, `--set replay.prefetch_batches=4` overlaps sampling with the updates.
+On CUDA, samples are pinned and copied asynchronously; `--set replay.prefetch_batches=4`
+also gathers them in background threads.
 """
 
 from __future__ import annotations
@@ -84,6 +85,7 @@ def _naive_updater(cfg, variant: str, device):
     state = {"updates": 0}
 
     def update(batch):
+        batch = batch.to(device, non_blocking=True)  # replay samples stay on the CPU
         lam = motion_lambda_at(state["updates"], cfg.model.motion_warmup_updates)
         lam_t = torch.full((batch.shape[0], 1), lam, device=device)
         batch.set("motion_lambda", lam_t)

@@ -46,6 +46,8 @@ def make_learner(cfg: Config):
     if device.startswith("cuda") and not torch.cuda.is_available():
         raise UserError(f"--device {device}: CUDA is not available in this torch build "
                         f"(torch {torch.__version__}); install a CUDA build or use --device cpu")
+    # Network initialisation, SAC noise and replay sampling follow the run seed.
+    torch.manual_seed(cfg.run.seed)
     return Learner(cfg.model, cfg.sac, cfg.observation.variant, device=device)
 
 

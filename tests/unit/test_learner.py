@@ -318,3 +318,126 @@ def test_learner_benchmark_prints_its_json_last(flags, capsys):
     assert result["updates_per_s"] > 0 and result["naive"] is ("--naive" in flags)
     assert (result["batch_size"], result["device"], result["variant"], result["threads"]) == (100, "cpu", "f1", 1)
     assert ("speedup" in result) is ("--compare" in flags)
+
+
+# ---- CUDA (skipped without a GPU; `launch/gpu_check.sh` runs them) ----------------------------
+
+cuda = pytest.mark.skipif(not torch.cuda.is_available(),
+                          reason="needs a CUDA device (torch.cuda.is_available() is False)")
+
+
+def _cuda_replay(tmp_path, variant="b0", prefetch=0):
+    from dclpp_dist.config import ReplayConfig
+    from dclpp_dist.replay import make_replay
+
+    rb = make_replay(ReplayConfig(capacity=2000, prefetch_batches=prefetch), tmp_path / "replay",
+                     SAC.batch_size, "cuda")
+    rb.extend(_batch(2000, variant))
+    return rb
+
+
+def _all_params(learner):
+    return {**{f"a.{k}": v.detach().cpu().clone() for k, v in learner.actor.named_parameters()},
+            **{f"c.{k}": v.detach().cpu().clone() for k, v in learner.critic.named_parameters()},
+            **{f"t.{k}": v.detach().cpu().clone()
+               for k, v in learner.loss.target_critic.named_parameters()}}
+
+
+def _unmoved(before, after):
+    return [k for k in before if torch.equal(before[k], after[k])]
+
+
+@cuda
+@pytest.mark.parametrize("prefetch", [0, 2])
+def test_cuda_replay_samples_pinned_cpu_batches(tmp_path, prefetch):
+    rb = _cuda_replay(tmp_path, prefetch=prefetch)
+    for _ in range(3):
+        batch = rb.sample()
+        assert batch.batch_size == (SAC.batch_size,) and batch.device == torch.device("cpu")
+        assert batch["points"].is_pinned() and batch["next", "reward"].is_pinned()
+
+
+@cuda
+@pytest.mark.parametrize("variant", ["b0", "g2"])
+def test_cuda_200_updates_stay_finite_move_everything_and_act_like_the_cpu_policy(tmp_path,
+                                                                                  variant):
+    torch.manual_seed(0)
+    learner = Learner(MODEL, SAC, variant, device="cuda")
+    assert learner.device.type == "cuda" and learner.device.index is not None
+    rb = _cuda_replay(tmp_path, variant, prefetch=2)
+    before = _all_params(learner)
+    for _ in range(200):
+        learner.update(rb.sample())
+    metrics = learner.last_metrics()
+    assert metrics["updates"] == 200.0 and metrics["motion_lambda"] == 1.0
+    assert all(math.isfinite(v) for v in metrics.values()), metrics
+    assert _unmoved(before, _all_params(learner)) == []
+
+    w = learner.policy_weights()
+    assert all(isinstance(a, np.ndarray) and a.dtype == np.float32 for a in w.arrays.values())
+    policy = Policy(MODEL, variant)
+    policy.load_weights(w)
+    obs = _batch(4, variant, seed=4)
+    with torch.no_grad():
+        logits, loc, _ = learner.actor(obs["points"].cuda(), obs["state"].cuda(),
+                                       torch.tensor(w.motion_lambda, device="cuda"))
+        expected = mixture_mode(logits, loc).cpu().numpy()
+    for i in range(4):
+        act = policy.act(obs["points"][i].numpy(), obs["state"][i].numpy(), deterministic=True)
+        np.testing.assert_allclose(act, expected[i], rtol=1e-3, atol=1e-4)
+
+
+@cuda
+def test_cuda_updates_do_not_synchronise_with_the_host(tmp_path):
+    learner = Learner(MODEL, SAC, "g2", device="cuda")
+    rb = _cuda_replay(tmp_path, "g2")
+    for _ in range(3):  # lazy initialisation: optimiser state, allocator, pinned blocks
+        learner.update(rb.sample())
+    torch.cuda.synchronize()
+    torch.cuda.set_sync_debug_mode("error")
+    try:
+        for _ in range(10):
+            learner.update(rb.sample())
+    finally:
+        torch.cuda.set_sync_debug_mode("default")
+    assert math.isfinite(learner.last_metrics()["loss_qvalue"])
+
+
+@cuda
+def test_cuda_graph_updates_keep_training_after_capture(tmp_path):
+    torch.manual_seed(0)
+    learner = Learner(MODEL, dataclasses.replace(SAC, cudagraphs=True), "b0", device="cuda")
+    rb = _cuda_replay(tmp_path)
+    for _ in range(10):  # CudaGraphModule warms up for 5 calls, then captures
+        learner.update(rb.sample())
+    before = _all_params(learner)
+    for _ in range(20):
+        learner.update(rb.sample())
+    metrics = learner.last_metrics()
+    assert all(math.isfinite(v) for v in metrics.values()), metrics
+    # Replays of the captured graph must update the real parameters, not copies.
+    assert _unmoved(before, _all_params(learner)) == []
+    policy = Policy(MODEL, "b0")
+    policy.load_weights(learner.policy_weights())
+    actor_now = {k: v.detach().cpu() for k, v in learner.actor.state_dict().items()}
+    for k, v in policy.actor.state_dict().items():
+        assert torch.equal(v, actor_now[k]), k
+
+
+@cuda
+def test_cuda_learner_state_resumes_on_the_cpu(tmp_path):
+    torch.manual_seed(0)
+    gpu = Learner(MODEL, SAC, "f1", device="cuda")
+    rb = _cuda_replay(tmp_path, "f1")
+    for _ in range(5):
+        gpu.update(rb.sample())
+    buf = io.BytesIO()
+    torch.save(gpu.state_dict(), buf)
+    buf.seek(0)
+    cpu = Learner(MODEL, SAC, "f1")
+    cpu.load_state_dict(torch.load(buf, map_location="cpu"))
+    assert (cpu.updates, cpu.version) == (gpu.updates, gpu.version)
+    for (k, x), y in zip(gpu.loss.state_dict().items(), cpu.loss.state_dict().values()):
+        torch.testing.assert_close(x.cpu(), y, msg=k)
+    metrics = cpu.step(_batch(variant="f1"))
+    assert math.isfinite(metrics["loss_qvalue"])

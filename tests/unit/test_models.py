@@ -146,6 +146,33 @@ def test_linear_and_conv1d_encoders_compute_the_same_map(variant):
     torch.testing.assert_close(lin(pts, lam), conv(pts, lam), rtol=1e-4, atol=1e-3)
 
 
+@pytest.mark.parametrize("channels", [(8,), (8, 16)])
+@pytest.mark.parametrize("variant", sorted(VARIANT_CHANNELS))
+def test_short_encoders_match_the_conv1d_form_in_value_and_gradient(variant, channels):
+    torch.manual_seed(0)
+    lin = PointEncoder(variant, channels, point_layer="linear")
+    conv = PointEncoder(variant, channels, point_layer="conv1d")
+    conv.load_state_dict({k: v.reshape(conv.state_dict()[k].shape)
+                          for k, v in lin.state_dict().items()})
+    pts, lam = _points(4, variant), torch.tensor(0.6)
+    out_lin, out_conv = lin(pts, lam), conv(pts, lam)
+    assert out_lin.shape == (4, channels[-1])
+    torch.testing.assert_close(out_lin, out_conv, rtol=1e-4, atol=1e-4)
+    g = torch.randn(4, channels[-1])
+    grads_lin = torch.autograd.grad(out_lin, list(lin.parameters()), g)
+    grads_conv = torch.autograd.grad(out_conv, list(conv.parameters()), g)
+    for a, e in zip(grads_lin, grads_conv):
+        torch.testing.assert_close(a, e.reshape(a.shape), rtol=1e-4, atol=1e-4)
+
+
+def test_actor_and_critic_build_with_one_encoder_layer():
+    cfg = ModelConfig(encoder_channels=(8,))
+    actor, critic = Actor(cfg, "b0"), Critic(cfg, "b0")
+    pts, state, lam = _points(3, "b0"), torch.randn(3, STATE_DIM), torch.tensor(0.0)
+    assert actor(pts, state, lam)[0].shape == (3, 4)
+    assert critic(pts, state, torch.zeros(3, 2), lam).shape == (2, 3)
+
+
 @pytest.mark.parametrize("variant", sorted(VARIANT_CHANNELS))
 def test_shapes(variant):
     actor, critic = Actor(CFG, variant), Critic(CFG, variant)
