@@ -3,6 +3,7 @@
 import socket
 
 import pytest
+import torch
 
 
 def _free_port() -> int:
@@ -16,3 +17,12 @@ def _free_port() -> int:
 def free_port():
     """`free_port()` returns a TCP port on 127.0.0.1 that was free a moment ago."""
     return _free_port
+
+
+@pytest.fixture(scope="module")
+def one_torch_thread():
+    """Small CPU updates run fastest, and predictably on a shared machine, on one thread."""
+    previous = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(previous)

@@ -18,13 +18,7 @@ MODEL = ModelConfig(motion_warmup_updates=4)
 SAC = SACConfig()
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_torch_thread():
-    """Small CPU updates run fastest, and predictably on a shared machine, on one thread."""
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def _batch(n=100, variant="b0", seed=0):

@@ -21,13 +21,7 @@ from dclpp_dist.models import (
 CFG = ModelConfig()
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_torch_thread():
-    """Small CPU updates run fastest, and predictably on a shared machine, on one thread."""
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def _points(b, variant, seed=0):
