@@ -106,6 +106,9 @@ class ModelConfig:
     """Lower clamp of each mixture component's log standard deviation (pre-tanh units)."""
     log_std_max: float = 2.0
     """Upper clamp of each mixture component's log standard deviation (pre-tanh units)."""
+    reciprocal_floor_m: float = 1e-8
+    """Epsilon of eq. (5), the floor of d + alpha [m]: the paper's 1e-8 by default; 0.01 is the
+    stabilising option of `configs/b0_floor.yaml` (a deliberate change, reported separately)."""
 
 
 @dataclass(frozen=True)
@@ -190,6 +193,9 @@ class RunConfig:
     """Zenoh key prefix of this run: dclpp/<run_id>/..."""
     logger: str = "csv"
     """Scalar logger: csv or tensorboard."""
+    stop_on_nonfinite: bool = True
+    """Stop the run (keeping the last good checkpoint) when a loss, parameter, gradient or
+    optimiser state becomes non-finite; false lets a run go on (to observe a collapse)."""
 
 
 @dataclass(frozen=True)
@@ -252,6 +258,7 @@ class Config:
         check(m.hidden_width >= 1 and m.n_hidden_layers >= 1, "model hidden sizes must be >= 1")
         check(m.n_mixture_components >= 1, "model.n_mixture_components must be >= 1")
         check(m.motion_warmup_updates >= 0, "model.motion_warmup_updates must be >= 0")
+        check(0 < m.reciprocal_floor_m <= 1.0, "model.reciprocal_floor_m must be in (0, 1] m")
         check(0 <= sac.gamma <= 1, "sac.gamma must be in [0, 1]")
         check(sac.actor_lr > 0 and sac.critic_lr > 0, "sac learning rates must be > 0")
         check(sac.batch_size >= 1, "sac.batch_size must be >= 1")

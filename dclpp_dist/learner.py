@@ -150,6 +150,29 @@ def _encoding_metrics(prefix: str, encoder) -> dict[str, torch.Tensor]:
     return {f"{prefix}_beta": enc.beta, f"{prefix}_p": enc.p}
 
 
+def _encoding_input_metrics(prefix: str, encoder, d: torch.Tensor) -> dict[str, torch.Tensor]:
+    """Largest encoded value phi of the batch's distances `d`, and the fraction the floor clips.
+
+    Both encodings decrease in d, so phi's largest value is phi(min d).
+    """
+    enc = encoder.encoding
+    out = {f"{prefix}_phi_max": enc(d.min()).detach()}
+    if hasattr(enc, "clipped"):
+        out[f"{prefix}_clip_fraction"] = enc.clipped(d).float().mean()
+    return out
+
+
+def _grad_norm(module: torch.nn.Module) -> torch.Tensor:
+    grads = [p.grad for p in module.parameters() if p.grad is not None]
+    return torch.nn.utils.get_total_norm(grads) if grads else torch.zeros(())
+
+
+WINDOW_MAX_SUFFIXES = ("_phi_max", "grad_norm_actor", "grad_norm_critic")
+"""Metrics reported as their largest value since the previous read (a window of updates)."""
+WINDOW_MEAN_SUFFIXES = ("_clip_fraction",)
+"""Metrics reported as their mean since the previous read."""
+
+
 class Learner:
     """DCLP++ SAC learner: actor, shared-encoder critic, target critic, Adam, lambda schedule.
 
@@ -179,6 +202,9 @@ class Learner:
         self._published_updates = 0
         self._last_metrics: torch.Tensor | None = None
         self._metric_keys: tuple[str, ...] = ()
+        self._window_max: dict[str, torch.Tensor] = {}
+        self._window_sum: dict[str, torch.Tensor] = {}
+        self._window_n = 0
         update = self._update
         if sac_cfg.compile:
             update = torch.compile(update)
@@ -209,6 +235,8 @@ class Learner:
         # The two losses touch disjoint parameters (next actions and the actor loss's critic are
         # detached), so one backward fills both optimisers' gradients.
         (out["loss_actor"] + out["loss_qvalue"]).backward()
+        grad_norms = {"grad_norm_actor": _grad_norm(self.actor),
+                      "grad_norm_critic": _grad_norm(self.critic)}
         self.critic_optim.step()
         self.actor_optim.step()
         self.target_updater.step()
@@ -217,10 +245,84 @@ class Learner:
         version = batch.get("policy_version", None)
         if version is not None:
             metrics["expert_fraction"] = (version < 0).float().mean()
-        for name, value in {**_encoding_metrics("actor", self.actor.encoder),
-                            **_encoding_metrics("critic", self.critic.encoders[0])}.items():
-            metrics[name] = value.detach().clone()
+        for name, value in grad_norms.items():
+            metrics[name] = value
+        with torch.no_grad():
+            # Channel 2 is the distance (range or clearance) of every variant, current and next.
+            d = torch.cat([batch.get("points")[..., 2], batch.get(("next", "points"))[..., 2]])
+            for prefix, encoder in self._encoders():
+                for name, value in {**_encoding_metrics(prefix, encoder),
+                                    **_encoding_input_metrics(prefix, encoder, d)}.items():
+                    metrics[name] = value.detach().clone()
         return metrics
+
+    def _encoders(self) -> list[tuple[str, torch.nn.Module]]:
+        """(metric prefix, encoder) of every point encoder: actor, critic (critic1 if unshared)."""
+        named = [("actor", self.actor.encoder)]
+        for i, enc in enumerate(self.critic.encoders):
+            named.append(("critic" if i == 0 else f"critic{i}", enc))
+        return named
+
+    def _accumulate_window(self, metrics: TensorDictBase) -> None:
+        # On-device running max / sum: no host sync per update.
+        for key in metrics.keys():
+            value = metrics.get(key)
+            if key.endswith(WINDOW_MAX_SUFFIXES):
+                prev = self._window_max.get(key)
+                self._window_max[key] = value if prev is None else torch.maximum(prev, value)
+            elif key.endswith(WINDOW_MEAN_SUFFIXES):
+                prev = self._window_sum.get(key)
+                self._window_sum[key] = value if prev is None else prev + value
+        self._window_n += 1
+
+    def nonfinite_problem(self) -> str | None:
+        """One line naming the first non-finite loss, parameter, gradient or optimiser state.
+
+        None when everything is finite. One host sync; the details are searched only on failure.
+        """
+        groups: list[tuple[str, str, torch.Tensor]] = []
+        if self._last_metrics is not None:
+            for key in ("loss_actor", "loss_qvalue"):
+                groups.append(("loss", key, self._last_metrics.get(key)))
+        for net_name, net, optim in (("actor", self.actor, self.actor_optim),
+                                     ("critic", self.critic, self.critic_optim)):
+            names = {id(p): n for n, p in net.named_parameters()}
+            for name, p in net.named_parameters():
+                groups.append((f"{net_name} parameter", name, p.detach()))
+                if p.grad is not None:
+                    groups.append((f"{net_name} gradient", name, p.grad))
+            for p, state in optim.state.items():
+                for sname, t in state.items():
+                    if torch.is_tensor(t) and t.is_floating_point() and sname != "step":
+                        groups.append((f"{net_name} optimiser state {sname}",
+                                       names.get(id(p), "?"), t))
+        if not groups:
+            return None
+        finite = torch.stack([torch.isfinite(t).all() for _, _, t in groups])
+        if bool(finite.all()):
+            return None
+        kind, name, t = groups[int((~finite).nonzero()[0, 0])]
+        bad = int((~torch.isfinite(t)).sum())
+        return (f"non-finite {kind} {name} ({bad} of {t.numel()} element(s)) after "
+                f"{self.updates} updates")
+
+    def health(self) -> dict[str, float]:
+        """Per-network optimiser health for checkpoints: non-finite state elements, largest
+        second moment, and every encoder's learned encoding parameters."""
+        out: dict[str, float] = {"updates": float(self.updates)}
+        for net_name, optim in (("actor", self.actor_optim), ("critic", self.critic_optim)):
+            nonfinite, largest = 0, 0.0
+            for state in optim.state.values():
+                t = state.get("exp_avg_sq")
+                if torch.is_tensor(t):
+                    nonfinite += int((~torch.isfinite(t)).sum())
+                    largest = max(largest, float(t.max()))
+            out[f"{net_name}_optim_nonfinite"] = float(nonfinite)
+            out[f"{net_name}_exp_avg_sq_max"] = largest
+        for prefix, encoder in self._encoders():
+            for name, value in _encoding_metrics(prefix, encoder).items():
+                out[name] = float(value.detach())
+        return out
 
     def update(self, batch: TensorDictBase) -> None:
         """One SAC update on `batch` (B transitions, TorchRL keys) with no host synchronisation.
@@ -235,14 +337,24 @@ class Learner:
         metrics = self._update_fn(batch)
         self.updates += 1
         self._last_metrics = metrics
+        self._accumulate_window(metrics)
 
     def last_metrics(self) -> dict[str, float]:
-        """Metrics of the latest update as floats (one host sync), plus lambda and counters."""
+        """Metrics of the latest update as floats (one host sync), plus lambda and counters.
+
+        Largest phi, gradient norms (largest) and clipped fractions (mean) cover every update
+        since the previous call; reading starts a new window.
+        """
         if self._last_metrics is None:
             return {}
         m = self._last_metrics
         keys = list(m.keys())
-        values = torch.stack([m.get(k).float().reshape(()) for k in keys]).tolist()
+        n = max(self._window_n, 1)
+        tensors = [self._window_max[k] if k in self._window_max
+                   else self._window_sum[k] / n if k in self._window_sum else m.get(k)
+                   for k in keys]
+        values = torch.stack([t.float().reshape(()) for t in tensors]).tolist()
+        self._window_max, self._window_sum, self._window_n = {}, {}, 0
         result = dict(zip(keys, values))
         result["motion_lambda"] = motion_lambda_at(self.updates - 1,
                                                    self.model_cfg.motion_warmup_updates)

@@ -19,7 +19,8 @@ from dclpp_dist.config import STATE_DIM, VARIANT_CHANNELS, ModelConfig
 
 ACTION_DIM = 2
 EPS = 1e-8
-"""Lower clip of the reciprocal encoding, eq. (5)."""
+"""Lower clip epsilon of the reciprocal encoding, eq. (5): the paper's value, the default of
+`ModelConfig.reciprocal_floor_m`."""
 
 
 def reciprocal_clip(d: Tensor, alpha: Tensor, eps: float = EPS) -> Tensor:
@@ -31,14 +32,26 @@ def reciprocal_clip(d: Tensor, alpha: Tensor, eps: float = EPS) -> Tensor:
 
 
 class ReciprocalEncoding(nn.Module):
-    """Eq. (5) with a learnable scalar offset alpha (initialised to 0) [m]."""
+    """Eq. (5) with a learnable scalar offset alpha (initialised to 0) [m].
 
-    def __init__(self) -> None:
+    `floor_m` is eq. (5)'s epsilon: the paper's 1e-8 by default. A floor of 1e-8 lets a single
+    return inside the footprint (d + alpha <= 0) give phi = 1e8 and d phi / d alpha = -1e16; a
+    physical floor such as 0.01 m bounds both (the `b0_floor` option, off by default).
+    """
+
+    def __init__(self, floor_m: float = EPS) -> None:
         super().__init__()
+        if not floor_m > 0:
+            raise ValueError(f"floor_m must be > 0, got {floor_m}")
+        self.floor_m = float(floor_m)
         self.alpha = nn.Parameter(torch.zeros(()))
 
     def forward(self, d: Tensor) -> Tensor:
-        return reciprocal_clip(d, self.alpha)
+        return reciprocal_clip(d, self.alpha, self.floor_m)
+
+    def clipped(self, d: Tensor) -> Tensor:
+        """Boolean mask of the inputs whose d + alpha the floor clips."""
+        return (d + self.alpha.detach()) <= self.floor_m
 
 
 def _softplus_inverse(y: float) -> float:
@@ -132,7 +145,7 @@ class PointEncoder(nn.Module):
     """
 
     def __init__(self, variant: str, channels: tuple[int, ...] = (32, 64, 128),
-                 point_layer: str = "linear") -> None:
+                 point_layer: str = "linear", reciprocal_floor_m: float = EPS) -> None:
         super().__init__()
         if variant not in VARIANT_CHANNELS:
             raise ValueError(f"unknown variant {variant!r}")
@@ -142,7 +155,8 @@ class PointEncoder(nn.Module):
         self.in_channels = VARIANT_CHANNELS[variant]
         self.point_layer = point_layer
         self.out_dim = channels[-1]
-        self.encoding = PowerReciprocalEncoding() if variant == "b0_prec" else ReciprocalEncoding()
+        self.encoding = (PowerReciprocalEncoding() if variant == "b0_prec"
+                         else ReciprocalEncoding(reciprocal_floor_m))
         widths = (3, *channels)
         if point_layer == "linear":
             self.layers = nn.ModuleList(nn.Linear(a, b) for a, b in zip(widths[:-1], widths[1:]))
@@ -206,7 +220,8 @@ class Actor(nn.Module):
         self.n_components = cfg.n_mixture_components
         self.log_std_min = cfg.log_std_min
         self.log_std_max = cfg.log_std_max
-        self.encoder = PointEncoder(variant, cfg.encoder_channels, point_layer)
+        self.encoder = PointEncoder(variant, cfg.encoder_channels, point_layer,
+                                    cfg.reciprocal_floor_m)
         self.trunk = mlp(self.encoder.out_dim + STATE_DIM, cfg.hidden_width, cfg.n_hidden_layers)
         self.head = nn.Linear(cfg.hidden_width, self.n_components * (1 + 2 * ACTION_DIM))
 
@@ -271,7 +286,8 @@ class Critic(nn.Module):
         self.shared_encoder = shared_encoder
         n = 1 if shared_encoder else 2
         self.encoders = nn.ModuleList(
-            PointEncoder(variant, cfg.encoder_channels, point_layer) for _ in range(n))
+            PointEncoder(variant, cfg.encoder_channels, point_layer, cfg.reciprocal_floor_m)
+            for _ in range(n))
         feat_dim = self.encoders[0].out_dim + STATE_DIM
         self.heads = TwinQHeads(feat_dim, cfg.hidden_width, cfg.n_hidden_layers)
 
@@ -295,7 +311,8 @@ class QNetwork(nn.Module):
 
     def __init__(self, cfg: ModelConfig, variant: str, point_layer: str = "conv1d") -> None:
         super().__init__()
-        self.encoder = PointEncoder(variant, cfg.encoder_channels, point_layer)
+        self.encoder = PointEncoder(variant, cfg.encoder_channels, point_layer,
+                                    cfg.reciprocal_floor_m)
         self.trunk = mlp(self.encoder.out_dim + STATE_DIM + ACTION_DIM, cfg.hidden_width,
                          cfg.n_hidden_layers)
         self.out = nn.Linear(cfg.hidden_width, 1)

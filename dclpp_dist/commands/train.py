@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 from dclpp_dist.cli_util import positive_int
@@ -39,16 +40,16 @@ def run(args) -> int:
         check_listen_endpoint(cfg.transport.listen)
     wiring.setup_logging()
     if args.serial:
-        if args.resume:
-            from dclpp_dist.errors import UserError
-
-            raise UserError("--serial does not resume; drop --serial to continue a run")
         from dclpp_dist.launch.processes import StopFlag
         from dclpp_dist.launch.serial import run_serial
 
         stop = StopFlag().install()
-        node = run_serial(cfg, run_dir, should_stop=stop)
-        print(f"serial run finished: {node.env_steps} env steps, {node.learner.updates} updates; "
+        node = run_serial(cfg, run_dir, resume=bool(args.resume), should_stop=stop)
+        if node.failed is not None:
+            print(f"error: {node.failed}", file=sys.stderr)
+            return 1
+        how = f"stopped by {stop.signal_name}" if stop() else "finished"
+        print(f"serial run {how}: {node.env_steps} env steps, {node.learner.updates} updates; "
               f"checkpoints in {run_dir / 'checkpoints'}")
         return 0
     from dclpp_dist.launch.supervisor import run_training

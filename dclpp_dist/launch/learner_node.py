@@ -34,6 +34,22 @@ RECENT_EPISODES = 100
 LOG_EVERY_UPDATES = 100
 
 
+def health_path(checkpoint_path: Path) -> Path:
+    """`step_N.pt` -> `step_N.health.json`: the learner's optimiser health at that checkpoint."""
+    return Path(checkpoint_path).with_suffix(".health.json")
+
+
+def write_health(checkpoint_path: Path, health: dict[str, float]) -> Path:
+    import json
+
+    from dclpp_dist.atomic import write_atomic
+
+    path = health_path(checkpoint_path)
+    text = json.dumps(health, indent=1, sort_keys=True, allow_nan=True)
+    write_atomic(path, lambda f: f.write(text.encode()))
+    return path
+
+
 def chunk_to_tensordict(chunk) -> TensorDict:
     """A transition chunk as a TorchRL-style TensorDict of batch size [T]."""
     t = chunk.n_transitions
@@ -98,6 +114,9 @@ class LearnerNode:
         self.recent_lag: collections.deque = collections.deque(maxlen=1000)
         self.paused = False
         self.finished = False
+        self.failed: str | None = None
+        """Why the run stopped early (a non-finite value), else None."""
+        self.nonfinite_seen: str | None = None
         self._latest_weights_frame: bytes | None = None
         self.policy_version = 0
         self._weights_updates = -1
@@ -270,8 +289,36 @@ class LearnerNode:
         every = self.cfg.run.checkpoint_every_env_steps
         return self.env_steps // every * every
 
+    def _log_and_check(self) -> None:
+        """Log the window's metrics, then stop the run if anything went non-finite."""
+        metrics = self.learner.last_metrics()
+        if self.scalar_logger is not None:
+            for name, value in metrics.items():
+                self.scalar_logger.log_scalar(name, float(value), step=self.learner.updates)
+        self._check_finite()
+
+    def _check_finite(self) -> bool:
+        """True when the run must stop: a non-finite value and `run.stop_on_nonfinite`."""
+        problem = self.learner.nonfinite_problem()
+        if problem is None:
+            return False
+        if not self.cfg.run.stop_on_nonfinite:
+            if problem != self.nonfinite_seen:
+                log.warning("%s (run.stop_on_nonfinite=false: training goes on)", problem)
+            self.nonfinite_seen = problem
+            return False
+        from dclpp_dist.checkpoint import latest_checkpoint
+
+        last = latest_checkpoint(self.run_dir)
+        self.failed = (f"training stopped: {problem}; last good checkpoint: "
+                       f"{last if last is not None else 'none'}")
+        log.error("%s", self.failed)
+        self.finished = True
+        return True
+
     def checkpoint(self, final: bool = False) -> Path:
         weights = self.learner.policy_weights()
+        health = self.learner.health()
         path = save_checkpoint(self.run_dir, self.nominal_step(final), {
             "policy": {name: torch.from_numpy(a) for name, a in weights.arrays.items()},
             "policy_version": weights.version,
@@ -281,7 +328,9 @@ class LearnerNode:
             "episodes": self.episodes,
             "counters": self.counters(),
             "learner": self.learner.state_dict(),
+            "health": health,
         })
+        write_health(path, health)
         # The replay snapshot follows the checkpoint: a resume restores both to about this point.
         from dclpp_dist.replay import save_replay
 
@@ -306,9 +355,10 @@ class LearnerNode:
             # No host sync per update (CUDA): metrics are read only when they are logged.
             self.learner.update(self.replay.sample())
             trained = True
-            if self.scalar_logger is not None and self.learner.updates % LOG_EVERY_UPDATES == 0:
-                for name, value in self.learner.last_metrics().items():
-                    self.scalar_logger.log_scalar(name, float(value), step=self.learner.updates)
+            if self.learner.updates % LOG_EVERY_UPDATES == 0:
+                self._log_and_check()
+                if self.finished:
+                    return True
         now = time.monotonic()
         pause = self._target_reached() or (not self.collect_only and (
             self.limiter.collection_should_pause(self.learner.updates, self.env_steps)))
@@ -323,6 +373,8 @@ class LearnerNode:
         if now - self._status_time >= t.status_every_s:
             self.publish_status()
         if self.env_steps >= self.next_checkpoint:
+            if self._check_finite():
+                return True
             self.checkpoint()
             every = self.cfg.run.checkpoint_every_env_steps
             self.next_checkpoint = (self.env_steps // every + 1) * every
@@ -334,8 +386,10 @@ class LearnerNode:
         return bool(inserted or trained)
 
     def close(self, final_checkpoint: bool = True) -> Path | None:
-        """Final checkpoint and status, then withdraw from the bus."""
-        path = self.checkpoint(final=True) if final_checkpoint else None
+        """Final checkpoint (none after a non-finite stop) and status, then withdraw."""
+        if final_checkpoint and self.failed is None and self._check_finite():
+            final_checkpoint = False
+        path = self.checkpoint(final=True) if final_checkpoint and self.failed is None else None
         self.paused = True
         try:
             self.publish_control()

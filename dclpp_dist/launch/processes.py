@@ -99,6 +99,8 @@ def learner_main(cfg_dict: dict, run_dir: str, endpoints: Endpoints, *, resume: 
         path = node.close(final_checkpoint=True)
         bus.close()
     print(progress_line(node, started), file=sys.stderr, flush=True)
+    if node.failed is not None:
+        return 1
     why = f"stopped by {stop.signal_name}" if stop() else "finished"
     log.info("learner %s; final checkpoint %s", why, path)
     return 0

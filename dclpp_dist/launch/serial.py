@@ -29,17 +29,28 @@ def progress_line(node: LearnerNode, started: float) -> str:
             f"({f['updates_per_s']:.1f}/s)  {'policy' if node.warm_start_done else 'pid warm-start'}")
 
 
-def run_serial(cfg: Config, run_dir: str | Path, *, progress_every_s: float = 10.0,
-               out=sys.stderr, should_stop=lambda: False) -> LearnerNode:
-    """Train to `cfg.run.env_steps` in this process; returns the closed learner node."""
+def run_serial(cfg: Config, run_dir: str | Path, *, resume: bool = False,
+               progress_every_s: float = 10.0, out=sys.stderr,
+               should_stop=lambda: False) -> LearnerNode:
+    """Train to `cfg.run.env_steps` in this process; returns the closed learner node.
+
+    `resume`: continue from the run directory's newest checkpoint and replay snapshot (weights,
+    optimisers, counters, lambda, warm-start progress); the actor's task stream continues after
+    the episodes already counted, so no task is played twice.
+    """
+    from dclpp_dist.launch.resume import restore_learner
+
     run_dir = Path(run_dir)
     wiring.write_run_config(cfg, run_dir)
     bus = LocalBus()
     learner = wiring.make_learner(cfg)
-    node = LearnerNode(cfg, bus, learner, wiring.make_replay(cfg, run_dir),
-                       wiring.make_limiter(cfg), run_dir,
+    replay = wiring.make_replay(cfg, run_dir)
+    counters = restore_learner(run_dir, cfg, learner, replay) if resume else None
+    node = LearnerNode(cfg, bus, learner, replay, wiring.make_limiter(cfg), run_dir,
+                       counters=counters,
                        scalar_logger=wiring.make_scalar_logger(cfg, run_dir))
-    actor = ActorNode(cfg.run.run_id, bus, wiring.make_actor(cfg, actor_id=0),
+    actor = ActorNode(cfg.run.run_id, bus,
+                      wiring.make_actor(cfg, actor_id=0, first_episode=node.episodes),
                       status_every_s=cfg.transport.status_every_s)
     started = last_progress = time.monotonic()
     try:

@@ -16,10 +16,13 @@ from dclpp_dist.config import Config
 from dclpp_dist.errors import UserError
 
 
-def make_env(cfg: Config, actor_id: int):
+def make_env(cfg: Config, actor_id: int, first_episode: int = 0):
+    """Actor `actor_id`'s env; its task stream starts at episode `first_episode` (a resume)."""
     from dclpp_dist.env import NavEnv
 
-    return NavEnv(cfg.scenario, cfg.observation, run_seed=cfg.run.seed, actor_id=actor_id)
+    env = NavEnv(cfg.scenario, cfg.observation, run_seed=cfg.run.seed, actor_id=actor_id)
+    env.episode_index = int(first_episode)
+    return env
 
 
 def make_policy(cfg: Config):
@@ -28,13 +31,15 @@ def make_policy(cfg: Config):
     return Policy(cfg.model, cfg.observation.variant)
 
 
-def make_actor(cfg: Config, actor_id: int):
+def make_actor(cfg: Config, actor_id: int, first_episode: int = 0):
+    """An Actor whose task stream starts at `first_episode`; exploration noise differs per start."""
     from dclpp_dist.actor import Actor
     from dclpp_dist.expert import PIDExpert
 
-    return Actor(make_env(cfg, actor_id), make_policy(cfg), PIDExpert(dt_s=cfg.scenario.step_time_s),
+    return Actor(make_env(cfg, actor_id, first_episode), make_policy(cfg),
+                 PIDExpert(dt_s=cfg.scenario.step_time_s),
                  actor_id=actor_id, chunk_transitions=cfg.transport.chunk_transitions,
-                 seed=cfg.run.seed * 1_000_003 + actor_id)
+                 seed=cfg.run.seed * 1_000_003 + actor_id + 7_919 * int(first_episode))
 
 
 def make_learner(cfg: Config):
