@@ -229,6 +229,12 @@ class Learner:
                 raise ValueError(f"expected {prefix + ('state',)} of shape (B, {STATE_DIM})")
 
     def _update(self, batch: TensorDictBase) -> TensorDict:
+        with torch.no_grad():
+            # What the encodings see in this update, before the step moves alpha. Channel 2 is
+            # the distance (range or clearance) of every variant, current and next points.
+            d = torch.cat([batch.get("points")[..., 2], batch.get(("next", "points"))[..., 2]])
+            inputs = {name: value for prefix, encoder in self._encoders()
+                      for name, value in _encoding_input_metrics(prefix, encoder, d).items()}
         out = self.loss(batch)
         self.actor_optim.zero_grad(set_to_none=True)
         self.critic_optim.zero_grad(set_to_none=True)
@@ -245,15 +251,11 @@ class Learner:
         version = batch.get("policy_version", None)
         if version is not None:
             metrics["expert_fraction"] = (version < 0).float().mean()
-        for name, value in grad_norms.items():
+        for name, value in {**grad_norms, **inputs}.items():
             metrics[name] = value
-        with torch.no_grad():
-            # Channel 2 is the distance (range or clearance) of every variant, current and next.
-            d = torch.cat([batch.get("points")[..., 2], batch.get(("next", "points"))[..., 2]])
-            for prefix, encoder in self._encoders():
-                for name, value in {**_encoding_metrics(prefix, encoder),
-                                    **_encoding_input_metrics(prefix, encoder, d)}.items():
-                    metrics[name] = value.detach().clone()
+        for prefix, encoder in self._encoders():
+            for name, value in _encoding_metrics(prefix, encoder).items():
+                metrics[name] = value.detach().clone()
         return metrics
 
     def _encoders(self) -> list[tuple[str, torch.nn.Module]]:

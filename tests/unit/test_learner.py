@@ -435,3 +435,76 @@ def test_cuda_learner_state_resumes_on_the_cpu(tmp_path):
         torch.testing.assert_close(x.cpu(), y, msg=k)
     metrics = cpu.step(_batch(variant="f1"))
     assert math.isfinite(metrics["loss_qvalue"])
+
+
+# ---- collapse diagnostics (issue: the faithful B0 critic blows up on d + alpha <= 1e-8) -------
+
+def _clear_batch(n=100, seed=0):
+    """A b0 batch whose clearances are all >= 5 cm."""
+    batch = _batch(n, "b0", seed=seed)
+    for key in ("points", ("next", "points")):
+        points = batch.get(key).clone()
+        points[..., 2].clamp_(min=0.05)
+        batch.set(key, points)
+    return batch
+
+
+def _batch_with_return_inside_footprint(n=100, seed=0):
+    batch = _clear_batch(n, seed)
+    points = batch.get("points").clone()
+    points[3, 7, 2] = 0.0           # one noisy return with zero clearance
+    batch.set("points", points)
+    return batch
+
+
+def test_metrics_report_largest_phi_clip_fraction_and_gradient_norms_per_window():
+    torch.manual_seed(0)
+    learner = Learner(MODEL, SAC, "b0")
+    learner.update(_batch_with_return_inside_footprint())
+    learner.update(_clear_batch(seed=1))  # no clipped input in the second update
+    m = learner.last_metrics()
+    # The window keeps the first update's phi = 1 / 1e-8 although the latest update had none.
+    assert m["critic_phi_max"] == pytest.approx(1e8, rel=1e-3)
+    assert m["actor_phi_max"] == pytest.approx(1e8, rel=1e-3)
+    # One of 2 x 100 x 90 distances per update clipped in the first update, none in the second.
+    assert m["critic_clip_fraction"] == pytest.approx(0.5 / (2 * 100 * 90), rel=1e-3)
+    assert m["grad_norm_critic"] > 0 and m["grad_norm_actor"] > 0
+    assert {"actor_alpha", "critic_alpha"} <= set(m)
+    # Reading starts a new window: the next update alone has no clipped input.
+    learner.update(_clear_batch(seed=2))
+    m2 = learner.last_metrics()
+    assert m2["critic_clip_fraction"] == 0.0
+    assert m2["critic_phi_max"] < 1.0 / 0.04
+
+
+def test_floor_option_bounds_phi_in_the_metrics():
+    torch.manual_seed(0)
+    learner = Learner(dataclasses.replace(MODEL, reciprocal_floor_m=0.01), SAC, "b0")
+    m = learner.step(_batch_with_return_inside_footprint())
+    assert m["critic_phi_max"] == pytest.approx(100.0, rel=1e-4)
+
+
+def test_nonfinite_problem_names_the_optimiser_state_that_froze():
+    torch.manual_seed(0)
+    learner = Learner(MODEL, SAC, "b0")
+    learner.step(_batch())
+    assert learner.nonfinite_problem() is None
+    health = learner.health()
+    assert health["critic_optim_nonfinite"] == 0.0 and health["critic_exp_avg_sq_max"] > 0
+    alpha = learner.critic.encoders[0].encoding.alpha
+    learner.critic_optim.state[alpha]["exp_avg_sq"].fill_(float("inf"))
+    problem = learner.nonfinite_problem()
+    assert problem is not None
+    assert "critic optimiser state exp_avg_sq" in problem and "encoding.alpha" in problem
+    assert learner.health()["critic_optim_nonfinite"] == 1.0
+
+
+def test_nonfinite_problem_sees_a_nan_loss():
+    torch.manual_seed(0)
+    learner = Learner(MODEL, SAC, "b0")
+    batch = _batch()
+    reward = batch.get(("next", "reward")).clone()
+    reward[0] = float("nan")
+    batch.set(("next", "reward"), reward)
+    learner.update(batch)
+    assert "non-finite" in learner.nonfinite_problem()

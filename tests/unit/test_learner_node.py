@@ -68,3 +68,59 @@ def test_poll_updates_without_reading_metrics_between_logs(tmp_path):
     finally:
         node.close(final_checkpoint=False)
         bus.close()
+
+
+def _node_with_data(tmp_path, overrides=()):
+    cfg = load_config([], [*TINY, *overrides]).checked()
+    torch.manual_seed(0)
+    learner = Learner(cfg.model, cfg.sac, cfg.observation.variant)
+    bus = LocalBus()
+    node = LearnerNode(cfg, bus, learner, wiring.make_replay(cfg, tmp_path),
+                       wiring.make_limiter(cfg), tmp_path, scalar_logger=ScalarRecorder())
+    node.replay.extend(synthetic_transitions(250, cfg.observation.variant))
+    node.env_steps = 250
+    return node, bus
+
+
+def _poison(learner):
+    alpha = learner.critic.encoders[0].encoding.alpha
+    learner.critic_optim.state[alpha]["exp_avg_sq"].fill_(float("inf"))
+
+
+def test_nonfinite_optimiser_state_stops_the_run_and_keeps_the_last_good_checkpoint(tmp_path):
+    from dclpp_dist.checkpoint import list_checkpoints
+
+    node, bus = _node_with_data(tmp_path)
+    try:
+        while node.learner.updates < 5:
+            node.poll()
+        good = node.checkpoint()
+        _poison(node.learner)
+        for _ in range(2 * LOG_EVERY_UPDATES):
+            node.poll()
+            if node.finished:
+                break
+        assert node.finished and node.failed is not None
+        assert "non-finite critic optimiser state exp_avg_sq" in node.failed
+        assert str(good) in node.failed
+        assert node.learner.updates <= 5 + LOG_EVERY_UPDATES  # caught at the next logged window
+    finally:
+        assert node.close(final_checkpoint=True) is None  # no checkpoint of the broken state
+        bus.close()
+    assert list_checkpoints(tmp_path) == [good]
+    assert (tmp_path / "checkpoints" / "step_000000000.health.json").is_file()
+
+
+def test_stop_on_nonfinite_false_lets_the_run_go_on(tmp_path):
+    node, bus = _node_with_data(tmp_path, ["run.stop_on_nonfinite=false"])
+    try:
+        node.poll()
+        _poison(node.learner)
+        for _ in range(LOG_EVERY_UPDATES + 10):
+            node.poll()
+        assert not node.finished and node.failed is None
+        assert node.learner.updates > LOG_EVERY_UPDATES
+        assert node.nonfinite_seen is not None
+    finally:
+        node.close(final_checkpoint=False)
+        bus.close()

@@ -1,5 +1,6 @@
 """Networks: encodings (eqs. 5, 9), motion fusion (eqs. 7, 8), max-pool backward, mixture density."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -12,6 +13,7 @@ from dclpp_dist.models import (
     Critic,
     PointEncoder,
     PowerReciprocalEncoding,
+    ReciprocalEncoding,
     TanhGaussianMixture,
     max_pool_linear,
     mixture_mode,
@@ -42,6 +44,28 @@ def test_reciprocal_values_and_straight_through_gradient():
     assert grads[0] == pytest.approx(-1e16, rel=1e-5)
     assert grads[1] == pytest.approx(-4.0, rel=1e-6)
     assert grads[2] == pytest.approx(-0.25, rel=1e-6)
+
+
+def test_reciprocal_floor_bounds_phi_and_its_gradient():
+    # model.reciprocal_floor_m = 0.01 (configs/b0_floor.yaml): a return inside the footprint
+    # gives phi = 100 and d phi / d alpha = -1e4 instead of 1e8 and -1e16.
+    enc = ReciprocalEncoding(floor_m=0.01)
+    d = torch.tensor([-0.3, 0.0, 0.005, 0.5])
+    phi = enc(d)
+    assert phi.tolist() == pytest.approx([100.0, 100.0, 100.0, 2.0], rel=1e-6)
+    grad = torch.autograd.grad(phi[0], enc.alpha)[0].item()
+    assert grad == pytest.approx(-1e4, rel=1e-5)
+    assert enc.clipped(d).tolist() == [True, True, True, False]
+    with pytest.raises(ValueError):
+        ReciprocalEncoding(floor_m=0.0)
+
+
+def test_model_config_floor_reaches_every_encoder():
+    cfg = dataclasses.replace(CFG, reciprocal_floor_m=0.01)
+    actor, critic = Actor(cfg, "b0"), Critic(cfg, "e3")
+    assert actor.encoder.encoding.floor_m == 0.01
+    assert critic.encoders[0].encoding.floor_m == 0.01
+    assert Actor(CFG, "b0").encoder.encoding.floor_m == 1e-8  # the paper's epsilon by default
 
 
 def test_reciprocal_offset_starts_at_zero_and_is_separate_per_network():
