@@ -103,6 +103,9 @@ class LearnerNode:
         self.rejected_by_reason: collections.Counter = collections.Counter(
             c.get("rejected_by_reason", {}))
         self.actor_restarts = int(c.get("actor_restarts", 0))
+        # Wall time summed over every session of the run (a resume continues the sum).
+        self._wall_time_before_s = float(c.get("wall_time_s", 0.0))
+        self._started = time.monotonic()
         self.warm_start_done = bool(c.get("warm_start_done", False)) or (
             self.episodes >= cfg.run.warmup_episodes)
         self.next_checkpoint = (self.env_steps // cfg.run.checkpoint_every_env_steps + 1) * (
@@ -272,7 +275,13 @@ class LearnerNode:
                     transitions_lost=self.transitions_lost,
                     messages_rejected=self.messages_rejected,
                     rejected_by_reason=dict(self.rejected_by_reason),
-                    actor_restarts=self.actor_restarts, warm_start_done=self.warm_start_done)
+                    actor_restarts=self.actor_restarts, warm_start_done=self.warm_start_done,
+                    wall_time_s=self.wall_time_s)
+
+    @property
+    def wall_time_s(self) -> float:
+        """Seconds this run has trained, over all its sessions."""
+        return self._wall_time_before_s + time.monotonic() - self._started
 
     def nominal_step(self, final: bool) -> int:
         """The step a checkpoint is filed under: its interval boundary, or the run's target.

@@ -86,6 +86,8 @@ def learner_main(cfg_dict: dict, run_dir: str, endpoints: Endpoints, *, resume: 
     log.info("learner listening on %s (run %s, variant %s, device %s)",
              ",".join(endpoints.listen) or "-", cfg.run.run_id, cfg.observation.variant,
              cfg.sac.device)
+    wiring.append_run_log(run_dir_p, "start", mode="learner", resume=resume,
+                          env_steps=node.env_steps, updates=learner.updates)
     started = last = time.monotonic()
     try:
         while not node.finished and not stop():
@@ -98,6 +100,9 @@ def learner_main(cfg_dict: dict, run_dir: str, endpoints: Endpoints, *, resume: 
         node.drain()
         path = node.close(final_checkpoint=True)
         bus.close()
+        wiring.append_run_log(run_dir_p, "failed" if node.failed else "stop", mode="learner",
+                              env_steps=node.env_steps, updates=learner.updates,
+                              wall_time_s=round(node.wall_time_s, 1), reason=node.failed)
     print(progress_line(node, started), file=sys.stderr, flush=True)
     if node.failed is not None:
         return 1

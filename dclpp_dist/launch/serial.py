@@ -52,6 +52,8 @@ def run_serial(cfg: Config, run_dir: str | Path, *, resume: bool = False,
     actor = ActorNode(cfg.run.run_id, bus,
                       wiring.make_actor(cfg, actor_id=0, first_episode=node.episodes),
                       status_every_s=cfg.transport.status_every_s)
+    wiring.append_run_log(run_dir, "start", mode="serial", resume=resume,
+                          env_steps=node.env_steps, updates=learner.updates)
     started = last_progress = time.monotonic()
     try:
         while not node.finished and not should_stop():
@@ -65,5 +67,8 @@ def run_serial(cfg: Config, run_dir: str | Path, *, resume: bool = False,
         node.drain()
         node.close()
         bus.close()
+        wiring.append_run_log(run_dir, "failed" if node.failed else "stop", mode="serial",
+                              env_steps=node.env_steps, updates=learner.updates,
+                              wall_time_s=round(node.wall_time_s, 1), reason=node.failed)
     print(progress_line(node, started), file=out, flush=True)
     return node

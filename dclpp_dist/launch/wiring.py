@@ -83,6 +83,47 @@ def make_scalar_logger(cfg: Config, run_dir: Path):
     return CSVLogger(exp_name="train", log_dir=log_dir)
 
 
+RUN_LOG = "run_log.jsonl"
+"""One JSON line per session start and end of a run: time, counters, code commit, host."""
+
+
+def code_commit() -> str:
+    """The package's git commit: $DCLPP_GIT_COMMIT, else `git rev-parse` of its checkout."""
+    import subprocess
+
+    if os.environ.get("DCLPP_GIT_COMMIT"):
+        return os.environ["DCLPP_GIT_COMMIT"]
+    try:
+        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).resolve().parent,
+                             capture_output=True, text=True, timeout=10)
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    if out.returncode != 0:
+        return "unknown"
+    dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
+                           cwd=Path(__file__).resolve().parent, capture_output=True, text=True,
+                           timeout=10).stdout.strip()
+    return out.stdout.strip() + ("-dirty" if dirty else "")
+
+
+def append_run_log(run_dir: Path, event: str, **fields) -> None:
+    """Append one session event (start, stop, failed) to `<run_dir>/run_log.jsonl`."""
+    import datetime
+    import platform
+
+    from dclpp_dist import __version__
+
+    record = {"event": event,
+              "time": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+              "commit": code_commit(), "package_version": __version__,
+              "host": platform.node(), "machine": f"{platform.machine()}, {os.cpu_count()} CPUs",
+              "argv": sys.argv[1:], **fields}
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    with open(run_dir / RUN_LOG, "a", encoding="utf-8") as f:
+        f.write(json.dumps(record, sort_keys=True) + "\n")
+
+
 def write_run_config(cfg: Config, run_dir: Path) -> None:
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
