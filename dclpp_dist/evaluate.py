@@ -8,6 +8,7 @@ task seed, so the same checkpoint gives the same results whatever the worker cou
     doc = evaluate_checkpoint("runs/b0_seed1/checkpoints/step_000010000.pt", tasks=100, workers=4)
     doc["metrics"]["rates"]["success"]          # also in step_000010000.eval.json / .eval.csv
     doc = evaluate_expert(load_config(), tasks=10)   # the PID expert baseline, nothing written
+    doc = evaluate_baseline(load_config(), "random")  # also "still" (zero velocity), "pid"
 
 `progress(label, done, total, successes)` is called after every finished episode.
 """
@@ -30,6 +31,8 @@ Progress = Callable[[str, int, int, int], None]
 """progress(label, episodes done, episodes total, successes so far)."""
 DEFAULT_MAX_WORKERS = 4
 EXPERT_LABEL = "pid_expert"
+BASELINES = {"pid": EXPERT_LABEL, "random": "random_actions", "still": "standing_still"}
+"""Baseline agents of the results table (`--baseline NAME`) and the label each is filed under."""
 _WORKER_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
                "MPLBACKEND": "Agg"}
 _POLICY_KEYS = ("policy", "policy_version", "motion_lambda")
@@ -45,11 +48,11 @@ def default_workers() -> int:
 class Agent(Protocol):
     """What plays an evaluation episode.
 
-        agent.reset()                                  # at every episode start
+        agent.reset(task_seed)                         # at every episode start
         action = agent.act(points (N, C), state (8,))  # (2,) in [-1, 1]
     """
 
-    def reset(self) -> None: ...
+    def reset(self, task_seed: int = 0) -> None: ...
 
     def act(self, points, state): ...
 
@@ -60,7 +63,7 @@ class PolicyAgent:
     def __init__(self, policy) -> None:
         self.policy = policy
 
-    def reset(self) -> None:
+    def reset(self, task_seed: int = 0) -> None:
         pass
 
     def act(self, points, state):
@@ -73,16 +76,58 @@ class ExpertAgent:
     def __init__(self, expert) -> None:
         self.expert = expert
 
-    def reset(self) -> None:
+    def reset(self, task_seed: int = 0) -> None:
         self.expert.reset()
 
     def act(self, points, state):
         return self.expert.act(state)
 
 
+class RandomAgent:
+    """Uniformly random actions in [-1, 1]^2, drawn from a generator seeded by the task seed
+    (so that results do not depend on which worker plays which task)."""
+
+    def __init__(self) -> None:
+        import numpy as np
+
+        self._np = np
+        self.rng = np.random.default_rng(0)
+
+    def reset(self, task_seed: int = 0) -> None:
+        self.rng = self._np.random.default_rng([int(task_seed), 0x5EED])
+
+    def act(self, points, state):
+        return self.rng.uniform(-1.0, 1.0, size=2).astype("float32")
+
+
+class StillAgent:
+    """Zero velocity: a_v = -1 maps to v = 0 (eq. of `env.velocity_targets`), a_omega = 0."""
+
+    def reset(self, task_seed: int = 0) -> None:
+        pass
+
+    def act(self, points, state):
+        import numpy as np
+
+        return np.array([-1.0, 0.0], np.float32)
+
+
+def make_baseline_agent(name: str, cfg: Config) -> Agent:
+    """The baseline agent `name` (one of BASELINES)."""
+    if name == "pid":
+        from dclpp_dist.expert import PIDExpert
+
+        return ExpertAgent(PIDExpert(dt_s=cfg.scenario.step_time_s))
+    if name == "random":
+        return RandomAgent()
+    if name == "still":
+        return StillAgent()
+    raise UserError(f"unknown baseline {name!r} (choose from {', '.join(BASELINES)})")
+
+
 def as_agent(policy_or_expert) -> Agent:
     """A Policy (has `load_weights`) or a PIDExpert (has `act(state)`) as an `Agent`."""
-    if isinstance(policy_or_expert, (PolicyAgent, ExpertAgent)):
+    if isinstance(policy_or_expert, (PolicyAgent, ExpertAgent, RandomAgent, StillAgent)):
         return policy_or_expert
     if hasattr(policy_or_expert, "load_weights"):
         return PolicyAgent(policy_or_expert)
@@ -99,7 +144,7 @@ def run_episode(env, policy_or_expert, task, on_step: Callable[[Any], None] | No
 
     agent = as_agent(policy_or_expert)
     td = env.reset_task(task)
-    agent.reset()
+    agent.reset(int(env.episode_summary()["task_seed"]))
     if on_step is not None:
         on_step(env)
     while True:
@@ -191,28 +236,29 @@ def make_policy(cfg: Config, weights, source: str | Path = "weights"):
 _WORKER: dict[str, Any] = {}
 
 
-def _init_worker(config_dict: dict[str, Any], checkpoint_path: str | None) -> None:
-    """Spawned worker: one torch thread, one NavEnv, the checkpoint's policy or the PID expert."""
+def _init_worker(config_dict: dict[str, Any], checkpoint_path: str | None,
+                 baseline: str = "pid") -> None:
+    """Spawned worker: one torch thread, one NavEnv, the checkpoint's policy or a baseline."""
     # A raising initializer makes Pool respawn workers forever: keep the error for _run_task.
     try:
-        _build_worker(config_dict, checkpoint_path)
+        _build_worker(config_dict, checkpoint_path, baseline)
     except BaseException as exc:  # noqa: BLE001 -- re-raised in the first task
         _WORKER["error"] = exc
 
 
-def _build_worker(config_dict: dict[str, Any], checkpoint_path: str | None) -> None:
+def _build_worker(config_dict: dict[str, Any], checkpoint_path: str | None,
+                  baseline: str = "pid") -> None:
     for key, value in _WORKER_ENV.items():
         os.environ.setdefault(key, value)
     import torch
 
     torch.set_num_threads(1)
     from dclpp_dist.env import NavEnv
-    from dclpp_dist.expert import PIDExpert
 
     cfg = config_from_dict(config_dict)
     _WORKER["env"] = NavEnv(cfg.scenario, cfg.observation, run_seed=cfg.run.seed)
     if checkpoint_path is None:
-        _WORKER["agent"] = ExpertAgent(PIDExpert(dt_s=cfg.scenario.step_time_s))
+        _WORKER["agent"] = make_baseline_agent(baseline, cfg)
     else:
         loaded = load_for_evaluation(checkpoint_path)
         _WORKER["agent"] = PolicyAgent(make_policy(loaded.config, loaded.weights, checkpoint_path))
@@ -240,10 +286,11 @@ def _worker_environment() -> Iterator[None]:
 
 
 def play_tasks(cfg: Config, checkpoint_path: str | Path | None, tasks: Sequence, workers: int,
-               progress: Progress | None = None, label: str = "") -> list[dict[str, Any]]:
+               progress: Progress | None = None, label: str = "",
+               baseline: str = "pid") -> list[dict[str, Any]]:
     """Episode summaries of `tasks` (sorted by task seed), played in `workers` spawned processes.
 
-    `checkpoint_path` None plays the PID expert. Every worker builds its own world.
+    `checkpoint_path` None plays the `baseline` agent. Every worker builds its own world.
     """
     from dclpp_dist.metrics import outcome
 
@@ -254,7 +301,8 @@ def play_tasks(cfg: Config, checkpoint_path: str | Path | None, tasks: Sequence,
     successes = 0
     ctx = multiprocessing.get_context("spawn")
     with _worker_environment():
-        pool = ctx.Pool(n_workers, initializer=_init_worker, initargs=(cfg.to_dict(), ckpt))
+        pool = ctx.Pool(n_workers, initializer=_init_worker,
+                        initargs=(cfg.to_dict(), ckpt, baseline))
     try:
         for summary in pool.imap_unordered(_run_task, tasks):
             summaries.append(summary)
@@ -301,12 +349,22 @@ def evaluate_checkpoint(path: str | Path, tasks: int = 100, workers: int | None 
 def evaluate_expert(cfg: Config, tasks: int = 100, workers: int | None = None,
                     progress: Progress | None = None) -> dict[str, Any]:
     """The PID expert on the validation tasks under `cfg.scenario`; returns a result document."""
+    return evaluate_baseline(cfg, "pid", tasks, workers, progress)
+
+
+def evaluate_baseline(cfg: Config, name: str, tasks: int = 100, workers: int | None = None,
+                      progress: Progress | None = None) -> dict[str, Any]:
+    """A baseline agent (pid, random, still) on the validation tasks; returns a result document."""
     from dclpp_dist.metrics import summarize_episodes
 
+    if name not in BASELINES:
+        raise UserError(f"unknown baseline {name!r} (choose from {', '.join(BASELINES)})")
+    label = BASELINES[name]
     summaries = play_tasks(cfg, None, select_tasks(tasks), workers or default_workers(), progress,
-                           label=EXPERT_LABEL)
-    return {"agent": EXPERT_LABEL, "n_tasks": len(summaries), "max_steps": cfg.scenario.max_steps,
-            "deterministic": True, "metrics": summarize_episodes(summaries),
+                           label=label, baseline=name)
+    return {"agent": label, "baseline": name, "n_tasks": len(summaries),
+            "max_steps": cfg.scenario.max_steps, "deterministic": name != "random",
+            "seeded_per_task": True, "metrics": summarize_episodes(summaries),
             "episodes": summaries}
 
 
@@ -349,7 +407,8 @@ def evaluate_run(run_dir: str | Path, tasks: int = 100, workers: int | None = No
             for c in pending_checkpoints(run_dir, tasks, force)]
 
 
-__all__ = ["Agent", "ExpertAgent", "LoadedCheckpoint", "PolicyAgent", "as_agent",
-           "default_workers", "evaluate_checkpoint", "evaluate_expert", "evaluate_run",
+__all__ = ["Agent", "BASELINES", "ExpertAgent", "LoadedCheckpoint", "PolicyAgent", "RandomAgent",
+           "StillAgent", "as_agent", "default_workers", "evaluate_baseline",
+           "evaluate_checkpoint", "evaluate_expert", "evaluate_run", "make_baseline_agent",
            "is_evaluated", "load_for_evaluation", "make_policy", "pending_checkpoints",
            "play_tasks", "resolve_run_dir", "run_episode", "select_tasks"]

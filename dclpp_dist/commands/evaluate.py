@@ -1,4 +1,4 @@
-"""`dclpp-dist evaluate PATH | --expert`: deterministic success, collision, timeout rates on the
+"""`dclpp-dist evaluate PATH | --expert | --baseline NAME`: deterministic success, collision, timeout rates on the
 validation tasks, saved beside each checkpoint (`dclpp_dist.evaluate`)."""
 
 from __future__ import annotations
@@ -46,7 +46,11 @@ def register(subparsers) -> None:
                     "not depend on --workers.")
     parser.add_argument("path", nargs="?", metavar="PATH", help="checkpoint file or run directory")
     parser.add_argument("--expert", action="store_true",
-                        help="evaluate the PID expert instead (scenario from --config/--set)")
+                        help="evaluate the PID expert instead (same as --baseline pid)")
+    parser.add_argument("--baseline", choices=("pid", "random", "still"), default=None,
+                        help="evaluate a baseline instead: the PID expert, uniformly random "
+                             "actions (seeded per task) or standing still (scenario from "
+                             "--config/--set)")
     parser.add_argument("--tasks", type=positive_int, default=100, metavar="N",
                         help="validation tasks to play, the first N of 100 (default 100)")
     parser.add_argument("--workers", type=positive_int, default=None, metavar="N",
@@ -56,14 +60,21 @@ def register(subparsers) -> None:
     parser.add_argument("--json", action="store_true",
                         help="print the results as one JSON object last on stdout")
     parser.add_argument("--out", metavar="FILE",
-                        help="with --expert: also write the result document (with episodes) here")
+                        help="with --expert/--baseline: also write the result document (with "
+                             "episodes) here")
     add_config_flags(parser)
     parser.set_defaults(handler=run)
 
 
 def _check_args(args: argparse.Namespace) -> None:
+    if args.expert and args.baseline not in (None, "pid"):
+        raise UserError("--expert is --baseline pid; give one of them")
+    if args.expert:
+        args.baseline = "pid"
+    args.expert = args.baseline is not None
     if args.expert == bool(args.path):
-        raise UserError("give a checkpoint or run directory PATH, or --expert (not both)")
+        raise UserError("give a checkpoint or run directory PATH, or --expert/--baseline NAME "
+                        "(not both)")
     if not args.expert:
         if args.out:
             raise UserError("--out applies to --expert only; checkpoint results go beside the "
@@ -108,16 +119,20 @@ def run(args: argparse.Namespace) -> int:
     out = sys.stdout if not args.json else sys.stderr
     if args.expert:
         cfg = config_from_args(args)
-        doc = ev.evaluate_expert(cfg, args.tasks, workers, progress)
+        if args.out and not Path(args.out).absolute().parent.is_dir():
+            raise UserError(f"--out {args.out}: no such directory")
+        doc = ev.evaluate_baseline(cfg, args.baseline, args.tasks, workers, progress)
+        doc["scenario"] = cfg.to_dict()["scenario"]
         if args.out:
             Path(args.out).write_text(json.dumps(doc, indent=1) + "\n")
             sys.stderr.write(f"wrote {args.out}\n")
         if args.json:
-            print_json({"results": [{"agent": ev.EXPERT_LABEL, "checkpoint": None,
+            print_json({"results": [{"agent": doc["agent"], "checkpoint": None,
                                      "n_tasks": doc["n_tasks"], "metrics": doc["metrics"]}],
                         "skipped": []})
         else:
-            out.write("\n".join(_summary_lines("PID expert", doc)) + "\n")
+            names = {"pid": "PID expert", "random": "Random actions", "still": "Standing still"}
+            out.write("\n".join(_summary_lines(names[args.baseline], doc)) + "\n")
         return 0
 
     path = Path(args.path)

@@ -197,3 +197,31 @@ def test_eval_every_spacing_picks_one_checkpoint_per_interval(tmp_path):
     chosen = spaced(names, 10000, -1)
     assert [int(p.stem[5:]) for p in chosen] == [5000, 10000, 20000, 30000]
     assert [int(p.stem[5:]) for p in spaced(names, 10000, 10000)] == [20000, 30000]
+
+
+def test_random_baseline_is_seeded_per_task_and_still_baseline_never_moves():
+    import numpy as np
+
+    from dclpp_dist.env import NavEnv
+    from dclpp_dist.evaluate import RandomAgent, StillAgent, run_episode, select_tasks
+
+    cfg = tiny_config()
+    a, b = RandomAgent(), RandomAgent()
+    a.reset(4_000_001)
+    first = [a.act(None, None) for _ in range(3)]
+    b.reset(4_000_002)
+    b.reset(4_000_001)  # the same task gives the same actions, whatever was played before
+    assert np.array_equal(np.stack(first), np.stack([b.act(None, None) for _ in range(3)]))
+    assert all(np.all(np.abs(x) <= 1.0) for x in first)
+    env = NavEnv(cfg.scenario, cfg.observation, run_seed=cfg.run.seed)
+    summary = run_episode(env, StillAgent(), select_tasks(1)[0])
+    assert summary["path_length_m"] == pytest.approx(0.0, abs=1e-9)
+    assert not summary["arrived"]
+
+
+def test_baseline_flag_mistakes_are_one_line(capsys):
+    for argv in (["evaluate", "--baseline", "random", "--expert"],
+                 ["evaluate", "--baseline", "random", "--out", "/no/such/dir/x.json",
+                  "--tasks", "1"]):
+        code, _out, err = cli(capsys, *argv)
+        assert code == 2 and len(err.strip().splitlines()) == 1, argv
