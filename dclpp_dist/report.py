@@ -4,6 +4,12 @@ Each run directory contributes its `checkpoints/*.eval.json`; the variant and se
 files' meta, not from the directory name. A run's "final" result is its evaluated checkpoint with
 the most env steps. Every run given enters the table: no seed is dropped or selected.
 
+Runs are grouped into *arms*: the variant plus any deliberate option that departs from the
+paper (`DELIBERATE_OPTIONS`, read from the run's `config.json`), so that a stabilised B0 is a row
+of its own next to the faithful one. Each run is checked for collapse (`collapse.py`) from its
+success curve and the optimiser health saved beside its checkpoints. Baseline documents
+(`evaluate --baseline NAME --out FILE`) and the scenario's obstacle density join the tables.
+
 Outputs in `out_dir`: `success_curves.png`, `results.md` (Table I and final outcome rates) and
 `results.csv` (one row per run and evaluated checkpoint, `RESULTS_COLUMNS`, the final ones flagged).
 """
@@ -11,11 +17,14 @@ Outputs in `out_dir`: `success_curves.png`, `results.md` (Table I and final outc
 from __future__ import annotations
 
 import csv
+import json
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from dclpp_dist.config import VARIANTS
+from dclpp_dist.collapse import CollapseVerdict, collapse_verdict
+from dclpp_dist.config import VARIANTS, Config
 from dclpp_dist.errors import UserError
 from dclpp_dist.eval_results import list_eval_results, read_eval_results
 from dclpp_dist.metrics import OUTCOMES, confidence_interval_95
@@ -25,7 +34,52 @@ VARIANT_LABELS = {"e3": "Range (E3)", "b0": "Clearance (B0)",
                   "g2": "Oracle motion (G2)"}
 """Table I's row names."""
 RESULTS_COLUMNS = ("variant", "run_seed", "run_dir", "checkpoint", "env_steps", "n_tasks",
-                   "success_rate", "collision_rate", "left_world_rate", "timeout_rate", "is_final")
+                   "success_rate", "collision_rate", "left_world_rate", "timeout_rate", "is_final",
+                   "arm", "collapsed")
+DELIBERATE_OPTIONS = {("model", "reciprocal_floor_m"): ("floor", "m")}
+"""Config fields that make a run an arm of its own when they differ from the paper's default."""
+BASELINE_LABELS = {"pid_expert": "PID expert (no obstacle avoidance)",
+                   "random_actions": "Uniformly random actions", "standing_still": "Standing still"}
+_HEALTH_NAME = re.compile(r"^step_(\d{9})\.health\.json$")
+
+
+def run_arm(run_dir: Path, variant: str) -> tuple[str, str]:
+    """(arm key, label) of a run: its variant plus each deliberate option that departs from the
+    default, read from `<run_dir>/config.json` (the variant alone when there is none)."""
+    try:
+        stored = json.loads((Path(run_dir) / "config.json").read_text())
+    except (OSError, ValueError):
+        stored = {}
+    default = Config().to_dict()
+    key, label = variant, VARIANT_LABELS.get(variant, variant)
+    for (section, name), (short, unit) in DELIBERATE_OPTIONS.items():
+        value = stored.get(section, {}).get(name)
+        if value is not None and value != default[section][name]:
+            key += f"+{short}={value:g}"
+            label += f", {short} {value:g} {unit}"
+    return key, label
+
+
+def read_health(run_dir: Path) -> dict[int, dict[str, float]]:
+    """{env_steps: optimiser health} from `checkpoints/step_*.health.json` (empty when none)."""
+    out: dict[int, dict[str, float]] = {}
+    directory = Path(run_dir) / "checkpoints"
+    if directory.is_dir():
+        for p in directory.iterdir():
+            m = _HEALTH_NAME.match(p.name)
+            if m:
+                try:
+                    out[int(m.group(1))] = json.loads(p.read_text())
+                except (OSError, ValueError):
+                    continue
+    return out
+
+
+def run_target_env_steps(run_dir: Path) -> int | None:
+    try:
+        return int(json.loads((Path(run_dir) / "config.json").read_text())["run"]["env_steps"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
 
 
 @dataclass
@@ -36,6 +90,22 @@ class RunResults:
     variant: str
     run_seed: int
     evals: list[dict[str, Any]] = field(default_factory=list)
+    arm: str = ""
+    label: str = ""
+    target_env_steps: int | None = None
+    health: dict[int, dict[str, float]] = field(default_factory=dict)
+
+    @property
+    def verdict(self) -> CollapseVerdict:
+        return collapse_verdict(self.success_curve(), self.health)
+
+    @property
+    def status(self) -> str:
+        """'finished', or 'stopped at N env steps' when the final checkpoint is short of the target."""
+        final = self.final["env_steps"]
+        if self.target_env_steps is None or final >= self.target_env_steps:
+            return "finished"
+        return f"stopped at {final:,} of {self.target_env_steps:,} env steps"
 
     @property
     def final(self) -> dict[str, Any]:
@@ -63,20 +133,22 @@ def load_run(run_dir: str | Path) -> RunResults:
     if len(set(steps)) != len(steps):
         raise UserError(f"{d}: two evaluation results for the same env steps")
     variant, seed = identities.pop()
-    return RunResults(run_dir=d, variant=variant, run_seed=seed, evals=evals)
+    arm, label = run_arm(d, variant)
+    return RunResults(run_dir=d, variant=variant, run_seed=seed, evals=evals, arm=arm,
+                      label=label, target_env_steps=run_target_env_steps(d), health=read_health(d))
 
 
 def load_runs(run_dirs: list[str | Path]) -> list[RunResults]:
-    """All runs, in variant order then seed; a UserError if two are the same variant and seed."""
+    """All runs, in variant order, arm, then seed; a UserError if two are the same arm and seed."""
     runs = [load_run(d) for d in run_dirs]
     seen: dict[tuple[str, int], Path] = {}
     for run in runs:
-        key = (run.variant, run.run_seed)
+        key = (run.arm, run.run_seed)
         if key in seen:
-            raise UserError(f"{seen[key]} and {run.run_dir} are both variant {run.variant} seed "
+            raise UserError(f"{seen[key]} and {run.run_dir} are both {run.label} seed "
                             f"{run.run_seed}; give each run once")
         seen[key] = run.run_dir
-    return sorted(runs, key=lambda r: (_variant_order(r.variant), r.run_seed))
+    return sorted(runs, key=lambda r: (_variant_order(r.variant), r.arm, r.run_seed))
 
 
 def _variant_order(variant: str) -> tuple[int, str]:
@@ -84,9 +156,10 @@ def _variant_order(variant: str) -> tuple[int, str]:
 
 
 def _by_variant(runs: list[RunResults]) -> dict[str, list[RunResults]]:
+    """Runs grouped by arm (the variant plus deliberate options), in `load_runs` order."""
     grouped: dict[str, list[RunResults]] = {}
     for run in runs:
-        grouped.setdefault(run.variant, []).append(run)
+        grouped.setdefault(run.arm or run.variant, []).append(run)
     return grouped
 
 
@@ -94,12 +167,14 @@ def table_rows(runs: list[RunResults]) -> list[dict[str, Any]]:
     """One row per variant: {variant, label, seeds: {seed: final success %}, mean, ci_low,
     ci_high, n_seeds, final_env_steps: sorted distinct final env steps}."""
     rows = []
-    for variant, group in _by_variant(runs).items():
+    for arm, group in _by_variant(runs).items():
         finals = {r.run_seed: 100.0 * r.final["metrics"]["rates"]["success"] for r in group}
         mean, low, high = confidence_interval_95(list(finals.values()))
-        rows.append({"variant": variant, "label": VARIANT_LABELS.get(variant, variant),
+        rows.append({"variant": group[0].variant, "arm": arm,
+                     "label": group[0].label or VARIANT_LABELS.get(arm, arm),
                      "seeds": finals, "mean": mean, "ci_low": low, "ci_high": high,
                      "n_seeds": len(group),
+                     "collapsed_seeds": sorted(r.run_seed for r in group if r.verdict.collapsed),
                      "final_env_steps": sorted({r.final["env_steps"] for r in group})})
     return rows
 
@@ -115,7 +190,9 @@ def markdown_table(rows: list[dict[str, Any]]) -> str:
     lines = ["| " + " | ".join(head) + " |",
              "|" + "|".join([":---"] + ["---:"] * (len(head) - 1)) + "|"]
     for row in rows:
-        per_seed = [_pct(row["seeds"][s]) if s in row["seeds"] else "—" for s in seeds]
+        collapsed = set(row.get("collapsed_seeds", ()))
+        per_seed = [(_pct(row["seeds"][s]) + (" †" if s in collapsed else ""))
+                    if s in row["seeds"] else "—" for s in seeds]
         ci = ("n/a" if row["ci_low"] is None
               else f"[{row['ci_low']:.1f}, {row['ci_high']:.1f}]")
         fs = row["final_env_steps"]
@@ -130,33 +207,126 @@ def outcome_table(runs: list[RunResults]) -> str:
     head = ["Variant", *(o.replace("_", " ") for o in OUTCOMES), "n seeds"]
     lines = ["| " + " | ".join(head) + " |",
              "|" + "|".join([":---"] + ["---:"] * (len(head) - 1)) + "|"]
-    for variant, group in _by_variant(runs).items():
+    for arm, group in _by_variant(runs).items():
         means = [100.0 * sum(r.final["metrics"]["rates"][o] for r in group) / len(group)
                  for o in OUTCOMES]
-        lines.append("| " + " | ".join([VARIANT_LABELS.get(variant, variant),
+        lines.append("| " + " | ".join([group[0].label or VARIANT_LABELS.get(arm, arm),
                                         *(f"{m:.1f}" for m in means), str(len(group))]) + " |")
     return "\n".join(lines) + "\n"
 
 
-def results_markdown(runs: list[RunResults], table: str) -> str:
+def _speed_limits(metrics_list: list[dict[str, Any]]) -> list[str]:
+    return sorted({k for m in metrics_list for k in m.get("by_speed_limit", {})}, key=float)
+
+
+def speed_limit_table(runs: list[RunResults]) -> str:
+    """Final success (%) per obstacle speed limit L, mean over each arm's seeds, in Markdown."""
+    limits = _speed_limits([r.final["metrics"] for r in runs])
+    head = ["Arm", *(f"L = {v} m/s" for v in limits), "n seeds"]
+    lines = ["| " + " | ".join(head) + " |",
+             "|" + "|".join([":---"] + ["---:"] * (len(head) - 1)) + "|"]
+    for arm, group in _by_variant(runs).items():
+        cells = []
+        for v in limits:
+            vals = [100.0 * r.final["metrics"]["by_speed_limit"][v]["rates"]["success"]
+                    for r in group if v in r.final["metrics"].get("by_speed_limit", {})]
+            cells.append(f"{sum(vals) / len(vals):.1f}" if vals else "—")
+        lines.append("| " + " | ".join([group[0].label or arm, *cells, str(len(group))]) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def checkpoint_table(runs: list[RunResults]) -> str:
+    """Success (%) of every arm at every evaluated env-step count (mean over the seeds that have
+    it, with their number), so that arms compare at the same checkpoints."""
+    groups = _by_variant(runs)
+    steps = sorted({e["env_steps"] for r in runs for e in r.evals})
+    head = ["Env steps", *(g[0].label or arm for arm, g in groups.items())]
+    lines = ["| " + " | ".join(head) + " |", "|" + "|".join(["---:"] * len(head)) + "|"]
+    for n in steps:
+        cells = []
+        for group in groups.values():
+            vals = [100.0 * e["metrics"]["rates"]["success"] for r in group for e in r.evals
+                    if e["env_steps"] == n]
+            cells.append(f"{sum(vals) / len(vals):.1f} ({len(vals)})" if vals else "—")
+        lines.append("| " + " | ".join([f"{n:,}", *cells]) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def load_baselines(paths: list[str | Path]) -> list[dict[str, Any]]:
+    """Baseline result documents (`evaluate --baseline NAME --out FILE`); UserError if unreadable."""
+    docs = []
+    for p in paths:
+        try:
+            doc = json.loads(Path(p).read_text())
+            doc["metrics"]["rates"]["success"]
+        except (OSError, ValueError, KeyError, TypeError):
+            raise UserError(f"--baselines {p}: not a baseline result document (write one with "
+                            f"`dclpp-dist evaluate --baseline NAME --out FILE`)") from None
+        docs.append(doc)
+    return docs
+
+
+def baseline_table(baselines: list[dict[str, Any]]) -> str:
+    """Outcome rates (%) and success per L of each baseline, in Markdown."""
+    limits = _speed_limits([b["metrics"] for b in baselines])
+    head = ["Baseline", *(o.replace("_", " ") for o in OUTCOMES),
+            *(f"success L = {v}" for v in limits), "tasks"]
+    lines = ["| " + " | ".join(head) + " |",
+             "|" + "|".join([":---"] + ["---:"] * (len(head) - 1)) + "|"]
+    for b in baselines:
+        m = b["metrics"]
+        per_l = [f"{100.0 * m['by_speed_limit'][v]['rates']['success']:.1f}"
+                 if v in m.get("by_speed_limit", {}) else "—" for v in limits]
+        lines.append("| " + " | ".join([BASELINE_LABELS.get(b.get("agent"), str(b.get("agent"))),
+                                        *(f"{100.0 * m['rates'][o]:.1f}" for o in OUTCOMES),
+                                        *per_l, str(b.get("n_tasks", m.get("n_tasks")))]) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def results_markdown(runs: list[RunResults], table: str,
+                     baselines: list[dict[str, Any]] = (),
+                     density: dict[str, float] | None = None) -> str:
     n_tasks = sorted({r.final["n_tasks"] for r in runs})
     tasks = " or ".join(str(n) for n in n_tasks)
-    return (
-        "# Results\n\n"
+    collapsed = [r for r in runs if r.verdict.collapsed]
+    parts = [
+        "# Results\n\n",
         f"Success rate (%) at each run's final evaluated checkpoint on the fixed validation set "
         f"({tasks} tasks). Mean and 95 % confidence interval (Student's t over seeds) cover all "
         f"{len(runs)} runs given; none was dropped or selected. The interval is not clipped to "
-        f"[0, 100]; with few seeds it is wide.\n\n"
-        f"{table}\n"
-        "## Final outcomes (% of tasks, mean over seeds)\n\n"
+        f"[0, 100]; with few seeds it is wide. † marks a run the collapse rule flags (success "
+        f"more than 30 points below its best to the end, or a non-finite critic optimiser "
+        f"state).\n\n",
+        f"{table}\n",
+    ]
+    if baselines:
+        parts += ["## Baselines on the same tasks\n\n", baseline_table(list(baselines)), "\n"]
+    if density is not None:
+        parts.append(
+            f"Scenario obstacle density (initial layouts of {density['n_tasks']} validation "
+            f"tasks, {density['n_obstacles']} obstacles in a {density['world_size_m']:g} m "
+            f"world): area fraction {100 * density['area_fraction']:.1f} %, mean free path "
+            f"{density['mean_free_path_m']:.1f} m (pi x free area / total obstacle perimeter)."
+            f"\n\n")
+    parts += [
+        "## Final outcomes (% of tasks, mean over seeds)\n\n",
         "Each episode has exactly one outcome; precedence collision > left world > success > "
-        "timeout.\n\n"
-        f"{outcome_table(runs)}\n"
-        "## Runs\n\n"
-        + "".join(f"- {r.variant} seed {r.run_seed}: `{r.run_dir}` "
-                  f"({len(r.evals)} checkpoints evaluated, final {r.final['checkpoint']})\n"
-                  for r in runs)
-    )
+        "timeout.\n\n",
+        f"{outcome_table(runs)}\n",
+        "## Final success per obstacle speed limit L (%, mean over seeds)\n\n",
+        f"{speed_limit_table(runs)}\n",
+        "## Success at each checkpoint (%, mean over the seeds evaluated there, their number in "
+        "brackets)\n\n",
+        f"{checkpoint_table(runs)}\n",
+    ]
+    if collapsed:
+        parts.append("## Collapsed runs\n\n" + "".join(
+            f"- {r.label} seed {r.run_seed}: {r.verdict.describe()}\n" for r in collapsed) + "\n")
+    parts.append("## Runs\n\n" + "".join(
+        f"- {r.label} seed {r.run_seed}: `{r.run_dir}`, {r.status} "
+        f"({len(r.evals)} checkpoints evaluated, final {r.final['checkpoint']})\n"
+        for r in runs))
+    return "".join(parts)
 
 
 def write_results_csv(runs: list[RunResults], path: Path) -> None:
@@ -170,28 +340,35 @@ def write_results_csv(runs: list[RunResults], path: Path) -> None:
                     "variant": run.variant, "run_seed": run.run_seed, "run_dir": str(run.run_dir),
                     "checkpoint": e["checkpoint"], "env_steps": e["env_steps"],
                     "n_tasks": e["n_tasks"], **{f"{o}_rate": rates[o] for o in OUTCOMES},
-                    "is_final": e is run.final})
+                    "is_final": e is run.final, "arm": run.arm,
+                    "collapsed": run.verdict.collapsed})
 
 
-def make_report(run_dirs: list[str | Path], out_dir: str | Path) -> dict[str, Any]:
-    """Read the runs and write the three outputs; returns {table, png, markdown, csv, runs}."""
+def make_report(run_dirs: list[str | Path], out_dir: str | Path,
+                baseline_files: list[str | Path] = (),
+                density: dict[str, float] | None = None) -> dict[str, Any]:
+    """Read the runs (and baseline documents) and write the three outputs; returns
+    {table, png, markdown, csv, runs}. `density`: `density.scenario_density(...)`, optional."""
     from dclpp_dist.plots import plot_success_curves
 
     if not run_dirs:
         raise UserError("no run directories given")
     runs = load_runs(list(run_dirs))
+    baselines = load_baselines(list(baseline_files))
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
         raise UserError(f"--out {out} exists and is not a directory")
     out.mkdir(parents=True, exist_ok=True)
     curves: dict[str, dict[int, list[tuple[int, float]]]] = {}
+    labels = dict(VARIANT_LABELS)
     for run in runs:
-        curves.setdefault(run.variant, {})[run.run_seed] = run.success_curve()
-    png = plot_success_curves(curves, out / "success_curves.png", labels=VARIANT_LABELS,
+        curves.setdefault(run.arm, {})[run.run_seed] = run.success_curve()
+        labels[run.arm] = run.label
+    png = plot_success_curves(curves, out / "success_curves.png", labels=labels,
                               title="Offline success on the validation tasks")
     table = markdown_table(table_rows(runs))
     md = out / "results.md"
-    md.write_text(results_markdown(runs, table), encoding="utf-8")
+    md.write_text(results_markdown(runs, table, baselines, density), encoding="utf-8")
     csv_path = out / "results.csv"
     write_results_csv(runs, csv_path)
     return {"table": table, "png": png, "markdown": md, "csv": csv_path, "runs": runs}

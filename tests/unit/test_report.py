@@ -1,11 +1,14 @@
 import csv
+import json
 import subprocess
 import sys
 
 import pytest
 
+from dclpp_dist.config import Config
 from dclpp_dist.errors import UserError
 from dclpp_dist.eval_results import write_eval_results
+from dclpp_dist.metrics import summarize_episodes
 from dclpp_dist.report import load_runs, make_report, markdown_table, table_rows
 
 # Final successes match the paper's Table I rows for E3 and B0; earlier checkpoints are lower.
@@ -128,3 +131,47 @@ def test_cli_corrupt_evaluation_is_one_line_exit_2(tmp_path, runs):
 def test_cli_without_run_dir_is_usage_error():
     r = run_cli("report")
     assert r.returncode == 2 and r.stderr.strip().count("\n") == 0
+
+
+def _with_config(run_dir, **model):
+    cfg = Config().to_dict()
+    cfg["model"].update(model)
+    (run_dir / "config.json").write_text(json.dumps(cfg))
+    return run_dir
+
+
+def test_deliberate_option_makes_an_arm_of_its_own_and_collapse_is_flagged(tmp_path):
+    faithful = _with_config(write_run(tmp_path / "a", "b0", 1, [48, 5, 0]))
+    floor = _with_config(write_run(tmp_path / "b", "b0", 1, [48, 55, 64]), reciprocal_floor_m=0.01)
+    e3 = write_run(tmp_path / "c", "e3", 1, [40, 50, 59])
+    health = faithful / "checkpoints" / "step_000010000.health.json"
+    health.write_text(json.dumps({"critic_optim_nonfinite": 1.0}))
+    runs = load_runs([faithful, floor, e3])
+    assert [r.arm for r in runs] == ["e3", "b0", "b0+floor=0.01"]
+    rows = {r["arm"]: r for r in table_rows(runs)}
+    assert rows["b0"]["collapsed_seeds"] == [1] and rows["b0+floor=0.01"]["collapsed_seeds"] == []
+    assert rows["b0+floor=0.01"]["label"] == "Clearance (B0), floor 0.01 m"
+    faithful_run = [r for r in runs if r.arm == "b0"][0]
+    assert faithful_run.verdict.collapsed_at_env_steps == 20_000
+    assert faithful_run.verdict.critic_frozen_at_env_steps == 10_000
+    assert faithful_run.status == "stopped at 30,000 of 200,000 env steps"
+    out = make_report([faithful, floor, e3], tmp_path / "out")
+    md = out["markdown"].read_text()
+    assert "0.0 †" in md and "## Collapsed runs" in md and "frozen" in md
+    assert "| 20,000 | 50.0 (1) | 5.0 (1) | 55.0 (1) |" in md
+
+
+def test_baselines_and_density_enter_the_report(tmp_path, runs):
+    doc = {"agent": "pid_expert", "n_tasks": 100,
+           "metrics": summarize_episodes(episodes(59))}
+    path = tmp_path / "pid.json"
+    path.write_text(json.dumps(doc))
+    density = {"area_fraction": 0.026, "mean_free_path_m": 23.4, "n_obstacles": 20,
+               "world_size_m": 20.0, "n_tasks": 100}
+    md = make_report(runs, tmp_path / "out", [path], density)["markdown"].read_text()
+    assert "PID expert (no obstacle avoidance) | 59.0 |" in md
+    assert "area fraction 2.6 %, mean free path 23.4 m" in md
+    bad = tmp_path / "bad.json"
+    bad.write_text("{}")
+    with pytest.raises(UserError):
+        make_report(runs, tmp_path / "out2", [bad])
