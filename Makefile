@@ -12,7 +12,7 @@ TRAIN_ARGS ?=
 $(VENV)/.installed: pyproject.toml
 	test -x $(PY) || python3 -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip show torch >/dev/null 2>&1 || $(PY) -m pip install -q torch==2.13.0 --index-url $(TORCH_INDEX)
+	$(PY) -m pip show torch >/dev/null 2>&1 || $(PY) -m pip install -q --retries 1 torch==2.13.0 --index-url $(TORCH_INDEX)
 	$(PY) -m pip install -q -e '.[test]'
 	touch $@
 
