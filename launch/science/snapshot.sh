@@ -1,0 +1,17 @@
+#!/usr/bin/env bash
+# Snapshot the committed package (HEAD) for the science runs and make it the current one; create
+# SCIENCE_DIR/venv with the package's dependencies the first time.
+set -euo pipefail
+SCIENCE_DIR=${SCIENCE_DIR:-/root/dclpp-science}
+repo=$(cd "$(dirname "$0")/../.." && pwd)
+sha=$(git -C "$repo" rev-parse HEAD); short=${sha:0:7}
+mkdir -p "$SCIENCE_DIR/code-$short" "$SCIENCE_DIR/runs" "$SCIENCE_DIR/logs"
+git -C "$repo" archive HEAD | tar -x -C "$SCIENCE_DIR/code-$short"
+echo "$sha" > "$SCIENCE_DIR/code-$short/.commit"
+echo "$short" > "$SCIENCE_DIR/CODE_SHA"
+if [ ! -x "$SCIENCE_DIR/venv/bin/python" ]; then
+  python3 -m venv "$SCIENCE_DIR/venv"
+  "$SCIENCE_DIR/venv/bin/pip" install -q --retries 1 torch==2.13.0 --index-url https://download.pytorch.org/whl/cpu
+  "$SCIENCE_DIR/venv/bin/pip" install -q "$SCIENCE_DIR/code-$short"
+fi
+echo "science code is now $short ($SCIENCE_DIR/code-$short)"
