@@ -312,7 +312,8 @@ class LearnerNode:
         if problem is None:
             return False
         if not self.cfg.run.stop_on_nonfinite:
-            if problem != self.nonfinite_seen:
+            what = problem.split(" after ")[0]  # warn once per kind of problem, not per window
+            if self.nonfinite_seen is None or what != self.nonfinite_seen.split(" after ")[0]:
                 log.warning("%s (run.stop_on_nonfinite=false: training goes on)", problem)
             self.nonfinite_seen = problem
             return False
