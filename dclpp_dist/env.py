@@ -644,13 +644,19 @@ class NavEnv(EnvBase):
 
     # -- step
     def _step(self, tensordict: TensorDict) -> TensorDict:
+        s = self.scenario_config
+        action = tensordict.get("action").detach().cpu().numpy()
+        return self.step_velocity(*velocity_targets(action, s.v_max_mps, s.omega_max_radps))
+
+    def step_velocity(self, v_t: float, w_t: float) -> TensorDict:
+        """One step toward the velocity targets (v_t [m/s], ω_t [rad/s]), as `_step` after it
+        maps the action; returns the next-step TensorDict (a deployed robot's commands enter
+        here, see `sim_robot.py`)."""
         world, s = self.world, self.scenario_config
         if world.owner is not self:
             raise RuntimeError("the shared IR-SIM world was reset by another NavEnv of this "
                                "process; reset this env before stepping it")
         layout = self.layout
-        action = tensordict.get("action").detach().cpu().numpy()
-        v_t, w_t = velocity_targets(action, s.v_max_mps, s.omega_max_radps)
         v_now, w_now = world.robot_velocity
         v = accel_bounded(v_t, v_now, layout.accel_v_mps2, s.step_time_s, 0.0, s.v_max_mps)
         w = accel_bounded(w_t, w_now, layout.accel_omega_radps2, s.step_time_s,

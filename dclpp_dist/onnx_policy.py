@@ -40,6 +40,12 @@ def read_sidecar(onnx_path: str | Path) -> dict[str, Any]:
     return doc
 
 
+def beam_angles(sidecar: dict[str, Any]) -> np.ndarray:
+    """(N,) beam angles in the sensor frame [rad], spaced as IR-SIM spaces them."""
+    s = sidecar["sensor"]
+    return np.linspace(float(s["angle_min_rad"]), float(s["angle_max_rad"]), num=int(s["beams"]))
+
+
 class OnnxPolicy:
     """onnxruntime session of an exported policy (single-threaded: a robot computer is shared)."""
 
@@ -49,9 +55,7 @@ class OnnxPolicy:
         self.variant = sidecar["variant"]
         self.channels = len(POINT_CHANNELS[self.variant])
         self.n_bins = int(sidecar["n_bins"])
-        s = sidecar["sensor"]
-        self.angles_rad = np.linspace(float(s["angle_min_rad"]), float(s["angle_max_rad"]),
-                                      num=int(s["beams"]))
+        self.angles_rad = beam_angles(sidecar)
 
     @classmethod
     def load(cls, onnx_path: str | Path, threads: int = 1) -> "OnnxPolicy":
@@ -83,4 +87,4 @@ class OnnxPolicy:
                               np.asarray(state, np.float32)[None])[0]
 
 
-__all__ = ["OnnxPolicy", "read_sidecar"]
+__all__ = ["OnnxPolicy", "beam_angles", "read_sidecar"]

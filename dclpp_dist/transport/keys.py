@@ -142,3 +142,61 @@ class Keys:
         if len(parts) != n or not all(parts):
             raise KeyFormatError(f"not a {channel} key of run {self.run_id!r}: {key!r}")
         return parts
+
+
+# ---- deploy: one robot and its drive node --------------------------------------------------
+
+DRIVE_PREFIX = "dclpp/robot"
+"""Default key prefix of a robot's drive keys."""
+
+
+def valid_prefix(prefix: str) -> bool:
+    """True for '/'-separated chunks of ASCII letters, digits, '-' and '_' (no wildcards)."""
+    return isinstance(prefix, str) and bool(prefix) and all(valid_run_id(c)
+                                                             for c in prefix.split("/"))
+
+
+@dataclass(frozen=True)
+class DriveKeys:
+    """Key expressions between a robot and its drive node, under one prefix.
+
+        <prefix>/scan      robot -> node, every scan
+        <prefix>/odom      robot -> node, odometry (before the scan it goes with)
+        <prefix>/goal      anyone -> node, the goal
+        <prefix>/cmd_vel   node -> robot, one command per scan, zeros on a safety stop
+        <prefix>/status    node -> anyone, JSON state, counters, on change and each second
+
+    >>> DriveKeys().scan, DriveKeys("lab/r2").inputs()
+    ('dclpp/robot/scan', 'lab/r2/*')
+    """
+
+    prefix: str = DRIVE_PREFIX
+
+    def __post_init__(self) -> None:
+        if not valid_prefix(self.prefix):
+            raise KeyFormatError(f"prefix must be '/'-separated letters, digits, '-' or '_', "
+                                 f"got {self.prefix!r}")
+
+    @property
+    def scan(self) -> str:
+        return f"{self.prefix}/scan"
+
+    @property
+    def odom(self) -> str:
+        return f"{self.prefix}/odom"
+
+    @property
+    def goal(self) -> str:
+        return f"{self.prefix}/goal"
+
+    @property
+    def cmd_vel(self) -> str:
+        return f"{self.prefix}/cmd_vel"
+
+    @property
+    def status(self) -> str:
+        return f"{self.prefix}/status"
+
+    def inputs(self) -> str:
+        """One expression for scan, odom and goal, so that one FIFO keeps their order."""
+        return f"{self.prefix}/*"
