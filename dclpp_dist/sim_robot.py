@@ -10,7 +10,8 @@ goal with the episode's acceleration limits) and applies velocity commands throu
     goal = robot.goal()
     odom, scan = robot.odometry(seq, stamp_s), robot.scan(seq, stamp_s)
     done = robot.apply(cmd.v_mps, cmd.omega_radps)
-    robot.summary()            # env.episode_summary(): outcome, steps, path
+    robot.summary()            # env.episode_summary(): outcome, steps, path length
+    robot.path_xy              # [(x, y), ...] of the episode
 """
 
 from __future__ import annotations
@@ -28,11 +29,14 @@ class SimRobot:
     def __init__(self, env) -> None:
         self.env = env
         self.done = True
+        self.path_xy: list[tuple[float, float]] = []
+        """Robot positions of the episode, start included [m]."""
 
     def start(self, task) -> None:
         """Reset to `task` (a TaskSpec or seed)."""
         self.env.reset_task(task)
         self.done = False
+        self.path_xy = [self.env.world.robot_pose[:2]]
 
     def goal(self) -> Goal:
         layout = self.env.layout
@@ -62,6 +66,7 @@ class SimRobot:
             raise RuntimeError("SimRobot.apply after the episode ended; call start()")
         nxt = self.env.step_velocity(float(v_mps), float(omega_radps))
         self.done = bool(nxt["done"])
+        self.path_xy.append(self.env.world.robot_pose[:2])
         return self.done
 
     def summary(self) -> dict[str, Any]:

@@ -77,8 +77,8 @@ def _publish_step(bus, keys: DriveKeys, robot, seq: int, stamp_s: float) -> None
 def play_lockstep(bus, keys: DriveKeys, robot, tasks: Sequence, *,
                   command_timeout_s: float = 60.0, drive: subprocess.Popen | None = None
                   ) -> list[dict[str, Any]]:
-    """Play each task to its end, one command per scan; returns the episode summaries (with
-    `stops`: answers that were safety stops, 0 in a healthy loop)."""
+    """Play each task to its end, one command per scan; returns the episode summaries, with
+    `stops` (answers that were safety stops, 0 in a healthy loop) and `path_xy`."""
     commands = bus.subscribe(keys.cmd_vel, capacity=COMMAND_CAPACITY, newest_only=True)
     summaries = []
     seq = 0
@@ -94,7 +94,7 @@ def play_lockstep(bus, keys: DriveKeys, robot, tasks: Sequence, *,
                 stops += cmd.stop
                 if robot.apply(cmd.v_mps, cmd.omega_radps):
                     break
-            summaries.append({**robot.summary(), "stops": stops})
+            summaries.append({**robot.summary(), "stops": stops, "path_xy": list(robot.path_xy)})
     finally:
         commands.close()
     return summaries
