@@ -15,6 +15,7 @@ from __future__ import annotations
 import contextlib
 import io
 import json
+import logging
 import math
 import warnings
 from pathlib import Path
@@ -122,12 +123,18 @@ def export_checkpoint(checkpoint: str | Path, out: str | Path) -> dict[str, Any]
     # torch's dynamo exporter: the TorchScript one (dynamo=False) fails on this network (its
     # constant folding breaks on F1; without folding, the G2 graph does not load). It narrates
     # its passes on stdout and warns about optional packages: keep a command's stdout clean.
-    with torch.no_grad(), contextlib.redirect_stdout(io.StringIO()), warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        program = torch.onnx.export(module, example, input_names=list(INPUT_NAMES),
-                                    output_names=list(OUTPUT_NAMES), dynamo=True,
-                                    dynamic_shapes=({0: batch}, {0: batch}), opset_version=OPSET,
-                                    verbose=False)
+    onnx_log = logging.getLogger("torch.onnx")
+    level = onnx_log.level
+    onnx_log.setLevel(logging.ERROR)
+    try:
+        with torch.no_grad(), contextlib.redirect_stdout(io.StringIO()), warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            program = torch.onnx.export(module, example, input_names=list(INPUT_NAMES),
+                                        output_names=list(OUTPUT_NAMES), dynamo=True,
+                                        dynamic_shapes=({0: batch}, {0: batch}),
+                                        opset_version=OPSET, verbose=False)
+    finally:
+        onnx_log.setLevel(level)
     program.save(str(out))
     sidecar = make_sidecar(cfg, loaded.meta)
     sidecar_path(out).write_text(json.dumps(sidecar, indent=1) + "\n")

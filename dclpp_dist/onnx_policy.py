@@ -72,7 +72,8 @@ class OnnxPolicy:
         try:
             session = ort.InferenceSession(str(p), options, providers=["CPUExecutionProvider"])
         except Exception as exc:  # onnxruntime raises its own exception types
-            first = str(exc).strip().splitlines()[0][:160] if str(exc).strip() else type(exc).__name__
+            text = str(exc).strip()
+            first = text.splitlines()[0][:160] if text else type(exc).__name__
             raise UserError(f"{p}: not a loadable ONNX model ({first})") from None
         return cls(session, sidecar)
 

@@ -15,6 +15,7 @@ of its command, both transport legs and the node's work included.
 
 from __future__ import annotations
 
+import collections
 import itertools
 import subprocess
 import sys
@@ -23,8 +24,8 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from dclpp_dist.transport.drive_messages import (decode_command, encode_goal, encode_odometry,
-                                                 encode_scan)
+from dclpp_dist.transport.drive_messages import (decode_command, decode_drive_status,
+                                                 encode_goal, encode_odometry, encode_scan)
 from dclpp_dist.transport.keys import DriveKeys
 
 COMMAND_CAPACITY = 64
@@ -118,12 +119,15 @@ def _answer(commands, seq: int, timeout_s: float, drive):
 def play_realtime(bus, keys: DriveKeys, robot, tasks: Sequence, n_scans: int,
                   rate_hz: float = 10.0, settle_s: float = 1.0) -> dict[str, Any]:
     """Scans at `rate_hz` for `n_scans` scans (tasks repeat as episodes end), the newest command
-    applied at each step; returns latency figures [ms] and counts."""
+    applied at each step; returns latency figures [ms], counts, safety stops by reason and the
+    node's last status."""
     commands = bus.subscribe(keys.cmd_vel, capacity=COMMAND_CAPACITY, newest_only=True)
+    statuses = bus.subscribe(keys.status, capacity=1, newest_only=True)
     period = 1.0 / rate_hz
     stamps: dict[int, float] = {}
     latencies: list[float] = []
-    stops = episodes = 0
+    stop_reasons: collections.Counter[str] = collections.Counter()
+    episodes = 0
     v = w = 0.0
     task_cycle = itertools.cycle(tasks)
 
@@ -132,7 +136,7 @@ def play_realtime(bus, keys: DriveKeys, robot, tasks: Sequence, n_scans: int,
         bus.put(keys.goal, encode_goal(robot.goal()))
 
     def drain(until: float) -> None:
-        nonlocal v, w, stops
+        nonlocal v, w
         while True:
             item = commands.try_recv()
             if item is None:
@@ -145,7 +149,8 @@ def play_realtime(bus, keys: DriveKeys, robot, tasks: Sequence, n_scans: int,
             sent = stamps.pop(cmd.scan_seq, None)
             if sent is not None:
                 latencies.append(received - sent)
-            stops += cmd.stop
+            if cmd.stop:
+                stop_reasons[cmd.reason] += 1
             v, w = cmd.v_mps, cmd.omega_radps
 
     try:
@@ -162,12 +167,15 @@ def play_realtime(bus, keys: DriveKeys, robot, tasks: Sequence, n_scans: int,
                 v = w = 0.0
                 start()
         drain(time.monotonic() + settle_s)
+        last_status = statuses.try_recv()
     finally:
         commands.close()
+        statuses.close()
     ms = np.asarray(latencies) * 1e3
     return {"scans": n_scans, "answered": int(ms.size), "unanswered": n_scans - int(ms.size),
-            "late": int((ms > period * 1e3).sum()), "stops": stops, "episodes_ended": episodes,
-            "rate_hz": rate_hz,
+            "late": int((ms > period * 1e3).sum()), "stops": dict(stop_reasons),
+            "episodes_ended": episodes, "rate_hz": rate_hz,
+            "node": None if last_status is None else decode_drive_status(last_status[1]),
             "latency_ms": ({"p50": float(np.percentile(ms, 50)),
                             "p99": float(np.percentile(ms, 99)), "max": float(ms.max()),
                             "mean": float(ms.mean())} if ms.size else None)}

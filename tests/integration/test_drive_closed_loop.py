@@ -9,8 +9,8 @@ import pytest
 from dclpp_dist.env import NavEnv, validation_tasks
 from dclpp_dist.evaluate import PolicyAgent, load_for_evaluation, make_policy, run_episode
 from dclpp_dist.export import export_checkpoint
-from dclpp_dist.launch.closed_loop import (_publish_step, play_lockstep, spawn_drive,
-                                           stop_drive, wait_for_drive)
+from dclpp_dist.launch.closed_loop import (_publish_step, play_lockstep, play_realtime,
+                                           spawn_drive, stop_drive, wait_for_drive)
 from dclpp_dist.sim_robot import SimRobot
 from dclpp_dist.transport.drive_messages import decode_command, decode_drive_status, encode_goal
 from dclpp_dist.transport.keys import DriveKeys
@@ -61,6 +61,7 @@ def test_lockstep_episodes_equal_evaluate_and_the_node_stops_safely(tmp_path, fr
         env, expected = _evaluate_in_process(loaded)
         robot = SimRobot(env)
         got = play_lockstep(bus, keys, robot, TASKS, drive=drive)
+        realtime = play_realtime(bus, keys, robot, TASKS, n_scans=20, rate_hz=20.0)
         _check_safety(bus, keys, robot)
         assert drive.poll() is None                      # alive after the bad frames
     finally:
@@ -68,6 +69,9 @@ def test_lockstep_episodes_equal_evaluate_and_the_node_stops_safely(tmp_path, fr
         bus.close()
         log.close()
     assert code == 0, (tmp_path / "drive.log").read_text()[-2000:]
+    # Real time on a loaded machine: most scans are answered; figures are the bench's business.
+    assert realtime["answered"] >= 10 and realtime["latency_ms"]["p50"] > 0
+    assert realtime["node"]["malformed"] == 0 and realtime["node"]["variant"] == variant
     outcomes = set()
     for episode, (ref, path) in zip(got, expected):
         assert episode["task_seed"] == ref["task_seed"]

@@ -123,3 +123,42 @@ def test_drive_keys():
     for bad in ("", "a/*", "a//b", "a/**", "sp ace"):
         with pytest.raises(KeyFormatError):
             DriveKeys(bad)
+
+
+# The robot-side bridge of the README (Deploy), with nothing but struct, json and numpy.
+def bridge_frame(kind, meta, arrays=()):
+    """arrays: (name, numpy array) pairs, little-endian, C order."""
+    descriptors, data = [], b""
+    for name, a in arrays:
+        data += b"\0" * (-len(data) % 8)
+        descriptors.append({"name": name, "dtype": a.dtype.name, "shape": list(a.shape),
+                            "offset": len(data)})
+        data += a.tobytes()
+    text = json.dumps({"meta": meta, "arrays": descriptors}).encode()
+    pad = b"\0" * (-(24 + len(text)) % 8)
+    header = struct.pack("<4sBBHIIQ", b"DCLP", 1, kind, 0, len(text), 0, len(data))
+    return header + text + pad + data
+
+
+def bridge_command(payload):
+    magic, version, kind, _flags, n, _, _ = struct.unpack_from("<4sBBHIIQ", payload)
+    assert (magic, version, kind) == (b"DCLP", 1, 19)
+    meta = json.loads(payload[24:24 + n])["meta"]
+    return meta["v_mps"], meta["omega_radps"], meta["stop"]
+
+
+def test_a_bridge_without_dclpp_dist_can_speak_the_format():
+    ranges = np.linspace(0.5, 14.0, 540)
+    valid = ranges < 10
+    radial = np.zeros(540, np.float32)
+    scan = decode_scan(bridge_frame(16, {"seq": 5, "stamp_s": 1.5},
+                                    [("ranges_m", ranges), ("valid", valid),
+                                     ("radial_velocity_mps", radial)]))
+    assert scan.seq == 5 and np.array_equal(scan.ranges_m, ranges)
+    assert np.array_equal(scan.valid, valid) and scan.radial_velocity_mps.shape == (540,)
+    odom = decode_odometry(bridge_frame(17, {"seq": 0, "stamp_s": 0.0, "x_m": 1.0, "y_m": 2.0,
+                                             "yaw_rad": 0.1, "v_mps": 0.0, "omega_radps": 0.0}))
+    assert odom.y_m == 2.0
+    assert decode_goal(bridge_frame(18, {"x_m": 3.0, "y_m": 4.0})) == Goal(3.0, 4.0)
+    cmd = Command(seq=1, scan_seq=5, stamp_s=1.5, v_mps=0.5, omega_radps=-0.25)
+    assert bridge_command(encode_command(cmd)) == (0.5, -0.25, False)

@@ -57,6 +57,8 @@ def _features(variant, cfg, angles, scans):
 @pytest.mark.parametrize("variant", VARIANTS)
 def test_onnxruntime_equals_torch_policy_on_recorded_observations(tmp_path, recorded_scans,
                                                                   variant, one_torch_thread):
+    """The checkpoint's alpha (B0-Prec: beta, p) and lambda differ from a fresh network's, and the
+    graph has no input for them: equality shows they are inside it."""
     cfg_rec, angles, scans, states = recorded_scans
     ckpt = write_policy_checkpoint(tmp_path / "run", variant,
                                    cfg=deploy_config(variant, tiny_model=False))
@@ -79,23 +81,6 @@ def test_onnxruntime_equals_torch_policy_on_recorded_observations(tmp_path, reco
     assert sidecar["state_layout"] == list(STATE_LAYOUT)
     assert read_sidecar(out) == json.loads(sidecar_path(out).read_text()) == sidecar
     assert np.array_equal(onnx_policy.angles_rad, angles)  # the sidecar rebuilds IR-SIM's beams
-
-
-def test_learned_encodings_and_lambda_are_inside_the_graph(tmp_path, recorded_scans,
-                                                           one_torch_thread):
-    """Two checkpoints differing only in alpha (F1: and lambda) export different graphs."""
-    cfg_rec, angles, scans, states = recorded_scans
-    points = _features("f1", cfg_rec, angles, scans[:200])
-    a = OnnxPolicy.load(_export(tmp_path / "a", "f1", motion_lambda=0.6))
-    b = OnnxPolicy.load(_export(tmp_path / "b", "f1", motion_lambda=0.1))
-    assert np.abs(a.act_batch(points, states[:200]) - b.act_batch(points, states[:200])).max() > 1e-4
-
-
-def _export(directory, variant, **kw):
-    ckpt = write_policy_checkpoint(directory / "run", variant, **kw)
-    out = directory / "policy.onnx"
-    export_checkpoint(ckpt, out)
-    return out
 
 
 def test_checkpoint_of_another_format_is_a_user_error(tmp_path, capsys):
