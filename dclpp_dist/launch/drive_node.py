@@ -92,8 +92,7 @@ class DriveNode:
 
 
 def drive_main(policy_path: str, connect: list[str], prefix: str, settings,
-               zenoh_config: str | None = None, max_seconds: float | None = None,
-               ready=None) -> int:
+               zenoh_config: str | None = None, max_seconds: float | None = None) -> int:
     """The `dclpp-dist drive` process: open a Zenoh client, run the node until a signal."""
     from dclpp_dist.launch.processes import StopFlag
     from dclpp_dist.onnx_policy import OnnxPolicy
@@ -105,8 +104,6 @@ def drive_main(policy_path: str, connect: list[str], prefix: str, settings,
     bus = ZenohBus.open("client", connect=connect, config_file=zenoh_config)
     try:
         node = DriveNode(bus, DriveCore(policy, settings), keys)
-        if ready is not None:
-            ready()
         deadline = None if max_seconds is None else time.monotonic() + max_seconds
         while not stop() and (deadline is None or time.monotonic() < deadline):
             node.poll(timeout_s=0.01)

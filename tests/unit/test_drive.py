@@ -176,3 +176,33 @@ def test_node_answers_the_newest_scan_with_the_odometry_before_it():
     node.close()
     last = decode_command(commands.try_recv()[1])
     assert last.stop and last.reason == "shutdown" and (last.v_mps, last.omega_radps) == (0, 0)
+
+
+@pytest.mark.parametrize("argv,message", [
+    (["drive", "--policy", "/nonexistent/p.onnx", "--connect", "tcp/127.0.0.1:7447"],
+     "policy not found"),
+    (["drive", "--policy", "p.onnx", "--connect", "bogus"], "expected PROTO/HOST:PORT"),
+    (["drive", "--policy", "p.onnx", "--connect", "tcp/127.0.0.1:7447", "--prefix", "a/*"],
+     "--prefix"),
+    (["drive", "--policy", "p.onnx", "--connect", "tcp/127.0.0.1:7447", "--scan-timeout-s",
+      "0"], "positive"),
+    (["export", "/nonexistent/step_000000100.pt"], "checkpoint not found"),
+])
+def test_drive_and_export_mistakes_are_one_line_exit_2(argv, message, capsys):
+    from dclpp_dist.cli import main
+
+    try:
+        code = main(argv)
+    except SystemExit as exc:  # argparse's own checks exit from inside parse_args
+        code = exc.code
+    err = capsys.readouterr().err
+    assert code == 2 and len(err.strip().splitlines()) == 1 and message in err, err
+
+
+def test_a_policy_without_its_sidecar_is_a_user_error(tmp_path, capsys):
+    from dclpp_dist.cli import main
+
+    (tmp_path / "p.onnx").write_bytes(b"onnx?")
+    code = main(["drive", "--policy", str(tmp_path / "p.onnx"), "--connect", "tcp/127.0.0.1:1"])
+    err = capsys.readouterr().err
+    assert code == 2 and "sidecar not found" in err and len(err.strip().splitlines()) == 1
