@@ -119,9 +119,13 @@ class DriveCore:
         return None
 
     def handle(self, channel: str, message, now_s: float) -> Command | None:
-        """Act on a decoded message: a Command for a scan, None otherwise."""
+        """Act on a decoded message: a Command for a scan, None otherwise; never raises."""
         if channel == "scan":
-            return self.on_scan(message, now_s)
+            try:
+                return self.on_scan(message, now_s)
+            except Exception:  # noqa: BLE001 -- a scan the checks let through must not kill the node
+                self.malformed["unusable_scan"] += 1
+                return self._stop(message.seq, message.stamp_s, "policy_error", now_s)
         if channel == "odom":
             self.on_odometry(message, now_s)
         else:

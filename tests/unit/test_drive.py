@@ -206,3 +206,17 @@ def test_a_policy_without_its_sidecar_is_a_user_error(tmp_path, capsys):
     code = main(["drive", "--policy", str(tmp_path / "p.onnx"), "--connect", "tcp/127.0.0.1:1"])
     err = capsys.readouterr().err
     assert code == 2 and "sidecar not found" in err and len(err.strip().splitlines()) == 1
+
+
+def test_a_policy_that_raises_gives_a_stop_not_a_crash():
+    class Broken(RecordingPolicy):
+        def act(self, points, state):
+            raise RuntimeError("onnxruntime failed")
+
+    policy = Broken("b0")
+    core = DriveCore(policy)
+    core.on_frame("goal", encode_goal(Goal(5.0, 5.0)), 0.0)
+    core.on_frame("odom", encode_odometry(Odometry(0, 0.0, 1.0, 1.0, 0.0, 0.0, 0.0)), 0.0)
+    cmd = core.on_frame("scan", _scan_frame(), 0.01)
+    assert cmd.stop and cmd.reason == "policy_error" and (cmd.v_mps, cmd.omega_radps) == (0, 0)
+    assert core.status(0.01)["malformed_by_reason"] == {"unusable_scan": 1}
