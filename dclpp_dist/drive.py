@@ -123,7 +123,7 @@ class DriveCore:
         if channel == "scan":
             try:
                 return self.on_scan(message, now_s)
-            except Exception:  # noqa: BLE001 -- a scan the checks let through must not kill the node
+            except Exception:  # noqa: BLE001 -- a scan that passed the checks must not kill it
                 self.malformed["unusable_scan"] += 1
                 return self._stop(message.seq, message.stamp_s, "policy_error", now_s)
         if channel == "odom":
