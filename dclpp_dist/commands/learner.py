@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from dclpp_dist.commands.runflags import add_run_flags, config_from_run_flags, run_secret
+from dclpp_dist.commands.runflags import (add_run_flags, config_from_run_flags,
+                                          resolve_auto_resume, run_secret)
 
 
 def register(subparsers) -> None:
@@ -16,6 +17,7 @@ def register(subparsers) -> None:
 
 
 def run(args) -> int:
+    resolve_auto_resume(args)
     cfg = config_from_run_flags(args)
     from pathlib import Path
 

@@ -22,6 +22,9 @@ def add_run_flags(parser: argparse.ArgumentParser, *, learner: bool) -> None:
         parser.add_argument("--device", help="learner device: cpu (default), cuda, cuda:N")
         parser.add_argument("--resume", metavar="RUN_DIR",
                             help="continue the run in RUN_DIR from its newest checkpoint")
+        parser.add_argument("--auto-resume", action="store_true",
+                            help="continue the run if its run directory holds a checkpoint, "
+                                 "else start it (for restart policies: compose, systemd)")
     add_config_flags(parser)
 
 
@@ -59,6 +62,31 @@ def config_from_run_flags(args: argparse.Namespace, extra: dict | None = None) -
             raise UserError(f"--resume {args.resume}: the run is of variant {stored_variant!r}, "
                             f"not {cfg.observation.variant!r}")
     return cfg.checked()
+
+
+def resolve_auto_resume(args: argparse.Namespace) -> None:
+    """With --auto-resume, set `args.resume` to the run directory if it holds a checkpoint.
+
+    The run directory is the one a fresh start would use (--run-dir, --run-id, --config, --set).
+    """
+    if not getattr(args, "auto_resume", False):
+        return
+    if args.resume:
+        raise UserError("--auto-resume and --resume exclude each other: use one")
+    import sys
+
+    from dclpp_dist.checkpoint import latest_checkpoint
+
+    run_dir = Path(config_from_run_flags(args).run.run_dir)
+    newest = latest_checkpoint(run_dir)
+    if newest is None:
+        print(f"dclpp-dist: --auto-resume: {run_dir} holds no checkpoint, starting a new run",
+              file=sys.stderr, flush=True)
+        return
+    args.resume = str(run_dir)
+    config_from_run_flags(args)  # --resume's checks (variant, stored config) before the news
+    print(f"dclpp-dist: --auto-resume: continuing the run in {run_dir} from {newest.name}",
+          file=sys.stderr, flush=True)
 
 
 def run_secret(cfg: Config) -> bytes | None:

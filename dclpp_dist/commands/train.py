@@ -5,7 +5,8 @@ from __future__ import annotations
 from pathlib import Path
 
 from dclpp_dist.cli_util import positive_int
-from dclpp_dist.commands.runflags import add_run_flags, config_from_run_flags, run_secret
+from dclpp_dist.commands.runflags import (add_run_flags, config_from_run_flags,
+                                          resolve_auto_resume, run_secret)
 
 
 def register(subparsers) -> None:
@@ -26,6 +27,7 @@ def run(args) -> int:
     extra = {"run": {"actors": args.actors}} if args.actors else {}
     if args.listen:
         extra.setdefault("transport", {})["listen"] = args.listen
+    resolve_auto_resume(args)
     cfg = config_from_run_flags(args, extra)
     run_dir = Path(cfg.run.run_dir)
     from dclpp_dist.launch import wiring
