@@ -23,6 +23,7 @@ COMMAND_MODULES = (
     "dclpp_dist.commands.render",
     "dclpp_dist.commands.experiment",
     "dclpp_dist.commands.status",
+    "dclpp_dist.commands.router",
 )
 
 
