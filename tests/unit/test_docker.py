@@ -1,5 +1,6 @@
-"""docker/: the compose file against the Compose Specification's schema, and our services' commands
-against the project's own argument parser (there is no Docker engine to run them here)."""
+"""docker/: the compose files against the Compose Specification's schema, and our services' commands
+against the project's own argument parser (no Docker engine needed; the stack itself runs in
+tests/integration/test_docker_stack.py)."""
 
 import json
 import re
@@ -13,6 +14,7 @@ jsonschema = pytest.importorskip("jsonschema")
 
 ROOT = Path(__file__).resolve().parents[2]
 COMPOSE = ROOT / "docker" / "compose.yaml"
+LOOPBACK = ROOT / "docker" / "compose.loopback.yaml"
 DOCKERFILE = ROOT / "docker" / "Dockerfile"
 SCHEMA = ROOT / "tests" / "data" / "compose_spec.json"
 OUR_IMAGE = "dclpp-dist:cpu"
@@ -20,6 +22,16 @@ OUR_IMAGE = "dclpp-dist:cpu"
 
 def compose():
     return yaml.safe_load(COMPOSE.read_text())
+
+
+def loopback():
+    return yaml.safe_load(LOOPBACK.read_text())
+
+
+def interpolate(text: str, env: dict | None = None) -> str:
+    """Compose's `${VAR:-default}` with `env` (defaults where unset)."""
+    env = env or {}
+    return re.sub(r"\$\{(\w+):-([^}]*)\}", lambda m: env.get(m.group(1), m.group(2)), text)
 
 
 def validator():
@@ -63,21 +75,75 @@ def test_schema_rejects_a_broken_service():
 def test_services_and_volume():
     doc = compose()
     assert set(doc["services"]) == {"router", "learner", "actor"}
+    assert set(our_services()) == {"router", "learner", "actor"}, "one image for the whole stack"
     router = doc["services"]["router"]
-    assert router["image"].startswith("eclipse/zenoh")
-    assert router["command"] == ["-l", "tcp/[::]:7447"]
-    assert set(our_services()) == {"learner", "actor"}
+    assert argv_of(router)[1:] == ["router", "--listen", "tcp/0.0.0.0:7447"]
+    assert router["ports"] == ["${DCLPP_ROUTER_PORT:-7447}:7447"]
     actor = doc["services"]["actor"]
     # `docker compose up --scale actor=N` needs replicas without fixed names or host ports.
     assert "container_name" not in actor and "ports" not in actor
+    assert argv_of(actor)[argv_of(actor).index("--actor-id-base") + 1] == "auto"
     learner = doc["services"]["learner"]
     assert "runs" in doc["volumes"]
     assert "runs:/runs" in learner["volumes"]
     argv = argv_of(learner)
     assert argv[argv.index("--run-dir") + 1].startswith("/runs/")
+    # A restart (policy, or down then up) continues the run instead of refusing its run dir.
+    assert "--auto-resume" in argv and learner["restart"] == "on-failure"
+    for name in ("learner", "actor"):
+        argv = argv_of(doc["services"][name])
+        assert argv[argv.index("--connect") + 1] == "tcp/router:7447"
 
 
-@pytest.mark.parametrize("name", ["learner", "actor"])
+def test_loopback_override_is_valid_and_only_changes_endpoints():
+    errors = list(validator().iter_errors(loopback()))
+    assert not errors, [e.message for e in errors]
+    base, over = compose()["services"], loopback()["services"]
+    assert set(over) == set(base) | {"router-loopback"}
+    router_ep = "tcp/127.0.0.1:${DCLPP_ROUTER_PORT:-7447}"
+    for name, service in over.items():
+        assert service["network_mode"] == "host", name
+    # compose.yaml's router has a published port, which host networking refuses: it never starts.
+    assert over["router"]["scale"] == 0
+    stand_in = over["router-loopback"]
+    assert stand_in["image"] == base["router"]["image"] and stand_in["init"] is True
+    assert stand_in["restart"] == base["router"]["restart"]
+    assert "ports" not in stand_in
+    commands = {"router-loopback": (stand_in["command"], base["router"]["command"])}
+    for name in ("learner", "actor"):
+        assert set(over[name]) == {"network_mode", "command", "depends_on"}, name
+        assert over[name]["depends_on"] == ["router-loopback"]
+        commands[name] = (over[name]["command"], base[name]["command"])
+    for name, (command, base_command) in commands.items():
+        expected = [router_ep if arg in ("tcp/router:7447", "tcp/0.0.0.0:7447") else arg
+                    for arg in base_command]
+        assert command == expected, f"{name}: loopback command drifted from compose.yaml"
+        argv = [interpolate(a, {"DCLPP_ROUTER_PORT": "17447"}) for a in command]
+        for flag, value in zip(argv, argv[1:]):
+            if flag in ("--listen", "--connect"):
+                assert value.startswith("tcp/127.0.0.1:"), f"{name}: {flag} {value} leaves loopback"
+        if name == "router-loopback":
+            assert argv == ["router", "--listen", "tcp/127.0.0.1:17447"]
+        else:
+            assert argv[argv.index("--connect") + 1] == "tcp/127.0.0.1:17447"
+
+
+def test_container_id_tells_host_network_replicas_apart(tmp_path):
+    from dclpp_dist.commands.actor import container_id
+
+    cid = "ddbf015a0ac8fd03805de7da4aedd0e8808972791b8688e646886b0379239504"
+    mountinfo = tmp_path / "mountinfo"
+    mountinfo.write_text(
+        "117 68 0:52 / / rw,relatime master:3 - overlay overlay rw,lowerdir=/var/lib/docker/o\n"
+        f"135 117 254:0 /var/lib/docker/containers/{cid}/hostname /etc/hostname rw,relatime - "
+        "ext4 /dev/vda rw\n")
+    assert container_id(str(mountinfo)) == cid
+    mountinfo.write_text("22 1 0:21 / /proc rw,nosuid - proc proc rw\n")
+    assert container_id(str(mountinfo)) == ""
+    assert container_id(str(tmp_path / "missing")) == ""
+
+
+@pytest.mark.parametrize("name", ["router", "learner", "actor"])
 def test_service_command_is_a_real_dclpp_dist_invocation(name, capsys):
     from dclpp_dist.cli import make_parser
 
@@ -96,11 +162,16 @@ def test_service_command_is_a_real_dclpp_dist_invocation(name, capsys):
 
 def test_dockerfile_installs_cpu_torch_before_the_package():
     text = DOCKERFILE.read_text()
-    assert re.search(r"^FROM python:3\.11-slim\s*$", text, re.M)
+    # The base is a build argument whose default stays the public Python image.
+    assert re.search(r"^ARG BASE_IMAGE=python:3\.11-slim\s*$", text, re.M)
+    assert re.findall(r"^FROM (\S+)", text, re.M) == ["${BASE_IMAGE}", "${BASE_IMAGE}"]
     torch = re.search(
         r"pip install torch==2\.13\.0 --index-url https://download\.pytorch\.org/whl/cpu", text)
-    package = re.search(r"pip install /app", text)
-    assert torch and package and torch.start() < package.start()
+    offline_torch = re.search(r"pip install --no-index --find-links /wheels torch==2\.13\.0", text)
+    package = re.search(r"pip install /src", text)
+    offline_package = re.search(r"pip install --no-index --find-links /wheels /src", text)
+    assert torch and offline_torch and package and offline_package
+    assert max(torch.start(), offline_torch.start()) < min(package.start(), offline_package.start())
     assert "MPLBACKEND=Agg" in text and "OPENBLAS_NUM_THREADS=1" in text
     assert dockerfile_entrypoint() == ["dclpp-dist"]
 
@@ -110,4 +181,11 @@ def test_build_context_is_the_repository_root():
     context = (COMPOSE.parent / build["context"]).resolve()
     assert context == ROOT and (context / build["dockerfile"]) == DOCKERFILE
     ignore = (DOCKERFILE.parent / "Dockerfile.dockerignore").read_text().split()
-    assert ignore[ignore.index("*") + 1:].count("!dclpp_dist/") == 1
+    allowed = ignore[ignore.index("*") + 1:]
+    assert allowed.count("!dclpp_dist/") == 1 and "!docker/wheelhouse/" in allowed
+    # Every path the Dockerfile copies is allowed into the context (and build.sh's tar holds it).
+    copied = re.findall(r"^COPY (?!--from)(.+?) \S+$", DOCKERFILE.read_text(), re.M)
+    build_sh = (DOCKERFILE.parent / "build.sh").read_text()
+    for path in " ".join(copied).split():
+        assert f"!{path}" in allowed or f"!{path}/" in allowed or f"!{path.rstrip('/')}/" in allowed, path
+        assert path.rstrip("/") in build_sh, f"build.sh's context lacks {path}"
