@@ -14,7 +14,7 @@ def register(subparsers) -> None:
     p.add_argument("--actors", type=positive_int, default=1, help="actor processes (default 1)")
     p.add_argument("--actor-id-base", type=actor_id_base, default=0, metavar="K",
                    help="ids K..K+N-1; give each machine its own range (default 0); 'auto' "
-                        "derives K from the host name (for scaled containers)")
+                        "derives K from the host name and container id (for scaled containers)")
     p.set_defaults(handler=run)
 
 
@@ -25,11 +25,28 @@ def actor_id_base(text: str) -> int:
     import zlib
 
     if text == "auto":
-        return zlib.crc32(socket.gethostname().encode()) % 1_000_000 * 100
+        name = socket.gethostname() + container_id()
+        return zlib.crc32(name.encode()) % 1_000_000 * 100
     try:
         return int(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected an integer or 'auto', got {text!r}") from None
+
+
+def container_id(mountinfo_path: str = "/proc/self/mountinfo") -> str:
+    """The Docker container this process runs in, or "" outside one.
+
+    Replicas on `network_mode: host` share the host's name, so the name alone does not tell
+    them apart; Docker bind-mounts /etc/hostname from /var/lib/docker/containers/<id>/.
+    """
+    import re
+
+    try:
+        with open(mountinfo_path, encoding="utf-8", errors="replace") as f:
+            found = re.search(r"/containers/([0-9a-f]{64})/", f.read())
+    except OSError:
+        return ""
+    return found.group(1) if found else ""
 
 
 def run(args) -> int:
