@@ -39,7 +39,8 @@ WORKDIR /app
 COPY configs /app/configs
 RUN dclpp-dist --version
 
-VOLUME ["/runs"]
+# No VOLUME: it would give every container (router, each actor) an anonymous volume that outlives
+# `compose down`; the learner mounts one for its run directory (compose.yaml: runs:/runs).
 # Docker counts `docker kill` with the stop signal (or SIGKILL, or any signal when none is set) as
 # a manual stop, which disables the restart policy; with it set, `docker kill -s SIGUSR1` is a crash.
 STOPSIGNAL SIGTERM
