@@ -54,6 +54,12 @@ def test_auto_resume_and_resume_together_is_one_line_and_exit_2(tmp_path):
     assert "--auto-resume and --resume" in r.stderr
 
 
+def test_serial_auto_resume_is_one_line_and_exit_2(tmp_path):
+    r = run_cli(["train", "--serial", "--auto-resume", "--run-dir", str(tmp_path / "run")])
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert "--serial does not resume" in r.stderr
+
+
 def test_auto_resume_checks_the_stored_run_like_resume(tmp_path):
     """Resuming goes through --resume's checks: a run of another variant is refused."""
     run_dir = fake_run(tmp_path / "run", variant="b0")
