@@ -17,13 +17,13 @@ COMMAND_MODULES = (
     "dclpp_dist.commands.train",
     "dclpp_dist.commands.learner",
     "dclpp_dist.commands.actor",
+    "dclpp_dist.commands.router",
     "dclpp_dist.commands.bench",
     "dclpp_dist.commands.report",
     "dclpp_dist.commands.evaluate",
     "dclpp_dist.commands.render",
     "dclpp_dist.commands.experiment",
     "dclpp_dist.commands.status",
-    "dclpp_dist.commands.router",
 )
 
 
