@@ -17,6 +17,7 @@ COMMAND_MODULES = (
     "dclpp_dist.commands.train",
     "dclpp_dist.commands.learner",
     "dclpp_dist.commands.actor",
+    "dclpp_dist.commands.router",
     "dclpp_dist.commands.bench",
     "dclpp_dist.commands.report",
     "dclpp_dist.commands.evaluate",

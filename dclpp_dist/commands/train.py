@@ -6,7 +6,8 @@ import sys
 from pathlib import Path
 
 from dclpp_dist.cli_util import positive_int
-from dclpp_dist.commands.runflags import add_run_flags, config_from_run_flags, run_secret
+from dclpp_dist.commands.runflags import (add_run_flags, config_from_run_flags,
+                                          resolve_auto_resume, run_secret)
 
 
 def register(subparsers) -> None:
@@ -27,6 +28,11 @@ def run(args) -> int:
     extra = {"run": {"actors": args.actors}} if args.actors else {}
     if args.listen:
         extra.setdefault("transport", {})["listen"] = args.listen
+    if args.serial and args.auto_resume:
+        from dclpp_dist.errors import UserError
+
+        raise UserError("--serial does not resume; drop --serial to use --auto-resume")
+    resolve_auto_resume(args)
     cfg = config_from_run_flags(args, extra)
     run_dir = Path(cfg.run.run_dir)
     from dclpp_dist.launch import wiring
