@@ -28,10 +28,6 @@ def run(args) -> int:
     extra = {"run": {"actors": args.actors}} if args.actors else {}
     if args.listen:
         extra.setdefault("transport", {})["listen"] = args.listen
-    if args.serial and args.auto_resume:
-        from dclpp_dist.errors import UserError
-
-        raise UserError("--serial does not resume; drop --serial to use --auto-resume")
     resolve_auto_resume(args)
     cfg = config_from_run_flags(args, extra)
     run_dir = Path(cfg.run.run_dir)

@@ -54,10 +54,11 @@ def test_auto_resume_and_resume_together_is_one_line_and_exit_2(tmp_path):
     assert "--auto-resume and --resume" in r.stderr
 
 
-def test_serial_auto_resume_is_one_line_and_exit_2(tmp_path):
-    r = run_cli(["train", "--serial", "--auto-resume", "--run-dir", str(tmp_path / "run")])
-    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
-    assert "--serial does not resume" in r.stderr
+def test_serial_auto_resume_resolves_like_the_distributed_train(tmp_path):
+    run_dir = fake_run(tmp_path / "run")
+    assert resolved(["train", "--serial", "--auto-resume", "--run-dir", str(run_dir)]) == str(run_dir)
+    assert resolved(["train", "--serial", "--auto-resume", "--run-dir",
+                     str(tmp_path / "new")]) is None
 
 
 def test_auto_resume_checks_the_stored_run_like_resume(tmp_path):
