@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import copy
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 import torch
@@ -25,9 +26,13 @@ from torchrl.objectives import SACLoss, SoftUpdate
 from torchrl.objectives.utils import ValueEstimators, distance_loss
 
 from dclpp_dist.config import STATE_DIM, VARIANT_CHANNELS, ModelConfig, SACConfig
+from dclpp_dist.graph_capture import GRAPH_WARMUP_CALLS, CudaGraphCapture, GraphCapture, GraphedUpdate
 from dclpp_dist.models import ACTION_DIM, Actor, Critic, TanhGaussianMixture
+from dclpp_dist.static_batch import StaticBatch
 
 STATE_FORMAT = "dclpp-learner/1"
+COMPILE_WARMUP_UPDATES = 3
+"""Updates torch.compile takes to settle (the first compiles; a guard may recompile once more)."""
 OBS_KEYS = ("points", "state", "motion_lambda")
 """Inputs of the networks in TensorDict form (the naive SACLoss path reads lambda from the batch)."""
 
@@ -154,11 +159,13 @@ class Learner:
     """DCLP++ SAC learner: actor, shared-encoder critic, target critic, Adam, lambda schedule.
 
     `step(batch)` updates once and returns float metrics (one host sync); `update(batch)` does the
-    same without syncing (read `last_metrics()` when needed). Every tensor lives on `device`.
+    same without syncing (read `last_metrics()` only every N updates). Every tensor lives on
+    `device`. `sac_cfg.cudagraphs` on CUDA captures the update (`GraphedUpdate`); `capture` swaps
+    in another `GraphCapture` (tests drive the graph path on a CPU with a fake one).
     """
 
     def __init__(self, model_cfg: ModelConfig, sac_cfg: SACConfig, variant: str,
-                 device: str | torch.device = "cpu") -> None:
+                 device: str | torch.device = "cpu", *, capture: GraphCapture | None = None) -> None:
         if variant not in VARIANT_CHANNELS:
             raise ValueError(f"unknown variant {variant!r}")
         self.model_cfg, self.sac_cfg, self.variant = model_cfg, sac_cfg, variant
@@ -177,15 +184,32 @@ class Learner:
         self.updates = 0
         self.version = 0
         self._published_updates = 0
-        self._last_metrics: torch.Tensor | None = None
-        self._metric_keys: tuple[str, ...] = ()
+        self._last_metrics: TensorDictBase | None = None
+        self.before_capture: Callable[[], None] = lambda: None
+        """Called right before the CUDA graph capture (wiring drains the replay's prefetch here)."""
         update = self._update
         if sac_cfg.compile:
             update = torch.compile(update)
-        if cudagraphs:
-            from tensordict.nn import CudaGraphModule
-            update = CudaGraphModule(update, in_keys=[], out_keys=[], warmup=5)
+        self._static: StaticBatch | None = None
+        self._graphed: GraphedUpdate | None = None
+        if capture is None and cudagraphs:
+            capture = CudaGraphCapture(self.device)
+        if capture is not None:
+            self._graphed = GraphedUpdate(update, capture, GRAPH_WARMUP_CALLS, self.device,
+                                          before_capture=lambda: self.before_capture())
         self._update_fn = update
+
+    @property
+    def warmup_updates(self) -> int:
+        """Updates until compilation and graph capture are behind (none of them is steady-state)."""
+        if self._graphed is not None:
+            return self._graphed.warmup_calls + 1
+        return COMPILE_WARMUP_UPDATES if self.sac_cfg.compile else 0
+
+    @property
+    def captured(self) -> bool:
+        """True once the update runs as a CUDA graph replay."""
+        return self._graphed is not None and self._graphed.captured
 
     @property
     def motion_lambda(self) -> float:
@@ -225,14 +249,19 @@ class Learner:
     def update(self, batch: TensorDictBase) -> None:
         """One SAC update on `batch` (B transitions, TorchRL keys) with no host synchronisation.
 
-        A batch on another device is copied with `non_blocking=True`: from pinned CPU memory
-        (`make_replay` for a CUDA learner) the copy overlaps the previous update.
+        A batch on another device goes over in one non-blocking transfer (`StaticBatch`), so the
+        copy overlaps the previous update; in graph mode that buffer is the graph's input.
         """
         self._check_batch(batch)
-        if batch.device != self.device:
-            batch = batch.to(self.device, non_blocking=True)
         self.loss.motion_lambda.fill_(self.motion_lambda)
-        metrics = self._update_fn(batch)
+        if self._graphed is not None:
+            metrics = self._graphed(batch)
+        else:
+            if batch.device != self.device:
+                if self._static is None:
+                    self._static = StaticBatch(batch, self.device)
+                batch = self._static.copy_(batch)
+            metrics = self._update_fn(batch)
         self.updates += 1
         self._last_metrics = metrics
 
@@ -278,6 +307,10 @@ class Learner:
         }
 
     def load_state_dict(self, state: dict) -> None:
+        if self.captured:
+            # The graph holds the optimiser state tensors it was captured with; loading new ones
+            # would leave it updating the old.
+            raise RuntimeError("load the learner state before the first update in graph mode")
         if state.get("format") != STATE_FORMAT:
             raise ValueError(f"not a learner state of format {STATE_FORMAT!r}: {state.get('format')!r}")
         if state.get("variant") != self.variant:

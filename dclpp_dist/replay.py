@@ -3,7 +3,8 @@ update-to-data rate limiter (in the spirit of Reverb's SampleToInsertRatio).
 
     rb = make_replay(cfg.replay, run_dir / "replay", cfg.sac.batch_size, "cpu")
     rb.extend(transitions)                # TensorDict (T,) with TorchRL keys
-    batch = rb.sample()                   # (batch_size,) on the CPU; pinned for a CUDA learner
+    batch = rb.sample()                   # (batch_size,) on the CPU
+    drain_prefetch(rb)                    # no sample in flight (before a CUDA graph capture)
     save_replay(rb, run_dir / "replay")   # zero-copy when the directory is the scratch dir
 """
 
@@ -26,21 +27,29 @@ def make_replay(cfg: ReplayConfig, scratch_dir: Path, batch_size: int,
                 device: str | torch.device = "cpu") -> ReplayBuffer:
     """Uniform replay of `cfg.capacity` transitions memory-mapped under `scratch_dir/storage`.
 
-    Samples are TensorDicts of `batch_size` transitions on the CPU. For a learner on CUDA
-    (`device`) they are in pinned memory, so that `Learner.update`'s non-blocking copy runs
-    asynchronously behind the previous update; `cfg.prefetch_batches` threads gather them ahead.
+    Samples are TensorDicts of `batch_size` transitions in pageable CPU memory;
+    `cfg.prefetch_batches` threads gather them ahead. They are not pinned here: a CUDA learner
+    packs each one into a single pinned buffer and moves it in one transfer (`StaticBatch`), and
+    prefetch threads that never call into CUDA cannot disturb a CUDA graph capture.
+    `device` is where the learner runs (kept for the signature; the memmap replay ignores it).
     """
-    # Why no DeviceCastTransform: TorchRL applies it before pinning, so the copy would read
-    # pageable memory and block the host on every sample.
-    device = torch.device(device)
+    del device
     scratch = Path(scratch_dir).absolute()
     scratch.mkdir(parents=True, exist_ok=True)
     storage = LazyMemmapStorage(cfg.capacity, scratch_dir=scratch / STORAGE_SUBDIR, existsok=True)
     return ReplayBuffer(
         storage=storage, sampler=RandomSampler(), writer=RoundRobinWriter(),
         batch_size=batch_size, prefetch=cfg.prefetch_batches or None,
-        pin_memory=device.type == "cuda",
     )
+
+
+def drain_prefetch(rb: ReplayBuffer) -> None:
+    """Wait until no prefetch thread is gathering a sample (nothing new starts until `sample()`)."""
+    # TorchRL has no public call for this; its queue holds the futures of samples in flight.
+    with rb._futures_lock:
+        futures = tuple(getattr(rb, "_prefetch_queue", ()))
+    for future in futures:
+        future.exception()  # waits; an error surfaces on the `sample()` that pops it
 
 
 def save_replay(rb: ReplayBuffer, directory: Path) -> None:

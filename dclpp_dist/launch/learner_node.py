@@ -20,6 +20,7 @@ from tensordict import TensorDict
 
 from dclpp_dist.checkpoint import save_checkpoint
 from dclpp_dist.config import STATE_DIM, VARIANT_CHANNELS, Config
+from dclpp_dist.replay import drain_prefetch
 from dclpp_dist.status import RateMeter, StatusPublisherState, encode_status
 from dclpp_dist.transport.codec import CodecError
 from dclpp_dist.transport.keys import Keys, KeyFormatError
@@ -70,6 +71,8 @@ class LearnerNode:
         self.bus = bus
         self.learner = learner
         self.replay = replay
+        # A CUDA graph is captured with no replay sample in flight (prefetch threads drained).
+        learner.before_capture = lambda: drain_prefetch(replay)
         self.limiter = limiter
         self.run_dir = Path(run_dir)
         self.secret = secret
