@@ -228,3 +228,13 @@ def test_graph_mode_needs_no_config_switch_on_the_cpu():
     for s in range(GRAPH_WARMUP_CALLS + 2):
         learner.update(synthetic_transitions(SAC.batch_size, "b0", seed=s))
     assert not learner.captured and learner.warmup_updates == 0
+
+
+def test_warmup_updates_end_exactly_with_the_capture():
+    learner = Learner(MODEL, SAC, "b0", capture=FakeCapture())
+    for s in range(learner.warmup_updates):
+        assert not learner.captured
+        learner.update(synthetic_transitions(SAC.batch_size, "b0", seed=s))
+    assert learner.captured and learner.warmup_updates == GRAPH_WARMUP_CALLS + 1
+    compiled = Learner(MODEL, dataclasses.replace(SAC, compile=True), "b0")
+    assert compiled.warmup_updates >= 2  # compile and a possible recompile stay out of timings

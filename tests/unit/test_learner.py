@@ -342,13 +342,18 @@ def _unmoved(before, after):
 
 
 @cuda
-@pytest.mark.parametrize("prefetch", [0, 2])
-def test_cuda_replay_samples_pinned_cpu_batches(tmp_path, prefetch):
-    rb = _cuda_replay(tmp_path, prefetch=prefetch)
+def test_cuda_static_batch_takes_one_pinned_transfer_per_batch(tmp_path):
+    from dclpp_dist.static_batch import StaticBatch
+
+    rb = _cuda_replay(tmp_path, prefetch=2)
+    static = StaticBatch(rb.sample(), "cuda")
+    assert static.buffer.is_cuda
     for _ in range(3):
         batch = rb.sample()
-        assert batch.batch_size == (SAC.batch_size,) and batch.device == torch.device("cpu")
-        assert batch["points"].is_pinned() and batch["next", "reward"].is_pinned()
+        assert batch.device == torch.device("cpu") and not batch["points"].is_pinned()
+        static.copy_(batch)
+        for key in static.keys:
+            assert torch.equal(static.batch.get(key).cpu(), batch.get(key)), key
 
 
 @cuda
@@ -382,11 +387,13 @@ def test_cuda_200_updates_stay_finite_move_everything_and_act_like_the_cpu_polic
 
 
 @cuda
-def test_cuda_updates_do_not_synchronise_with_the_host(tmp_path):
-    learner = Learner(MODEL, SAC, "g2", device="cuda")
+@pytest.mark.parametrize("cudagraphs", [False, True])
+def test_cuda_updates_do_not_synchronise_with_the_host(tmp_path, cudagraphs):
+    learner = Learner(MODEL, dataclasses.replace(SAC, cudagraphs=cudagraphs), "g2", device="cuda")
     rb = _cuda_replay(tmp_path, "g2")
-    for _ in range(3):  # lazy initialisation: optimiser state, allocator, pinned blocks
+    for _ in range(learner.warmup_updates + 3):  # lazy state, allocator, pinned blocks, capture
         learner.update(rb.sample())
+    assert learner.captured is cudagraphs
     torch.cuda.synchronize()
     torch.cuda.set_sync_debug_mode("error")
     try:
@@ -397,12 +404,43 @@ def test_cuda_updates_do_not_synchronise_with_the_host(tmp_path):
     assert math.isfinite(learner.last_metrics()["loss_qvalue"])
 
 
+def _eager_q_means(learner, batch):
+    """Q means of the batch's own actions and its reward mean, by an eager forward pass."""
+    b = batch.to(learner.device)
+    lam = torch.tensor(learner.motion_lambda, device=learner.device)
+    with torch.no_grad():
+        q = learner.critic(b["points"], b["state"], b["action"], lam)  # (2, B)
+    return q.mean(-1).tolist() + [b["next", "reward"].mean().item()]
+
+
+@cuda
+@pytest.mark.parametrize("prefetch", [0, 4])
+def test_cuda_graph_replay_reads_the_new_batch(tmp_path, prefetch):
+    # The Q means of a batch's actions are computed before the optimiser steps, with no random
+    # draw: a replay that read a stale batch would report another batch's values.
+    from dclpp_dist.replay import drain_prefetch
+
+    torch.manual_seed(0)
+    learner = Learner(MODEL, dataclasses.replace(SAC, cudagraphs=True), "b0", device="cuda")
+    rb = _cuda_replay(tmp_path, prefetch=prefetch)
+    learner.before_capture = lambda: drain_prefetch(rb)
+    for _ in range(learner.warmup_updates):
+        learner.update(rb.sample())
+    assert learner.captured
+    for seed in range(5):
+        batch = _batch(seed=100 + seed)
+        expected = _eager_q_means(learner, batch)
+        metrics = learner.step(batch)
+        got = [metrics["q1_mean"], metrics["q2_mean"], metrics["reward_mean"]]
+        np.testing.assert_allclose(got, expected, rtol=1e-4, atol=1e-5)
+
+
 @cuda
 def test_cuda_graph_updates_keep_training_after_capture(tmp_path):
     torch.manual_seed(0)
     learner = Learner(MODEL, dataclasses.replace(SAC, cudagraphs=True), "b0", device="cuda")
     rb = _cuda_replay(tmp_path)
-    for _ in range(10):  # CudaGraphModule warms up for 5 calls, then captures
+    for _ in range(learner.warmup_updates + 4):  # warm-up calls, then the capture
         learner.update(rb.sample())
     before = _all_params(learner)
     for _ in range(20):
