@@ -4,8 +4,11 @@ Fills a memmap replay buffer with synthetic transitions of the variant's shapes,
 `sample -> update` loops. `--naive` times the baseline instead: TorchRL's plain SACLoss with a
 Conv1d encoder per Q estimate (and per actor), every forward pass recomputed; `--compare`
 times both in interleaved rounds and reports the speedup.
-On CUDA, samples are pinned and copied asynchronously; `--set replay.prefetch_batches=4`
-also gathers them in background threads.
+On CUDA, each sample goes over in one pinned, non-blocking transfer; `--set
+replay.prefetch_batches=4` also gathers samples in background threads. The warm-up (by default
+until compilation and CUDA graph capture are done) is timed apart from the updates. On CUDA the
+result also has GPU ms per update (CUDA events around each update), kernels per update (profiler)
+and peak memory; `meets_goal` compares updates/s with GOAL_UPDATES_PER_S.
 """
 
 from __future__ import annotations
@@ -18,6 +21,12 @@ import time
 from pathlib import Path
 
 from dclpp_dist.cli_util import add_config_flags, config_from_args, positive_int, print_json, variant_name
+
+GOAL_UPDATES_PER_S = 1000.0
+"""Target of the CUDA learner (issue #14): updates/s with batch 100 on one H100."""
+EAGER_WARMUP_UPDATES = 3
+"""Untimed updates in eager mode (lazy optimiser state, allocator); compile/capture add theirs."""
+PROFILED_UPDATES = 3
 
 
 def synthetic_transitions(n: int, variant: str, seed: int = 0):
@@ -52,7 +61,9 @@ def synthetic_transitions(n: int, variant: str, seed: int = 0):
 def register(subparsers) -> None:
     p = subparsers.add_parser("learner", help="SAC updates/s on a synthetic replay buffer")
     p.add_argument("--updates", type=positive_int, default=50, help="timed updates (default 50)")
-    p.add_argument("--warmup", type=int, default=3, help="untimed updates first (default 3)")
+    p.add_argument("--warmup", type=int, default=None,
+                   help=f"untimed updates first (default: {EAGER_WARMUP_UPDATES} after the ones "
+                        "compilation and CUDA graph capture take)")
     p.add_argument("--device", default="cpu", help="torch device (default cpu)")
     p.add_argument("--variant", type=variant_name, default="b0", help="observation variant")
     p.add_argument("--threads", type=positive_int, default=1, help="torch intra-op threads")
@@ -102,12 +113,30 @@ def _naive_updater(cfg, variant: str, device):
     return update
 
 
+def _cuda_kernels_per_update(update, sample, device, n: int = PROFILED_UPDATES):
+    """CUDA kernels and copies the profiler records per update (None when it cannot tell)."""
+    import torch
+    from torch.profiler import ProfilerActivity, profile
+
+    try:
+        batches = [sample() for _ in range(n)]
+        torch.cuda.synchronize(device)
+        with profile(activities=[ProfilerActivity.CUDA]) as prof:
+            for batch in batches:
+                update(batch)
+            torch.cuda.synchronize(device)
+        kernels = [e for e in prof.events() if e.device_type == torch.autograd.DeviceType.CUDA]
+        return round(len(kernels) / n, 1) if kernels else None
+    except Exception:  # a missing CUPTI must not cost the measurement of everything else
+        return None
+
+
 def run(args: argparse.Namespace) -> int:
     import torch
 
     from dclpp_dist.errors import UserError
     from dclpp_dist.learner import Learner
-    from dclpp_dist.replay import make_replay
+    from dclpp_dist.replay import drain_prefetch, make_replay
 
     extra = []
     if args.compile:
@@ -119,37 +148,51 @@ def run(args: argparse.Namespace) -> int:
         device = torch.device(args.device)
     except RuntimeError:
         raise UserError(f"--device: not a torch device: {args.device!r}") from None
-    if device.type == "cuda" and not torch.cuda.is_available():
+    cuda = device.type == "cuda"
+    if cuda and not torch.cuda.is_available():
         raise UserError("--device cuda: CUDA is not available on this machine")
+    if args.warmup is not None and args.warmup < 0:
+        raise UserError(f"--warmup must be >= 0, got {args.warmup}")
     torch.set_num_threads(args.threads)
     torch.manual_seed(cfg.run.seed)
     batch_size = cfg.sac.batch_size
     if args.fill < batch_size:
         raise UserError(f"--fill must be >= sac.batch_size ({batch_size})")
 
+    def sync():
+        if cuda:
+            torch.cuda.synchronize(device)
+
     with tempfile.TemporaryDirectory(prefix="dclpp-bench-") as tmp:
         replay_cfg = dataclasses.replace(cfg.replay, capacity=args.fill)
         rb = make_replay(replay_cfg, Path(tmp), batch_size, device)
         rb.extend(synthetic_transitions(args.fill, args.variant, seed=cfg.run.seed))
         updaters = {}
+        learner = None
         if not args.naive:
             learner = Learner(cfg.model, cfg.sac, args.variant, device)
+            learner.before_capture = lambda: drain_prefetch(rb)
             updaters["ours"] = learner.step if args.sync_metrics else learner.update
         if args.naive or args.compare:
             updaters["naive"] = _naive_updater(cfg, args.variant, device)
+        warmup = args.warmup
+        if warmup is None:
+            warmup = EAGER_WARMUP_UPDATES + (learner.warmup_updates if learner else 0)
 
-        def sync():
-            if device.type == "cuda":
-                torch.cuda.synchronize(device)
-
+        if cuda:
+            torch.cuda.reset_peak_memory_stats(device)
+        start = time.perf_counter()
         for update in updaters.values():
-            for _ in range(args.warmup):
+            for _ in range(warmup):
                 update(rb.sample())
         sync()
+        warmup_s = time.perf_counter() - start
         # Interleaved rounds, so that both sides see the same machine load when comparing.
         rounds = 5 if len(updaters) > 1 else 1
         seconds = dict.fromkeys(updaters, 0.0)
+        sample_s = dict.fromkeys(updaters, 0.0)
         counts = dict.fromkeys(updaters, 0)
+        events = {name: [] for name in updaters}
         for r in range(rounds):
             for name, update in updaters.items():
                 n = args.updates // rounds + (1 if r < args.updates % rounds else 0)
@@ -157,22 +200,48 @@ def run(args: argparse.Namespace) -> int:
                     n = max(1, n // 4)  # the baseline is several times slower
                 start = time.perf_counter()
                 for _ in range(n):
-                    update(rb.sample())
+                    t0 = time.perf_counter()
+                    batch = rb.sample()
+                    sample_s[name] += time.perf_counter() - t0
+                    if cuda:
+                        pair = (torch.cuda.Event(enable_timing=True),
+                                torch.cuda.Event(enable_timing=True))
+                        pair[0].record()
+                        update(batch)
+                        pair[1].record()
+                        events[name].append(pair)
+                    else:
+                        update(batch)
                 sync()
                 seconds[name] += time.perf_counter() - start
                 counts[name] += n
-        if "ours" in updaters and not args.sync_metrics:
+        main = "naive" if args.naive else "ours"
+        kernels = (_cuda_kernels_per_update(updaters[main], rb.sample, device) if cuda else None)
+        if learner is not None and not args.sync_metrics:
             final = learner.last_metrics()
             if not all(math.isfinite(v) for v in final.values()):
                 raise UserError(f"non-finite metrics after the benchmark: {final}")
+        drain_prefetch(rb)
 
-    main = "naive" if args.naive else "ours"
+    rate = counts[main] / seconds[main]
+    gpu_ms = (round(sum(a.elapsed_time(b) for a, b in events[main]) / counts[main], 4)
+              if cuda else None)
     result = {
         "bench": "learner", "updates": counts[main], "seconds": round(seconds[main], 4),
-        "updates_per_s": round(counts[main] / seconds[main], 2), "batch_size": batch_size,
+        "updates_per_s": round(rate, 2), "batch_size": batch_size,
         "device": str(device), "variant": args.variant, "threads": args.threads,
         "naive": args.naive, "compile": cfg.sac.compile, "cudagraphs": cfg.sac.cudagraphs,
+        "captured": bool(learner is not None and learner.captured),
+        "prefetch_batches": cfg.replay.prefetch_batches,
         "sync_metrics": args.sync_metrics, "fill": args.fill, "torch": torch.__version__,
+        "goal_updates_per_s": GOAL_UPDATES_PER_S, "meets_goal": rate >= GOAL_UPDATES_PER_S,
+        "wall_ms_per_update": round(1000 * seconds[main] / counts[main], 4),
+        "gpu_ms_per_update": gpu_ms,
+        "sample_ms_per_update": round(1000 * sample_s[main] / counts[main], 4),
+        "kernels_per_update": kernels,
+        "warmup_updates": warmup, "warmup_s": round(warmup_s, 3),
+        "peak_memory_mib": (round(torch.cuda.max_memory_allocated(device) / 2**20, 1)
+                            if cuda else None),
     }
     if len(updaters) > 1:
         naive_rate = counts["naive"] / seconds["naive"]

@@ -312,6 +312,31 @@ def test_learner_benchmark_prints_its_json_last(flags, capsys):
     assert result["updates_per_s"] > 0 and result["naive"] is ("--naive" in flags)
     assert (result["batch_size"], result["device"], result["variant"], result["threads"]) == (100, "cpu", "f1", 1)
     assert ("speedup" in result) is ("--compare" in flags)
+    assert result["warmup_updates"] == 1 and result["warmup_s"] > 0
+    assert result["wall_ms_per_update"] == pytest.approx(1000 * result["seconds"] / result["updates"],
+                                                         rel=1e-3)
+    assert 0 < result["sample_ms_per_update"] < result["wall_ms_per_update"]
+    assert result["meets_goal"] is (result["updates_per_s"] >= result["goal_updates_per_s"])
+    # CUDA-only figures are null on the CPU, never made up.
+    assert [result[k] for k in ("gpu_ms_per_update", "kernels_per_update", "peak_memory_mib")] == [
+        None, None, None]
+
+
+def test_learner_benchmark_warms_up_past_compilation_and_capture(monkeypatch, capsys):
+    import argparse
+    import json
+
+    from dclpp_dist.benchmarks import learner as bench
+
+    # A learner that would compile or capture for 7 updates: none of them may be timed.
+    monkeypatch.setattr(Learner, "warmup_updates", property(lambda self: 7))
+    parser = argparse.ArgumentParser()
+    bench.register(parser.add_subparsers())
+    args = parser.parse_args(["learner", "--updates", "2", "--fill", "200", "--variant", "f1",
+                              "--set", "model.encoder_channels=[8]", "--set", "model.hidden_width=16"])
+    assert args.handler(args) == 0
+    result = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert result["warmup_updates"] == 7 + bench.EAGER_WARMUP_UPDATES
 
 
 # ---- CUDA (skipped without a GPU; `launch/gpu_check.sh` runs them) ----------------------------
