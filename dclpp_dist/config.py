@@ -144,6 +144,9 @@ class ReplayConfig:
     """Relative band around the target update-to-data ratio before anyone waits."""
     prefetch_batches: int = 0
     """Batches sampled ahead by background threads (0: none; worth it when the learner is on CUDA)."""
+    device_storage: bool = False
+    """Keep the replay in the learner's device memory (TorchRL LazyTensorStorage, ~2.2 KB per b0
+    transition: 2M = 4.4 GB) instead of memory-mapped files; samples are then already there."""
 
 
 @dataclass(frozen=True)

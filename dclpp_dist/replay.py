@@ -1,5 +1,6 @@
-"""Replay: a TorchRL ReplayBuffer over LazyMemmapStorage on disk, its save/restore, and the
-update-to-data rate limiter (in the spirit of Reverb's SampleToInsertRatio).
+"""Replay: a TorchRL ReplayBuffer over LazyMemmapStorage on disk (or LazyTensorStorage on the
+learner's device, `replay.device_storage`), its save/restore, and the update-to-data rate
+limiter (in the spirit of Reverb's SampleToInsertRatio).
 
     rb = make_replay(cfg.replay, run_dir / "replay", cfg.sac.batch_size, "cpu")
     rb.extend(transitions)                # TensorDict (T,) with TorchRL keys
@@ -15,7 +16,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import torch
-from torchrl.data import LazyMemmapStorage, RandomSampler, ReplayBuffer, RoundRobinWriter
+from torchrl.data import (LazyMemmapStorage, LazyTensorStorage, RandomSampler, ReplayBuffer,
+                          RoundRobinWriter)
 
 from dclpp_dist.config import ReplayConfig
 
@@ -31,12 +33,17 @@ def make_replay(cfg: ReplayConfig, scratch_dir: Path, batch_size: int,
     `cfg.prefetch_batches` threads gather them ahead. They are not pinned here: a CUDA learner
     packs each one into a single pinned buffer and moves it in one transfer (`StaticBatch`), and
     prefetch threads that never call into CUDA cannot disturb a CUDA graph capture.
-    `device` is where the learner runs (kept for the signature; the memmap replay ignores it).
+    With `cfg.device_storage` the transitions live on `device` (the learner's) instead, and so
+    do the samples: no host-to-device copy per update, one per inserted chunk.
     """
-    del device
+    device = torch.device(device)
     scratch = Path(scratch_dir).absolute()
-    scratch.mkdir(parents=True, exist_ok=True)
-    storage = LazyMemmapStorage(cfg.capacity, scratch_dir=scratch / STORAGE_SUBDIR, existsok=True)
+    if cfg.device_storage:
+        storage = LazyTensorStorage(cfg.capacity, device=device)
+    else:
+        scratch.mkdir(parents=True, exist_ok=True)
+        storage = LazyMemmapStorage(cfg.capacity, scratch_dir=scratch / STORAGE_SUBDIR,
+                                    existsok=True)
     return ReplayBuffer(
         storage=storage, sampler=RandomSampler(), writer=RoundRobinWriter(),
         batch_size=batch_size, prefetch=cfg.prefetch_batches or None,
@@ -53,7 +60,8 @@ def drain_prefetch(rb: ReplayBuffer) -> None:
 
 
 def save_replay(rb: ReplayBuffer, directory: Path) -> None:
-    """Persist contents, write cursor and sampler state; no copy when `directory` is the scratch dir."""
+    """Persist contents, write cursor and sampler state; no copy when `directory` is the scratch dir
+    of a memmap replay (a device replay is written out in full)."""
     rb.dumps(Path(directory).absolute())
 
 

@@ -15,7 +15,8 @@
 #   versions  torch, CUDA, tensordict, torchrl, zenoh, ir-sim, triton, the GPU      ~10 s
 #   1 tests   CUDA unit tests + the CPU tests of the graph path (pytest)            ~30-60 s, cap 75
 #   2 bench   `bench learner`: eager, cudagraphs, compile, compile+cudagraphs, prefetch 0 and 4,
-#             b0 then g2 (16 runs; each ~10 s, the first compile of a variant ~60 s)  cap 320 s
+#             b0 then g2 (16 runs; each ~10 s, the first compile of a variant ~60 s), then
+#             b0 compile+cudagraphs with the replay on the GPU (replay.device_storage)  cap 320 s
 #             (estimates from a read of the code: no GPU has run this script yet)
 #   3 serial  `train --serial --device cuda` to 400 env steps with checkpoints, then
 #             `train --resume` (2 actors, CUDA learner) to 600                       ~50 s, cap 85
@@ -175,6 +176,7 @@ fi
 phase 75
 run_step tests 75 "$PYTHON" -m pytest -q -p no:cacheprovider -rs -x \
     tests/unit/test_learner.py tests/unit/test_graph_capture.py tests/unit/test_static_batch.py \
+    tests/unit/test_replay_device.py \
     && record tests PASS "$(grep -Eo '[0-9]+ passed[^=]*' "$OUT/tests.out" | tail -n 1)"
 
 # ---- 2. bench learner ------------------------------------------------------------------------
@@ -213,6 +215,15 @@ for variant in $VARIANTS; do
         done
     done
 done
+
+# The GPU-resident replay (replay.device_storage), last: it is skipped first when time runs out.
+name=bench-b0-compile+cudagraphs-p0-device-replay
+if run_step "$name" 150 "$PYTHON" -m dclpp_dist bench learner --device "$DEVICE" --variant b0 \
+        --updates "$UPDATES" --compile --cudagraphs --fill 100000 \
+        --set replay.prefetch_batches=0 --set replay.device_storage=true; then
+    grep '^{' "$OUT/$name.out" | tail -n 1 | sed "s/^{/{\"check\": \"$name\", /" >> "$OUT/bench.jsonl"
+    record "$name" PASS "$(bench_line "$OUT/$name.out" 2>&1)"
+fi
 
 # ---- 3. serial training on CUDA, checkpoint, resume -----------------------------------------
 phase 85

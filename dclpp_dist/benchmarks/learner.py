@@ -1,11 +1,12 @@
 """`dclpp-dist bench learner`: SAC updates per second, replay sampling included.
 
-Fills a memmap replay buffer with synthetic transitions of the variant's shapes, then times
+Fills a replay buffer with synthetic transitions of the variant's shapes, then times
 `sample -> update` loops. `--naive` times the baseline instead: TorchRL's plain SACLoss with a
 Conv1d encoder per Q estimate (and per actor), every forward pass recomputed; `--compare`
 times both in interleaved rounds and reports the speedup.
-On CUDA, each sample goes over in one pinned, non-blocking transfer; `--set
-replay.prefetch_batches=4` also gathers samples in background threads. The warm-up (by default
+On CUDA, each sample goes over in one pinned, non-blocking transfer;
+`--set replay.prefetch_batches=4` also gathers samples in background threads, and
+`--set replay.device_storage=true` keeps the replay in device memory. The warm-up (by default
 until compilation and CUDA graph capture are done) is timed apart from the updates. On CUDA the
 result also has GPU ms per update (CUDA events around each update), kernels per update (profiler)
 and peak memory; `meets_goal` compares updates/s with GOAL_UPDATES_PER_S.
@@ -233,6 +234,7 @@ def run(args: argparse.Namespace) -> int:
         "naive": args.naive, "compile": cfg.sac.compile, "cudagraphs": cfg.sac.cudagraphs,
         "captured": bool(learner is not None and learner.captured),
         "prefetch_batches": cfg.replay.prefetch_batches,
+        "device_storage": cfg.replay.device_storage,
         "sync_metrics": args.sync_metrics, "fill": args.fill, "torch": torch.__version__,
         "goal_updates_per_s": GOAL_UPDATES_PER_S, "meets_goal": rate >= GOAL_UPDATES_PER_S,
         "wall_ms_per_update": round(1000 * seconds[main] / counts[main], 4),

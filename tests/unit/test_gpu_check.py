@@ -8,8 +8,9 @@ from pathlib import Path
 import pytest
 
 SCRIPT = Path(__file__).resolve().parents[2] / "launch" / "gpu_check.sh"
-STEPS = ["tests", "bench-b0-eager-p0", "bench-b0-compile+cudagraphs-p4",
-         "bench-g2-cudagraphs-p0", "train-serial", "train-resume", "train-dist"]
+STEPS = ["tests", "bench-b0-eager-p0", "bench-b0-compile+cudagraphs-p4", "bench-g2-cudagraphs-p0",
+         "bench-b0-compile+cudagraphs-p0-device-replay", "train-serial", "train-resume",
+         "train-dist"]
 
 
 def _dry_run(tmp_path, **env):
@@ -29,7 +30,7 @@ def test_dry_run_skips_every_step_and_ends_with_the_table(tmp_path):
     for step in STEPS:
         assert rows[step] == ("SKIP", "skipped: no CUDA"), step
     assert rows["imports"][0] == "PASS"
-    assert len([r for r in rows if r.startswith("bench-")]) == 16
+    assert len([r for r in rows if r.startswith("bench-")]) == 17
     # Versions first, the PASS/FAIL table last; the log on disk holds the same.
     log = (out / "gpu_check.log").read_text()
     for name in ("torch", "tensordict", "torchrl", "eclipse-zenoh"):
