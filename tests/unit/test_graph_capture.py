@@ -238,3 +238,31 @@ def test_warmup_updates_end_exactly_with_the_capture():
     assert learner.captured and learner.warmup_updates == GRAPH_WARMUP_CALLS + 1
     compiled = Learner(MODEL, dataclasses.replace(SAC, compile=True), "b0")
     assert compiled.warmup_updates >= 2  # compile and a possible recompile stay out of timings
+
+
+SYNCING_METHODS = ("item", "tolist", "cpu", "numpy", "__bool__", "__int__", "__float__")
+"""Tensor methods that wait for the device on CUDA: an update must call none of them."""
+
+
+@pytest.mark.parametrize("mode", ["eager", "graph"])
+def test_updates_read_nothing_back_to_the_host(monkeypatch, mode):
+    # A CPU proxy of "no host sync per update" (the CUDA test uses torch's sync debug mode).
+    learner = Learner(MODEL, SAC, "g2", capture=FakeCapture() if mode == "graph" else None)
+    batches = [synthetic_transitions(SAC.batch_size, "g2", seed=s) for s in range(12)]
+    for batch in batches[:GRAPH_WARMUP_CALLS + 1]:
+        learner.update(batch)
+    calls = []
+    for name in SYNCING_METHODS:
+        original = getattr(torch.Tensor, name)
+
+        def spy(self, *args, _name=name, _original=original, **kwargs):
+            calls.append(_name)
+            return _original(self, *args, **kwargs)
+
+        monkeypatch.setattr(torch.Tensor, name, spy)
+    for batch in batches[GRAPH_WARMUP_CALLS + 1:]:
+        learner.update(batch)
+    assert calls == []
+    learner.last_metrics()  # reading the metrics is the one place that syncs
+    assert "tolist" in calls
+    monkeypatch.undo()
