@@ -26,7 +26,8 @@ from torchrl.objectives import SACLoss, SoftUpdate
 from torchrl.objectives.utils import ValueEstimators, distance_loss
 
 from dclpp_dist.config import STATE_DIM, VARIANT_CHANNELS, ModelConfig, SACConfig
-from dclpp_dist.graph_capture import GRAPH_WARMUP_CALLS, CudaGraphCapture, GraphCapture, GraphedUpdate
+from dclpp_dist.graph_capture import (GRAPH_WARMUP_CALLS, CudaGraphCapture, GraphCapture,
+                                      GraphedUpdate)
 from dclpp_dist.models import ACTION_DIM, Actor, Critic, TanhGaussianMixture
 from dclpp_dist.static_batch import StaticBatch
 
@@ -165,7 +166,8 @@ class Learner:
     """
 
     def __init__(self, model_cfg: ModelConfig, sac_cfg: SACConfig, variant: str,
-                 device: str | torch.device = "cpu", *, capture: GraphCapture | None = None) -> None:
+                 device: str | torch.device = "cpu", *,
+                 capture: GraphCapture | None = None) -> None:
         if variant not in VARIANT_CHANNELS:
             raise ValueError(f"unknown variant {variant!r}")
         self.model_cfg, self.sac_cfg, self.variant = model_cfg, sac_cfg, variant
@@ -249,8 +251,9 @@ class Learner:
     def update(self, batch: TensorDictBase) -> None:
         """One SAC update on `batch` (B transitions, TorchRL keys) with no host synchronisation.
 
-        A batch on another device goes over in one non-blocking transfer (`StaticBatch`), so the
-        copy overlaps the previous update; in graph mode that buffer is the graph's input.
+        A batch on another device goes over in one non-blocking transfer into a `StaticBatch`
+        (the host packs the next batch while the device still runs this update); in graph mode
+        that buffer is the graph's input, and every batch must keep the first one's layout.
         """
         self._check_batch(batch)
         self.loss.motion_lambda.fill_(self.motion_lambda)
@@ -260,7 +263,11 @@ class Learner:
             if batch.device != self.device:
                 if self._static is None:
                     self._static = StaticBatch(batch, self.device)
-                batch = self._static.copy_(batch)
+                try:
+                    batch = self._static.copy_(batch)
+                except (KeyError, ValueError):  # another layout: eager mode may change buffers
+                    self._static = StaticBatch(batch, self.device)
+                    batch = self._static.copy_(batch)
             metrics = self._update_fn(batch)
         self.updates += 1
         self._last_metrics = metrics
