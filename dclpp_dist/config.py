@@ -131,7 +131,7 @@ class SACConfig:
     compile: bool = False
     """torch.compile the SAC update (first updates are slow while it compiles)."""
     cudagraphs: bool = False
-    """On CUDA, capture the SAC update in a CUDA graph (tensordict's CudaGraphModule)."""
+    """On CUDA, capture the SAC update in a CUDA graph (`graph_capture.GraphedUpdate`)."""
 
 
 @dataclass(frozen=True)

@@ -35,8 +35,8 @@
 #   launch/gpu_check.sh
 #   PYTHON=.venv/bin/python GPU_CHECK_NO_CUDA=1 launch/gpu_check.sh     # dry run, ~15 s
 #   VARIANTS=b0 MODES="eager compile+cudagraphs" UPDATES=500 launch/gpu_check.sh
-#   DEVICE=cpu VARIANTS=b0 MODES=eager UPDATES=20 ACTORS=2 DIST_MEASURE_S=10 launch/gpu_check.sh
-#       # rehearsal of the mechanics on a CPU (~3 min on a loaded 2-core box)
+#   DEVICE=cpu VARIANTS=b0 MODES=eager DEVICE_REPLAY_FLAGS=--cudagraphs UPDATES=20 ACTORS=2 \
+#       DIST_MEASURE_S=10 launch/gpu_check.sh   # rehearsal of the mechanics on a CPU (~4 min)
 set -uo pipefail
 cd "$(dirname "$0")/.."
 REPO=$PWD
@@ -47,12 +47,14 @@ SITE=${SITE:-/tmp/dclpp-site}
 OUT=${OUT:-$REPO/gpu_check_out}
 BUDGET_S=${BUDGET_S:-580}
 UPDATES=${UPDATES:-2000}
-VARIANTS=${VARIANTS:-b0 g2}
+VARIANTS=${VARIANTS-b0 g2}  # "" runs no bench matrix
 MODES=${MODES:-eager cudagraphs compile compile+cudagraphs}
 PREFETCHES=${PREFETCHES:-0 4}
 ACTORS=${ACTORS:-14}
 DIST_MEASURE_S=${DIST_MEASURE_S:-40}
 DEVICE=${DEVICE:-cuda}  # cpu: a rehearsal of this script's mechanics (no GPU figures)
+DEVICE_REPLAY_FLAGS=${DEVICE_REPLAY_FLAGS---compile --cudagraphs}  # "" leaves that bench out
+LIMIT_SCALE=${LIMIT_SCALE:-1}  # multiplies every step's and phase's limit (slow rehearsal boxes)
 GOAL=1000
 export MPLBACKEND=Agg PYTHONUNBUFFERED=1
 
@@ -78,12 +80,12 @@ table() {
 trap 'table' EXIT
 
 phase() {  # phase BUDGET_S: later steps of this phase end by its deadline
-    PHASE_END=$((SECONDS + $1))
+    PHASE_END=$((SECONDS + $1 * LIMIT_SCALE))
     [ "$PHASE_END" -le "$END" ] || PHASE_END=$END
 }
 
 run_step() {  # run_step NAME LIMIT_S COMMAND...: output to $OUT/NAME.out and the console
-    local name=$1 limit=$2
+    local name=$1 limit=$(($2 * LIMIT_SCALE))
     shift 2
     if [ "$HAVE_CUDA" != 1 ]; then
         record "$name" SKIP "skipped: no CUDA"
@@ -174,10 +176,13 @@ fi
 
 # ---- 1. tests --------------------------------------------------------------------------------
 phase 75
-run_step tests 75 "$PYTHON" -m pytest -q -p no:cacheprovider -rs -x \
+if [ "$HAVE_CUDA" = 1 ] && ! "$PYTHON" -c 'import pytest' 2>/dev/null; then
+    record tests FAIL "pytest is not installed: carry its wheels (see this script's header)"
+elif run_step tests 75 "$PYTHON" -m pytest -q -p no:cacheprovider -rs \
     tests/unit/test_learner.py tests/unit/test_graph_capture.py tests/unit/test_static_batch.py \
-    tests/unit/test_replay_device.py \
-    && record tests PASS "$(grep -Eo '[0-9]+ passed[^=]*' "$OUT/tests.out" | tail -n 1)"
+    tests/unit/test_replay_device.py; then
+    record tests PASS "$(grep -Eo '[0-9]+ passed[^=]*' "$OUT/tests.out" | tail -n 1)"
+fi
 
 # ---- 2. bench learner ------------------------------------------------------------------------
 phase 320
@@ -218,8 +223,9 @@ done
 
 # The GPU-resident replay (replay.device_storage), last: it is skipped first when time runs out.
 name=bench-b0-compile+cudagraphs-p0-device-replay
-if run_step "$name" 150 "$PYTHON" -m dclpp_dist bench learner --device "$DEVICE" --variant b0 \
-        --updates "$UPDATES" --compile --cudagraphs --fill 100000 \
+# shellcheck disable=SC2086  # DEVICE_REPLAY_FLAGS is a list of flags
+if [ -n "$DEVICE_REPLAY_FLAGS" ] && run_step "$name" 150 "$PYTHON" -m dclpp_dist bench learner --device "$DEVICE" --variant b0 \
+        --updates "$UPDATES" $DEVICE_REPLAY_FLAGS --fill 100000 \
         --set replay.prefetch_batches=0 --set replay.device_storage=true; then
     grep '^{' "$OUT/$name.out" | tail -n 1 | sed "s/^{/{\"check\": \"$name\", /" >> "$OUT/bench.jsonl"
     record "$name" PASS "$(bench_line "$OUT/$name.out" 2>&1)"
