@@ -61,7 +61,8 @@ export MPLBACKEND=Agg PYTHONUNBUFFERED=1
 mkdir -p "$OUT"
 : > "$OUT/results.tsv"
 : > "$OUT/bench.jsonl"
-exec > >(tee "$OUT/gpu_check.log") 2>&1
+# tee ignores the signals that stop this script, so that the table still reaches the log.
+exec > >(trap '' TERM INT HUP; exec tee "$OUT/gpu_check.log") 2>&1
 END=$((SECONDS + BUDGET_S))
 
 record() {  # record STEP RESULT DETAIL: one finished step, to the log and results.tsv at once
@@ -78,6 +79,14 @@ table() {
     done < "$OUT/results.tsv"
 }
 trap 'table' EXIT
+CHILD=
+STEP=
+stopped() {
+    echo "=== gpu_check: stopped by a signal${CHILD:+ (stopping the running step)}"
+    [ -z "$CHILD" ] || { kill -TERM "$CHILD" 2>/dev/null; record "$STEP" FAIL "stopped by a signal"; }
+    exit 143
+}
+trap stopped TERM INT HUP
 
 phase() {  # phase BUDGET_S: later steps of this phase end by its deadline
     PHASE_END=$((SECONDS + $1 * LIMIT_SCALE))
@@ -100,8 +109,12 @@ run_step() {  # run_step NAME LIMIT_S COMMAND...: output to $OUT/NAME.out and th
     echo
     echo "=== $name (limit ${limit} s): $*"
     local start=$SECONDS
-    timeout -k 5 "$limit" "$@" > >(tee "$OUT/$name.out") 2>&1
+    # In the background with `wait`, so that a signal stops the script at once (stdin passed on).
+    timeout -k 5 "$limit" "$@" <&0 > >(tee "$OUT/$name.out") 2>&1 &
+    CHILD=$! STEP=$name
+    wait "$CHILD"
     STEP_RC=$?
+    CHILD=
     sleep 0.2  # let tee flush
     STEP_S=$((SECONDS - start))
     if [ "$STEP_RC" -eq 124 ] || [ "$STEP_RC" -eq 137 ]; then
