@@ -6,7 +6,7 @@
 #   here:   /work/shared/tools/device-wheels.sh   (from the repo root: torchrl, tensordict,
 #           eclipse-zenoh, ir-sim, shapely and their small deps, ~17 MB), plus pytest for step 1:
 #           python3 -m pip download -q --no-deps --only-binary=:all: -d .whl pytest pluggy \
-#               iniconfig packaging            (all pure-Python wheels)
+#               iniconfig packaging pygments   (all pure-Python wheels)
 #   there:  launch/gpu_check.sh                   (device tool: carry [".whl"], timeout_s 600)
 # The wheels are installed with --no-index --no-deps into $SITE (default /tmp/dclpp-site), any
 # torch/nvidia/triton wheel among them is left out, and the package runs as `python -m dclpp_dist`
