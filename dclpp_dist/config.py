@@ -140,8 +140,9 @@ class ReplayConfig:
 
     capacity: int = 2_000_000
     """Transitions kept (memory-mapped on disk under the run directory)."""
-    utd_tolerance: float = 0.2
-    """Relative band around the target update-to-data ratio before anyone waits."""
+    utd_error_buffer_updates: int = 100
+    """Absolute band around the target updates (sac.utd_ratio x env steps) before anyone waits
+    [updates]; about one chunk per actor (Reverb's error_buffer)."""
     prefetch_batches: int = 0
     """Batches sampled ahead by background threads (0: none; worth it when the learner is on CUDA)."""
 
@@ -261,7 +262,7 @@ class Config:
         check(sac.device == "cpu" or sac.device.startswith("cuda") or sac.device == "mps",
               f"sac.device must be cpu, cuda[:N] or mps (got {sac.device!r})")
         check(r.capacity >= sac.batch_size, "replay.capacity must be >= sac.batch_size")
-        check(r.utd_tolerance >= 0, "replay.utd_tolerance must be >= 0")
+        check(r.utd_error_buffer_updates >= 1, "replay.utd_error_buffer_updates must be >= 1")
         check(t.chunk_transitions >= 1, "transport.chunk_transitions must be >= 1")
         check(t.weights_every_updates >= 1, "transport.weights_every_updates must be >= 1")
         check(t.weights_every_s > 0, "transport.weights_every_s must be > 0")
@@ -403,7 +404,20 @@ def load_config(
     return config
 
 
+RETIRED_KEYS = {"replay": ("utd_tolerance",)}
+"""Keys older runs stored that no longer exist; dropped from stored configs so they resume."""
+
+
+def without_retired_keys(data: dict[str, Any]) -> dict[str, Any]:
+    """A stored config dict without RETIRED_KEYS (the relative UTD tolerance became a buffer)."""
+    out = dict(data)
+    for section, keys in RETIRED_KEYS.items():
+        if isinstance(out.get(section), dict):
+            out[section] = {k: v for k, v in out[section].items() if k not in keys}
+    return out
+
+
 def config_from_dict(data: dict[str, Any]) -> Config:
     """A Config rebuilt from `Config.to_dict()` output (e.g. stored in a checkpoint)."""
-    return apply_dict(Config(), data, "stored config")
+    return apply_dict(Config(), without_retired_keys(data), "stored config")
 

@@ -58,38 +58,40 @@ def load_replay(rb: ReplayBuffer, directory: Path) -> None:
 
 @dataclass(frozen=True)
 class UTDRateLimiter:
-    """Keeps SAC updates near `target_ratio` x inserted transitions without dropping data.
+    """Keeps SAC updates within an absolute error buffer of `target_ratio` x inserted transitions.
 
-    The band is `max(tolerance * target_ratio * inserts, 1)` updates either side of the target
-    `target_ratio * inserts`. The learner waits when one more update would overshoot the band or
-    fewer than `min_inserts` transitions arrived; actors pause when the learner lags by more than
-    the band. With a band of at least one update, some side may always proceed.
+    As Reverb's `SampleToInsertRatio`: the target is `target_ratio * inserts` updates and the
+    band is `error_buffer_updates` either side, whatever the length of the run. The learner
+    waits when one more update would exceed `target_ratio * inserts + error_buffer_updates` or
+    fewer than `min_inserts` transitions arrived; collection pauses (and the learner stops
+    inserting) when the learner lags by more than the buffer. A buffer of at least one update
+    means some side may always proceed.
     """
 
     target_ratio: float
-    tolerance: float
+    error_buffer_updates: float
     min_inserts: int
 
     def __post_init__(self) -> None:
         if not (self.target_ratio > 0 and math.isfinite(self.target_ratio)):
             raise ValueError(f"target_ratio must be a positive number, got {self.target_ratio}")
-        if not (self.tolerance >= 0 and math.isfinite(self.tolerance)):
-            raise ValueError(f"tolerance must be >= 0, got {self.tolerance}")
+        if not (self.error_buffer_updates >= 1 and math.isfinite(self.error_buffer_updates)):
+            raise ValueError(f"error_buffer_updates must be >= 1, got {self.error_buffer_updates}")
         if self.min_inserts < 0:
             raise ValueError(f"min_inserts must be >= 0, got {self.min_inserts}")
 
-    def band(self, inserts: int) -> float:
-        """Allowed deviation from the target, in updates."""
-        return max(self.tolerance * self.target_ratio * inserts, 1.0)
+    def lag(self, updates: int, inserts: int) -> float:
+        """Updates the learner is behind the target (negative: ahead of it)."""
+        return self.target_ratio * inserts - updates
 
     def learner_may_update(self, updates: int, inserts: int) -> bool:
         """True when the learner may run one more update now."""
         if inserts < max(self.min_inserts, 1):
             return False
-        return updates + 1 - self.target_ratio * inserts <= self.band(inserts)
+        return updates + 1 - self.target_ratio * inserts <= self.error_buffer_updates
 
     def collection_should_pause(self, updates: int, inserts: int) -> bool:
-        """True when actors should stop sending transitions until the learner catches up."""
+        """True when no more transitions should come in until the learner catches up."""
         if inserts < max(self.min_inserts, 1):
             return False
-        return self.target_ratio * inserts - updates > self.band(inserts)
+        return self.lag(updates, inserts) > self.error_buffer_updates

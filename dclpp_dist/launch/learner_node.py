@@ -109,6 +109,8 @@ class LearnerNode:
         self._status = StatusPublisherState(run_id=cfg.run.run_id, role="learner", id=0)
 
         self._chunks = bus.subscribe(self.keys.transitions_all(), capacity=256)
+        self._backlog: tuple[str, bytes] | None = None
+        """A received chunk held back by the rate limiter (inserted once the learner catches up)."""
         self._serving = bus.serve(self.keys.weights_latest(), lambda: self._latest_weights_frame)
         self._alive = bus.watch_alive(self.keys.alive_all())
         self._token = bus.declare_alive(self.keys.alive("learner", 0))
@@ -156,15 +158,40 @@ class LearnerNode:
             self.publish_weights()
         return n
 
+    def can_train(self) -> bool:
+        """Whether replay holds a batch (after a resume without a replay snapshot it may not)."""
+        return not self.collect_only and len(self.replay) >= self.cfg.sac.batch_size
+
+    def inserts_held(self) -> bool:
+        """True while the learner lags the target by more than the UTD buffer and can catch up.
+
+        Chunks then wait in the transport (actors pause); a learner that cannot train yet never
+        holds them, or nothing would ever fill its replay.
+        """
+        return self.can_train() and self.limiter.collection_should_pause(
+            self.learner.updates, self.env_steps)
+
     def drain(self, max_chunks: int = MAX_CHUNKS_PER_POLL) -> int:
-        """Insert up to `max_chunks` waiting chunks; returns the transitions inserted."""
+        """Insert up to `max_chunks` waiting chunks, none while `inserts_held()`; returns the
+        transitions inserted."""
         inserted = 0
         for _ in range(max_chunks):
-            item = self._chunks.try_recv()
-            if item is None:
+            if self._backlog is None:
+                self._backlog = self._chunks.try_recv()
+            if self._backlog is None or self.inserts_held():
                 break
+            item, self._backlog = self._backlog, None
             inserted += self._accept(*item)
         return inserted
+
+    def collection_paused(self) -> bool:
+        """Whether actors should wait: the run is over, or inserts are held with a backlog.
+
+        Actors stay paused until the held chunks are in, so the backlog never outgrows what
+        they sent in one control period.
+        """
+        return self._target_reached() or (self.inserts_held() or (
+            self._backlog is not None and self.can_train()))
 
     @property
     def last_metrics(self) -> dict[str, float]:
@@ -230,6 +257,8 @@ class LearnerNode:
             transitions_lost=self.transitions_lost,
             messages_rejected=self.messages_rejected,
             utd_ratio=updates / self.env_steps if self.env_steps else 0.0,
+            utd_lag_updates=self.limiter.lag(updates, self.env_steps),
+            utd_error_buffer_updates=self.limiter.error_buffer_updates,
             policy_lag_mean=float(np.mean(self.recent_lag)) if self.recent_lag else 0.0,
             episodes=self.episodes,
             success_rate_recent=(float(np.mean(self.recent_outcomes))
@@ -270,7 +299,28 @@ class LearnerNode:
         every = self.cfg.run.checkpoint_every_env_steps
         return self.env_steps // every * every
 
+    def train_once(self) -> None:
+        # No host sync per update (CUDA): metrics are read only when they are logged.
+        self.learner.update(self.replay.sample())
+        if self.scalar_logger is not None and self.learner.updates % LOG_EVERY_UPDATES == 0:
+            for name, value in self.learner.last_metrics().items():
+                self.scalar_logger.log_scalar(name, float(value), step=self.learner.updates)
+
+    def catch_up(self) -> int:
+        """Updates until the learner is within the UTD buffer of the target; returns how many.
+
+        Inserts stop while the learner lags by more than the buffer, so this is at most one
+        chunk's worth: every checkpoint then satisfies |updates - ratio x env_steps| <= buffer.
+        """
+        done = 0
+        while self.inserts_held() and self.limiter.learner_may_update(self.learner.updates,
+                                                                      self.env_steps):
+            self.train_once()
+            done += 1
+        return done
+
     def checkpoint(self, final: bool = False) -> Path:
+        self.catch_up()
         weights = self.learner.policy_weights()
         path = save_checkpoint(self.run_dir, self.nominal_step(final), {
             "policy": {name: torch.from_numpy(a) for name, a in weights.arrays.items()},
@@ -301,17 +351,11 @@ class LearnerNode:
         self.update_membership()
         updates, inserts = self.learner.updates, self.env_steps
         trained = False
-        if (not self.collect_only and len(self.replay) >= self.cfg.sac.batch_size
-                and self.limiter.learner_may_update(updates, inserts)):
-            # No host sync per update (CUDA): metrics are read only when they are logged.
-            self.learner.update(self.replay.sample())
+        if self.can_train() and self.limiter.learner_may_update(updates, inserts):
+            self.train_once()
             trained = True
-            if self.scalar_logger is not None and self.learner.updates % LOG_EVERY_UPDATES == 0:
-                for name, value in self.learner.last_metrics().items():
-                    self.scalar_logger.log_scalar(name, float(value), step=self.learner.updates)
         now = time.monotonic()
-        pause = self._target_reached() or (not self.collect_only and (
-            self.limiter.collection_should_pause(self.learner.updates, self.env_steps)))
+        pause = self.collection_paused()
         if pause != self.paused or now - self._control_time >= CONTROL_EVERY_S:
             self.paused = pause
             self.publish_control()
@@ -326,10 +370,9 @@ class LearnerNode:
             self.checkpoint()
             every = self.cfg.run.checkpoint_every_env_steps
             self.next_checkpoint = (self.env_steps // every + 1) * every
-        if self._target_reached() and (
-                self.collect_only
-                or self.learner.updates >= int(self.cfg.sac.utd_ratio * self.env_steps)
-                or not self.limiter.learner_may_update(self.learner.updates, self.env_steps)):
+        # The run ends on the serial protocol: within the UTD buffer of ratio x env steps (the
+        # final checkpoint's catch-up on frozen data is bounded by it).
+        if self._target_reached() and not self.inserts_held():
             self.finished = True
         return bool(inserted or trained)
 

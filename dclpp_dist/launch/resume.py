@@ -29,7 +29,9 @@ def resume_config(run_dir: Path) -> dict[str, Any]:
     path = latest_checkpoint(run_dir)
     if path is None:
         raise UserError(f"--resume {run_dir}: the run directory has no checkpoint yet")
-    return load_checkpoint(path)["config"]
+    from dclpp_dist.config import without_retired_keys
+
+    return without_retired_keys(load_checkpoint(path)["config"])
 
 
 def restore_learner(run_dir: Path, cfg: Config, learner, replay) -> dict[str, Any]:

@@ -60,7 +60,8 @@ def make_replay(cfg: Config, run_dir: Path):
 def make_limiter(cfg: Config):
     from dclpp_dist.replay import UTDRateLimiter
 
-    return UTDRateLimiter(cfg.sac.utd_ratio, cfg.replay.utd_tolerance, cfg.sac.batch_size)
+    return UTDRateLimiter(cfg.sac.utd_ratio, cfg.replay.utd_error_buffer_updates,
+                          cfg.sac.batch_size)
 
 
 def make_scalar_logger(cfg: Config, run_dir: Path):

@@ -53,19 +53,36 @@ def test_load_from_an_empty_directory_fails_loudly(tmp_path):
 
 
 def test_rate_limiter_hand_cases():
-    lim = UTDRateLimiter(target_ratio=1.0, tolerance=0.2, min_inserts=100)
+    lim = UTDRateLimiter(target_ratio=1.0, error_buffer_updates=50, min_inserts=100)
     assert not lim.learner_may_update(0, 99)
     assert not lim.collection_should_pause(0, 99)
     assert lim.learner_may_update(0, 100)
-    assert lim.collection_should_pause(0, 1000)  # 1000 behind, band 200
-    assert not lim.collection_should_pause(800, 1000)  # 200 behind: inside the band
-    assert lim.learner_may_update(1199, 1000) and not lim.learner_may_update(1200, 1000)
+    assert not lim.collection_should_pause(50, 100)  # 50 behind: inside the buffer
+    assert lim.collection_should_pause(49, 100)  # 51 behind
+    assert lim.learner_may_update(149, 100) and not lim.learner_may_update(150, 100)
+    assert lim.lag(149, 100) == -49
+
+
+def test_rate_limiter_band_does_not_grow_with_the_run():
+    """The old relative band allowed 40k frozen updates at 200k inserts; the buffer stays fixed."""
+    lim = UTDRateLimiter(target_ratio=1.0, error_buffer_updates=100, min_inserts=100)
+    inserts = 200_000
+    assert lim.collection_should_pause(inserts - 101, inserts)
+    assert not lim.learner_may_update(inserts + 100, inserts)
+    half = UTDRateLimiter(target_ratio=0.5, error_buffer_updates=100, min_inserts=100)
+    assert half.collection_should_pause(100_000 - 101, inserts)
+    assert not half.learner_may_update(100_100, inserts)
+
+
+def test_rate_limiter_rejects_a_buffer_below_one_update():
+    with pytest.raises(ValueError):
+        UTDRateLimiter(target_ratio=1.0, error_buffer_updates=0.5, min_inserts=0)
 
 
 limiters = st.builds(
     UTDRateLimiter,
     target_ratio=st.floats(0.01, 16.0),
-    tolerance=st.floats(0.0, 2.0),
+    error_buffer_updates=st.floats(1.0, 500.0),
     min_inserts=st.integers(0, 500),
 )
 
@@ -90,8 +107,10 @@ def test_rate_limiter_is_monotone(lim, updates, inserts, k):
 
 @settings(max_examples=60, deadline=None)
 @given(limiters, st.lists(st.booleans(), min_size=50, max_size=400), st.integers(1, 50))
-def test_rate_limiter_keeps_an_interleaving_inside_the_band(lim, choices, chunk):
-    """Actors insert chunks unless paused, the learner updates when allowed; both make progress."""
+def test_rate_limiter_keeps_an_interleaving_inside_the_buffer(lim, choices, chunk):
+    """Chunks are inserted unless held, the learner updates when allowed; both make progress,
+    and the learner never runs ahead of the target by more than the buffer nor lags it by more
+    than the buffer plus one chunk."""
     updates = inserts = 0
     for prefer_learner in choices:
         may_update = lim.learner_may_update(updates, inserts)
@@ -100,6 +119,9 @@ def test_rate_limiter_keeps_an_interleaving_inside_the_band(lim, choices, chunk)
         if may_update and (prefer_learner or not may_insert):
             updates += 1
         else:
-            inserts += chunk  # a chunk already in flight is inserted whole, never dropped
+            inserts += chunk  # a chunk is inserted whole, never dropped
         if inserts >= lim.min_inserts and inserts > 0:
-            assert updates <= lim.target_ratio * inserts + lim.band(inserts)
+            assert updates <= lim.target_ratio * inserts + lim.error_buffer_updates
+            if inserts > lim.min_inserts + chunk:
+                assert lim.lag(updates, inserts) <= (lim.error_buffer_updates
+                                                     + lim.target_ratio * chunk + 1e-9)
