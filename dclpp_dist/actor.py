@@ -53,6 +53,8 @@ class Chunk:
     policy_version; leading dimension T."""
     episodes: list[dict[str, Any]] = field(default_factory=list)
     """One summary per episode that ended in this chunk (env.episode_summary())."""
+    policy_epoch: int = 0
+    """Learner epoch of the weights behind every policy transition of this chunk."""
 
     @property
     def length(self) -> int:
@@ -71,6 +73,8 @@ class Actor:
         self.chunk_transitions = chunk_transitions
         self.generator = torch.Generator().manual_seed(seed)
         self.has_weights = False
+        self.policy_epoch = 0
+        """Learner epoch (lineage) of the weights in use."""
         self.warm_start_done = False
         self.mode = "pid"
         self.env_steps = 0
@@ -99,14 +103,22 @@ class Actor:
         """Version of the weights in use; -1 before any weights arrived."""
         return int(self.policy.version) if self.has_weights else PID_POLICY_VERSION
 
-    def on_weights(self, weights: Any, warm_start_done: bool) -> None:
-        """Adopt newer weights; the mode switches to the policy at the next episode start."""
-        if self.has_weights and weights.version <= self.policy.version:
-            self.warm_start_done = self.warm_start_done or warm_start_done
-            return
+    def on_weights(self, weights: Any, warm_start_done: bool) -> Chunk | None:
+        """Adopt weights newer by (epoch, version); the mode switches at the next episode start.
+
+        A higher epoch (a resumed learner) wins even with a lower version. Returns the partial
+        chunk cut when the epoch changes, so that every chunk holds one lineage (send it).
+        """
+        self.warm_start_done = self.warm_start_done or warm_start_done
+        epoch = int(getattr(weights, "epoch", 0))
+        if self.has_weights and (epoch, weights.version) <= (self.policy_epoch,
+                                                              self.policy.version):
+            return None
+        cut = self.flush() if self.has_weights and epoch != self.policy_epoch else None
         self.policy.load_weights(weights)
         self.has_weights = True
-        self.warm_start_done = self.warm_start_done or warm_start_done
+        self.policy_epoch = epoch
+        return cut
 
     def _reset(self) -> TensorDict:
         self.mode = "policy" if (self.warm_start_done and self.has_weights) else "pid"
@@ -165,6 +177,7 @@ class Actor:
             first_transition_index=self.transitions_emitted,
             arrays={k: v[:n].copy() for k, v in self._buffer.items()},
             episodes=self._ended,
+            policy_epoch=self.policy_epoch,
         )
         self.transitions_emitted += n
         self._filled = 0

@@ -39,7 +39,8 @@ from typing import Any, Mapping
 import numpy as np
 
 MAGIC = b"DCLP"
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
+"""2: weights carry the learner's `epoch`, transition chunks their `policy_epoch` (lineage)."""
 HEADER = struct.Struct("<4sBBHIIQ")
 HEADER_BYTES = HEADER.size  # 24
 TAG_BYTES = 32

@@ -2,7 +2,8 @@
 
 Transitions are a stream: each chunk carries (actor_id, incarnation, seq, first_transition_index)
 so that `SequenceTracker` can reject replays and count lost transitions exactly. Weights are
-state: the newest wins, identified by `version`. Every transition carries the policy version
+state: the newest wins, ordered by (`epoch`, `version`), the epoch naming the learner
+incarnation. Every transition carries the policy version
 that produced it (-1: the warm-start expert). Decoding validates; a bad message raises
 `MessageError(reason)`, a CodecError, so one `except CodecError as e: rejected[e.reason] += 1`
 covers both layers. Status payloads belong to `dclpp_dist.status`.
@@ -51,6 +52,7 @@ TRANSITION_ARRAYS = {
 }
 """Array name -> wire dtype of a transition chunk; every array has T rows."""
 MAX_INCARNATION = 2**64 - 1
+MAX_EPOCH = 2**63 - 1
 
 
 @dataclass(frozen=True)
@@ -103,6 +105,8 @@ class TransitionChunk:
     """(T,) bool."""
     episodes: tuple[dict[str, Any], ...] = ()
     """JSON summaries of the episodes that ended in this chunk (e.g. return, length, outcome)."""
+    policy_epoch: int = 0
+    """Learner epoch (lineage) of the weights behind `policy_version`; one per chunk."""
 
     @property
     def n_transitions(self) -> int:
@@ -115,14 +119,14 @@ class TransitionChunk:
     @classmethod
     def from_arrays(cls, actor_id: int, incarnation: int, seq: int, first_transition_index: int,
                     arrays: Mapping[str, np.ndarray],
-                    episodes: Any = ()) -> "TransitionChunk":
+                    episodes: Any = (), policy_epoch: int = 0) -> "TransitionChunk":
         """A chunk from a dict holding every name of TRANSITION_ARRAYS (cast to wire dtypes)."""
         missing = [n for n in TRANSITION_ARRAYS if n not in arrays]
         if missing:
             raise _fail("missing_array", ", ".join(missing))
         return cls(actor_id=actor_id, incarnation=incarnation, seq=seq,
                    first_transition_index=first_transition_index, episodes=tuple(episodes),
-                   **{n: np.asarray(arrays[n], dtype=d) for n, d in TRANSITION_ARRAYS.items()})
+                   policy_epoch=policy_epoch, **{n: np.asarray(arrays[n], dtype=d) for n, d in TRANSITION_ARRAYS.items()})
 
 
 @dataclass(frozen=True)
@@ -137,6 +141,9 @@ class Weights:
     """Whether actors should stop using the warm-start expert."""
     arrays: dict[str, np.ndarray] = field(default_factory=dict)
     """Parameter name -> float32 array."""
+    epoch: int = 0
+    """Lineage of the learner incarnation that made them: a resumed learner starts a higher
+    epoch, and (epoch, version) orders weights, so actors adopt its lower versions at once."""
 
 
 @dataclass(frozen=True)
@@ -148,6 +155,8 @@ class Control:
     """SAC updates done so far."""
     learner_inserts: int
     """Transitions inserted into replay so far."""
+    run_finished: bool = False
+    """The learner reached the run's env-step target and left: actors may exit."""
 
 
 def new_incarnation() -> int:
@@ -188,7 +197,7 @@ def encode_transitions(chunk: TransitionChunk, secret: bytes | str | None = None
     """The frame of `chunk`, arrays cast to their wire dtypes (no validation: the learner does)."""
     meta = {"actor_id": chunk.actor_id, "incarnation": chunk.incarnation, "seq": chunk.seq,
             "first_transition_index": chunk.first_transition_index,
-            "episodes": list(chunk.episodes)}
+            "episodes": list(chunk.episodes), "policy_epoch": chunk.policy_epoch}
     arrays = {name: np.asarray(getattr(chunk, name), dtype=dtype)
               for name, dtype in TRANSITION_ARRAYS.items()}
     return encode(Kind.TRANSITIONS, meta, arrays, secret=secret)
@@ -209,6 +218,7 @@ def decode_transitions(payload: bytes, spec: TransitionSpec, *, key_actor_id: in
     chunk = TransitionChunk(
         actor_id=actor_id, incarnation=_int(meta, "incarnation", high=MAX_INCARNATION), seq=seq,
         first_transition_index=first, episodes=tuple(episodes),
+        policy_epoch=_int(meta, "policy_epoch", high=MAX_EPOCH),
         **_arrays(msg.arrays, TRANSITION_ARRAYS))
     validate_transitions(chunk, spec, key_actor_id=key_actor_id)
     return chunk
@@ -261,7 +271,7 @@ def validate_transitions(chunk: TransitionChunk, spec: TransitionSpec, *,
 def encode_weights(weights: Weights, secret: bytes | str | None = None) -> bytes:
     """The frame of `weights`, parameters cast to float32."""
     meta = {"version": weights.version, "motion_lambda": float(weights.motion_lambda),
-            "warm_start_done": bool(weights.warm_start_done)}
+            "warm_start_done": bool(weights.warm_start_done), "epoch": weights.epoch}
     arrays = {name: np.asarray(a, dtype=np.float32) for name, a in weights.arrays.items()}
     return encode(Kind.WEIGHTS, meta, arrays, secret=secret)
 
@@ -278,7 +288,8 @@ def decode_weights(payload: bytes, expected_shapes: Mapping[str, tuple[int, ...]
             or not 0.0 <= motion_lambda <= 1.0):
         raise _fail("bad_meta", f"motion_lambda must be in [0, 1], got {motion_lambda!r}")
     weights = Weights(version=version, motion_lambda=float(motion_lambda),
-                      warm_start_done=_bool(msg.meta, "warm_start_done"), arrays=msg.arrays)
+                      warm_start_done=_bool(msg.meta, "warm_start_done"), arrays=msg.arrays,
+                      epoch=_int(msg.meta, "epoch", high=MAX_EPOCH))
     validate_weights(weights, expected_shapes)
     return weights
 
@@ -306,7 +317,8 @@ def validate_weights(weights: Weights,
 
 def encode_control(control: Control, secret: bytes | str | None = None) -> bytes:
     meta = {"pause": bool(control.pause), "learner_updates": control.learner_updates,
-            "learner_inserts": control.learner_inserts}
+            "learner_inserts": control.learner_inserts,
+            "run_finished": bool(control.run_finished)}
     return encode(Kind.CONTROL, meta, {}, secret=secret)
 
 
@@ -316,7 +328,8 @@ def decode_control(payload: bytes, *, secret: bytes | str | None = None) -> Cont
         raise _fail("unexpected_array", ", ".join(msg.arrays))
     return Control(pause=_bool(msg.meta, "pause"),
                    learner_updates=_int(msg.meta, "learner_updates"),
-                   learner_inserts=_int(msg.meta, "learner_inserts"))
+                   learner_inserts=_int(msg.meta, "learner_inserts"),
+                   run_finished=_bool(msg.meta, "run_finished"))
 
 
 # ---- sequence tracking -------------------------------------------------------------------------

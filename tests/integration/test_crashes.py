@@ -65,19 +65,47 @@ def test_killed_learner_resumes_and_remote_actor_reconnects(tmp_path, free_port)
     w = StatusWatcher(endpoint, "resume")
     learner2 = None
     try:
-        assert w.wait_for(lambda w: latest_checkpoint(run_dir) is not None
-                          and w.learner is not None and w.learner["env_steps"] >= 300, 180), \
+        def ahead_of_checkpoint(w):
+            path = latest_checkpoint(run_dir)
+            actors = w.actors(fresh_s=2.0)
+            if path is None or w.learner is None or w.learner["env_steps"] < 300 or not actors:
+                return False
+            # The actor holds weights newer than anything a resume can restore.
+            return actors[0]["policy_version"] > load_checkpoint(path)["policy_version"] + 2
+
+        assert w.wait_for(ahead_of_checkpoint, 240), \
             (tmp_path / "learner1.log").read_text()[-2000:]
         os.killpg(learner.pid, signal.SIGKILL)
         learner.wait(10)
+        held_version = w.actors()[0]["policy_version"]
+        old_epoch = w.learner["policy_epoch"]
         saved = load_checkpoint(latest_checkpoint(run_dir))
         saved_updates = saved["learner"]["updates"]
+        assert held_version > saved["policy_version"]
         w.latest.clear()
         learner2 = spawn_cli(["learner", "--listen", endpoint, "--resume", str(run_dir)],
                              tmp_path / "learner2.log")
+        assert w.wait_for(lambda w: w.learner is not None and w.learner["pid"] == learner2.pid,
+                          180), (tmp_path / "learner2.log").read_text()[-3000:]
+        first_status = time.monotonic()
+        assert w.learner["policy_epoch"] > old_epoch
+        lags = []
+
+        def adopted(w):
+            m = w.learner
+            lags.append(m["policy_lag_mean"])
+            actors = [a for a in w.actors(fresh_s=1.5) if a["time"] > m["time"] - 1.0]
+            return bool(actors) and all(
+                a["policy_epoch"] == m["policy_epoch"]
+                and abs(a["policy_version"] - m["policy_version"]) <= 1 for a in actors)
+
+        # Contract: within 10 s of the resumed learner's first status, actors act with its weights.
+        assert w.wait_for(adopted, 10), (w.learner, w.actors(), held_version)
+        assert time.monotonic() - first_status <= 12
 
         def resumed_and_flowing(w):
             m = w.learner
+            lags.append(m["policy_lag_mean"])
             return (m is not None and m["pid"] == learner2.pid and m["actors_alive"] == 1
                     and m["env_steps"] > saved["env_steps"] + 50
                     and m["updates"] > saved_updates)
@@ -86,6 +114,8 @@ def test_killed_learner_resumes_and_remote_actor_reconnects(tmp_path, free_port)
             (tmp_path / "learner2.log").read_text()[-3000:])
         m = w.learner
         assert m["replay_size"] >= saved["env_steps"]
+        assert min(lags) >= 0, "policy lag went negative after the resume"
+        assert m["policy_lag_mean"] >= 0
         assert actor.poll() is None, "the remote actor died while the learner was down"
         assert learner2.poll() is None
         learner2.send_signal(signal.SIGTERM)

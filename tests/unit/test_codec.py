@@ -96,7 +96,8 @@ tagged = encode(3, {"k": 1}, {"x": np.zeros(2, np.float32)}, secret=b"s3cret")
     ("truncated", good[:-1], {}),
     ("truncated", b"", {}),
     ("bad_magic", b"XXXX" + good[4:], {}),
-    ("unknown_schema", _frame(version=2), {}),
+    ("unknown_schema", _frame(version=1), {}),  # schema 1 had no weights lineage
+    ("unknown_schema", _frame(version=3), {}),
     ("unknown_schema", _frame(version=0), {}),
     ("bad_flags", _frame(flags=0x8000), {}),
     ("bad_flags", _frame(reserved=1), {}),

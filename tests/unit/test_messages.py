@@ -84,7 +84,7 @@ def test_actor_id_must_match_the_key():
 def _raw_transitions(meta_over=None, arrays_over=None, drop=()):
     chunk = make_chunk()
     meta = {"actor_id": 2, "incarnation": 1, "seq": 0, "first_transition_index": 0,
-            "episodes": []}
+            "episodes": [], "policy_epoch": 0}
     meta.update(meta_over or {})
     arrays = {n: getattr(chunk, n) for n in m.TRANSITION_ARRAYS if n not in drop}
     arrays.update(arrays_over or {})
@@ -99,6 +99,8 @@ def _raw_transitions(meta_over=None, arrays_over=None, drop=()):
     ("bad_meta", _raw_transitions({"seq": 3, "first_transition_index": 2})),
     ("bad_meta", _raw_transitions({"episodes": [1]})),
     ("bad_meta", _raw_transitions({"actor_id": None})),
+    ("bad_meta", _raw_transitions({"policy_epoch": None})),  # a schema-1 sender has none
+    ("bad_meta", _raw_transitions({"policy_epoch": -1})),
     ("missing_array", _raw_transitions(drop=("truncated",))),
     ("unexpected_array", _raw_transitions(arrays_over={"extra": np.zeros(5)})),
     ("bad_dtype", _raw_transitions(arrays_over={"reward": np.zeros(5, np.float64)})),
@@ -131,6 +133,14 @@ def test_weights_round_trip():
     assert (back.version, back.motion_lambda, back.warm_start_done) == (7, 0.25, True)
     assert back.arrays["enc.w"].dtype == np.float32 and back.arrays["enc.w"].shape == (4, 3)
     assert decode_weights(encode_weights(make_weights())).version == 7
+    lineage = Weights(version=3, motion_lambda=0.0, warm_start_done=False,
+                      arrays=make_weights().arrays, epoch=1_765_000_000_123)
+    assert decode_weights(encode_weights(lineage), SHAPES).epoch == 1_765_000_000_123
+
+
+def test_chunk_carries_its_policy_epoch():
+    chunk = TransitionChunk.from_arrays(2, 1, 0, 0, make_chunk().arrays(), policy_epoch=99)
+    assert decode_transitions(encode_transitions(chunk), SPEC).policy_epoch == 99
 
 
 @pytest.mark.parametrize("reason,frame", [
@@ -142,8 +152,12 @@ def test_weights_round_trip():
                                        "warm_start_done": False}, {})),
     ("bad_meta", encode(Kind.WEIGHTS, {"version": 1, "motion_lambda": 0.5,
                                        "warm_start_done": 1}, {})),
+    ("bad_meta", encode(Kind.WEIGHTS, {"version": 1, "motion_lambda": 0.5,
+                                       "warm_start_done": True}, {})),  # no epoch
+    ("bad_meta", encode(Kind.WEIGHTS, {"version": 1, "motion_lambda": 0.5,
+                                       "warm_start_done": True, "epoch": -3}, {})),
     ("bad_dtype", encode(Kind.WEIGHTS, {"version": 1, "motion_lambda": 0.5,
-                                        "warm_start_done": True},
+                                        "warm_start_done": True, "epoch": 0},
                          {"enc.w": np.ones((4, 3)), "enc.b": np.zeros(4)})),
     ("non_finite", encode_weights(make_weights(**{"enc.b": np.array([0, np.nan, 0, 0])}))),
     ("bad_shape", encode_weights(make_weights(**{"enc.b": np.zeros(5)}))),
@@ -158,10 +172,15 @@ def test_weights_validation_reasons(reason, frame):
 def test_control_round_trip_and_validation():
     c = Control(pause=True, learner_updates=10, learner_inserts=500)
     assert decode_control(encode_control(c)) == c
-    bad = encode(Kind.CONTROL, {"pause": "yes", "learner_updates": 0, "learner_inserts": 0}, {})
+    done = Control(pause=True, learner_updates=10, learner_inserts=500, run_finished=True)
+    assert decode_control(encode_control(done)).run_finished is True
+    no_flag = encode(Kind.CONTROL, {"pause": True, "learner_updates": 0, "learner_inserts": 0}, {})
+    assert reason_of(decode_control, no_flag) == "bad_meta"
+    bad = encode(Kind.CONTROL, {"pause": "yes", "learner_updates": 0, "learner_inserts": 0,
+                                "run_finished": False}, {})
     assert reason_of(decode_control, bad) == "bad_meta"
-    arr = encode(Kind.CONTROL, {"pause": True, "learner_updates": 0, "learner_inserts": 0},
-                 {"x": np.zeros(1)})
+    arr = encode(Kind.CONTROL, {"pause": True, "learner_updates": 0, "learner_inserts": 0,
+                                "run_finished": False}, {"x": np.zeros(1)})
     assert reason_of(decode_control, arr) == "unexpected_array"
 
 
