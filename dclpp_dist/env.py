@@ -98,11 +98,17 @@ def task_for_seed(seed: int) -> TaskSpec:
     return TaskSpec(seed, None)
 
 
-def training_task_seed(run_seed: int, actor_id: int, episode_index: int) -> int:
-    """Seed of an actor's `episode_index`-th training task; pure, in [2^32, 2^62)."""
-    if min(run_seed, actor_id, episode_index) < 0:
-        raise ValueError("run_seed, actor_id and episode_index must be >= 0")
-    ss = np.random.SeedSequence([_TRAINING_STREAM_TAG, run_seed, actor_id, episode_index])
+def training_task_seed(run_seed: int, actor_id: int, episode_index: int,
+                       task_stream: int = 0) -> int:
+    """Seed of an actor's `episode_index`-th training task; pure, in [2^32, 2^62).
+
+    `task_stream` (0: serial mode's) tells apart processes of one actor id: a restarted actor
+    draws a new one, so it never replays a task sequence already played.
+    """
+    if min(run_seed, actor_id, episode_index, task_stream) < 0:
+        raise ValueError("run_seed, actor_id, episode_index and task_stream must be >= 0")
+    words = [_TRAINING_STREAM_TAG, run_seed, actor_id, episode_index]
+    ss = np.random.SeedSequence(words + [task_stream] if task_stream else words)
     word = int(ss.generate_state(1, np.uint64)[0])
     return TRAINING_SEED_LOW + word % _TRAINING_SEED_SPAN
 
@@ -536,12 +542,13 @@ class NavEnv(EnvBase):
     """
 
     def __init__(self, scenario: ScenarioConfig, observation: ObservationConfig, *,
-                 run_seed: int = 0, actor_id: int = 0, device="cpu"):
+                 run_seed: int = 0, actor_id: int = 0, task_stream: int = 0, device="cpu"):
         super().__init__(device=device, batch_size=torch.Size([]))
         self.scenario_config = scenario
         self.obs_config = observation
         self.run_seed = int(run_seed)
         self.actor_id = int(actor_id)
+        self.task_stream = int(task_stream)
         self.episode_index = 0
         self.world = shared_world(scenario)
         self._variant = observation.variant
@@ -609,7 +616,8 @@ class NavEnv(EnvBase):
     def _next_task(self, tensordict: TensorDict | None) -> TaskSpec:
         seed = tensordict.get("task_seed", None) if tensordict is not None else None
         if seed is None:
-            task = TaskSpec(training_task_seed(self.run_seed, self.actor_id, self.episode_index))
+            task = TaskSpec(training_task_seed(self.run_seed, self.actor_id, self.episode_index,
+                                               self.task_stream))
             self.episode_index += 1
             return task
         task = task_for_seed(int(seed))

@@ -102,6 +102,7 @@ def format_table(messages: dict[str, dict[str, Any]], now: float | None = None) 
             f"utd {m['utd_ratio']:.2f}  lag {m['policy_lag_mean']:.1f}  "
             f"lost {m['transitions_lost']}  rejected {m['messages_rejected']}  "
             f"age {now - m['time']:.1f}s"
+            + ("  RUN FINISHED" if m.get("run_finished") else "")
         )
     if not learners:
         lines.append("learner: not seen")

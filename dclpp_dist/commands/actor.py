@@ -12,20 +12,18 @@ def register(subparsers) -> None:
     p.add_argument("--connect", action="append", default=None, metavar="ENDPOINT",
                    help="learner (or router) endpoint, e.g. tcp/10.0.0.5:7447 (repeatable)")
     p.add_argument("--actors", type=positive_int, default=1, help="actor processes (default 1)")
-    p.add_argument("--actor-id-base", type=actor_id_base, default=0, metavar="K",
-                   help="ids K..K+N-1; give each machine its own range (default 0); 'auto' "
-                        "derives K from the host name (for scaled containers)")
+    p.add_argument("--actor-id-base", type=actor_id_base, default=None, metavar="K",
+                   help="explicit ids K..K+N-1, refused (exit 2) if already alive in the run; "
+                        "default (or 'auto'): each actor process draws a unique id")
     p.set_defaults(handler=run)
 
 
-def actor_id_base(text: str) -> int:
-    """An integer, or `auto`: a base from the host name, so replicas never share actor ids."""
+def actor_id_base(text: str) -> int | None:
+    """An integer, or `auto` (None): each process draws an id no live actor of the run has."""
     import argparse
-    import socket
-    import zlib
 
     if text == "auto":
-        return zlib.crc32(socket.gethostname().encode()) % 1_000_000 * 100
+        return None
     try:
         return int(text)
     except ValueError:
@@ -35,7 +33,7 @@ def actor_id_base(text: str) -> int:
 def run(args) -> int:
     from dclpp_dist.errors import UserError
 
-    if args.actor_id_base < 0:
+    if args.actor_id_base is not None and args.actor_id_base < 0:
         raise UserError("--actor-id-base must be >= 0")
     cfg = config_from_run_flags(args)
     from dclpp_dist.launch.processes import Endpoints
@@ -43,7 +41,8 @@ def run(args) -> int:
 
     connect = args.connect if args.connect is not None else [cfg.transport.connect]
     endpoints = Endpoints(connect=tuple(connect), zenoh_config=cfg.transport.zenoh_config)
-    ids = list(range(args.actor_id_base, args.actor_id_base + args.actors))
+    base = args.actor_id_base
+    ids = ([None] * args.actors if base is None else list(range(base, base + args.actors)))
     from dclpp_dist.launch import wiring
 
     wiring.setup_logging()

@@ -41,6 +41,8 @@ class ActorNode:
         self.seq = 0
         self.transitions_sent = 0
         self.paused = False
+        self.run_finished = False
+        """The learner said the run reached its target: the actor's process may exit."""
         self.learner_alive = False
         self.weights_rejected = 0
         self.control_rejected = 0
@@ -62,7 +64,9 @@ class ActorNode:
             self.weights_rejected += 1
             log.warning("actor %d rejected weights: %s", self.actor.actor_id, exc.reason)
             return
-        self.actor.on_weights(w, w.warm_start_done)
+        cut = self.actor.on_weights(w, w.warm_start_done)
+        if cut is not None and self.learner_alive:
+            self.send(cut)
 
     def _receive(self) -> None:
         item = None
@@ -72,7 +76,9 @@ class ActorNode:
             self._on_weights_frame(item[1])
         while (nxt := self._control.try_recv()) is not None:
             try:
-                self.paused = decode_control(nxt[1], secret=self.secret).pause
+                control = decode_control(nxt[1], secret=self.secret)
+                self.paused = control.pause
+                self.run_finished = self.run_finished or control.run_finished
             except CodecError as exc:
                 self.control_rejected += 1
                 log.warning("actor %d rejected control: %s", self.actor.actor_id, exc.reason)
@@ -80,6 +86,7 @@ class ActorNode:
     def _check_learner(self) -> None:
         alive = bool(self._learner.alive())
         if alive and not self.learner_alive:
+            self.learner_alive = True  # a chunk cut by a new lineage goes to this learner
             log.info("actor %d: learner is up, fetching weights", self.actor.actor_id)
             self._on_weights_frame(self.bus.query(self.keys.weights_latest(),
                                                   WEIGHTS_QUERY_TIMEOUT_S))
@@ -88,7 +95,8 @@ class ActorNode:
     def send(self, chunk) -> None:
         frame = encode_transitions(TransitionChunk.from_arrays(
             self.actor.actor_id, self.incarnation, self.seq, chunk.first_transition_index,
-            chunk.arrays, episodes=[_jsonable(e) for e in chunk.episodes]), secret=self.secret)
+            chunk.arrays, episodes=[_jsonable(e) for e in chunk.episodes],
+            policy_epoch=chunk.policy_epoch), secret=self.secret)
         self.bus.put(self.keys.transitions(self.actor.actor_id), frame)
         self.seq += 1
         self.transitions_sent += chunk.length
@@ -99,6 +107,8 @@ class ActorNode:
             env_steps_per_s=self._rate.update(self.actor.env_steps),
             episodes=self.actor.episodes,
             policy_version=self.actor.policy_version,
+            policy_epoch=self.actor.policy_epoch,
+            task_seed=getattr(getattr(self.actor.env, "_task", None), "seed", None),
             transitions_sent=self.transitions_sent,
             mode=self.actor.mode,
             paused=self.paused,

@@ -34,6 +34,12 @@ RECENT_EPISODES = 100
 LOG_EVERY_UPDATES = 100
 
 
+def next_epoch(previous: int) -> int:
+    """A lineage id above `previous` and above every earlier incarnation's: milliseconds of
+    wall-clock time, so that a learner killed before its first checkpoint is outranked too."""
+    return max(int(previous) + 1, time.time_ns() // 1_000_000)
+
+
 def chunk_to_tensordict(chunk) -> TensorDict:
     """A transition chunk as a TorchRL-style TensorDict of batch size [T]."""
     t = chunk.n_transitions
@@ -87,6 +93,8 @@ class LearnerNode:
         self.rejected_by_reason: collections.Counter = collections.Counter(
             c.get("rejected_by_reason", {}))
         self.actor_restarts = int(c.get("actor_restarts", 0))
+        self.epoch = next_epoch(int(c.get("learner_epoch", -1)))
+        """This incarnation's weights lineage (see `Weights.epoch`)."""
         self.warm_start_done = bool(c.get("warm_start_done", False)) or (
             self.episodes >= cfg.run.warmup_episodes)
         self.next_checkpoint = (self.env_steps // cfg.run.checkpoint_every_env_steps + 1) * (
@@ -146,9 +154,10 @@ class LearnerNode:
         self.replay.extend(chunk_to_tensordict(chunk))
         n = chunk.n_transitions
         self.env_steps += n
-        version = self.policy_version
-        lags = version - chunk.policy_version[chunk.policy_version >= 0]
-        self.recent_lag.extend(int(x) for x in lags)
+        if chunk.policy_epoch == self.epoch:
+            # Versions of an earlier incarnation's lineage are not comparable with ours.
+            lags = self.policy_version - chunk.policy_version[chunk.policy_version >= 0]
+            self.recent_lag.extend(int(x) for x in lags)
         for episode in chunk.episodes:
             self.episodes += 1
             self.recent_outcomes.append(bool(episode.get("arrived", False)))
@@ -204,20 +213,23 @@ class LearnerNode:
         w = self.learner.policy_weights()
         self.policy_version = int(w.version)
         frame = encode_weights(Weights(version=w.version, motion_lambda=w.motion_lambda,
-                                       warm_start_done=self.warm_start_done, arrays=w.arrays),
-                               secret=self.secret)
+                                       warm_start_done=self.warm_start_done, arrays=w.arrays,
+                                       epoch=self.epoch), secret=self.secret)
         self._latest_weights_frame = frame
         self._weights_updates = self.learner.updates
         self._weights_time = time.monotonic()
         self.bus.put_latest(self.keys.weights(), frame)
 
-    def publish_control(self) -> None:
+    def publish_control(self, reliable: bool = False) -> None:
         self._control_time = time.monotonic()
         # Latest-value state, republished every CONTROL_EVERY_S: it must never block the learner
-        # behind a stalled link to one actor (a reliable put waits for queue space).
-        self.bus.put_latest(self.keys.control(), encode_control(
+        # behind a stalled link to one actor (a reliable put waits for queue space). Only the
+        # last one, which may say that the run finished, is sent reliably.
+        put = self.bus.put if reliable else self.bus.put_latest
+        put(self.keys.control(), encode_control(
             Control(pause=self.paused, learner_updates=self.learner.updates,
-                    learner_inserts=self.env_steps), secret=self.secret))
+                    learner_inserts=self.env_steps, run_finished=self.finished),
+            secret=self.secret))
 
     def update_membership(self) -> set[int]:
         """Ids of the actors alive now; an id that left and came back counts as a restart."""
@@ -253,6 +265,7 @@ class LearnerNode:
             transitions_per_s=self._insert_rate.update(self.env_steps, now),
             replay_size=len(self.replay),
             policy_version=self.policy_version,
+            policy_epoch=self.epoch,
             actors_alive=self.actors_alive(),
             transitions_lost=self.transitions_lost,
             messages_rejected=self.messages_rejected,
@@ -266,13 +279,15 @@ class LearnerNode:
             warm_start_done=self.warm_start_done,
             actor_restarts=self.actor_restarts,
             paused_collection=self.paused,
+            run_finished=self.finished,
             rejected_by_reason=dict(self.rejected_by_reason),
         )
 
-    def publish_status(self) -> dict[str, Any]:
+    def publish_status(self, reliable: bool = False) -> dict[str, Any]:
         self._status_time = time.monotonic()
         message = self._status.message(**self.status_fields())
-        self.bus.put_latest(self.keys.status("learner", 0), encode_status(message))
+        put = self.bus.put if reliable else self.bus.put_latest
+        put(self.keys.status("learner", 0), encode_status(message))
         return message
 
     # ---- checkpoints -------------------------------------------------------------------------
@@ -282,7 +297,8 @@ class LearnerNode:
                     transitions_lost=self.transitions_lost,
                     messages_rejected=self.messages_rejected,
                     rejected_by_reason=dict(self.rejected_by_reason),
-                    actor_restarts=self.actor_restarts, warm_start_done=self.warm_start_done)
+                    actor_restarts=self.actor_restarts, warm_start_done=self.warm_start_done,
+                    learner_epoch=self.epoch)
 
     def nominal_step(self, final: bool) -> int:
         """The step a checkpoint is filed under: its interval boundary, or the run's target.
@@ -381,8 +397,8 @@ class LearnerNode:
         path = self.checkpoint(final=True) if final_checkpoint else None
         self.paused = True
         try:
-            self.publish_control()
-            self.publish_status()
+            self.publish_control(reliable=True)
+            self.publish_status(reliable=True)
         finally:
             for h in (self._chunks, self._serving, self._alive, self._token):
                 h.close()

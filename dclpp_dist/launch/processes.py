@@ -66,12 +66,12 @@ def learner_main(cfg_dict: dict, run_dir: str, endpoints: Endpoints, *, resume: 
 
     `collect_only` (benchmarks only): insert transitions, never update, never pause actors.
     """
+    stop = StopFlag().install()  # first: a signal during the imports below must not kill us
     from dclpp_dist.launch.learner_node import LearnerNode
     from dclpp_dist.launch.serial import progress_line
     from dclpp_dist.launch.resume import restore_learner
 
     wiring.setup_logging(log_level)
-    stop = StopFlag().install()
     cfg = config_from_dict(cfg_dict)
     run_dir_p = Path(run_dir)
     wiring.write_run_config(cfg, run_dir_p)
@@ -97,6 +97,8 @@ def learner_main(cfg_dict: dict, run_dir: str, endpoints: Endpoints, *, resume: 
     finally:
         node.drain()
         path = node.close(final_checkpoint=True)
+        # The last control (run finished?) and status are reliable puts: let them leave.
+        time.sleep(FLUSH_BEFORE_CLOSE_S)
         bus.close()
     print(progress_line(node, started), file=sys.stderr, flush=True)
     why = f"stopped by {stop.signal_name}" if stop() else "finished"
@@ -104,26 +106,54 @@ def learner_main(cfg_dict: dict, run_dir: str, endpoints: Endpoints, *, resume: 
     return 0
 
 
-def actor_main(cfg_dict: dict, actor_id: int, endpoints: Endpoints, *,
+def actor_entry(*args, **kwargs) -> None:
+    """`actor_main` as a process target: its return value becomes the exit code."""
+    code = actor_main(*args, **kwargs)
+    if code:
+        sys.exit(code)
+
+
+def actor_main(cfg_dict: dict, actor_id: int | None, endpoints: Endpoints, *,
                secret: bytes | None = None, log_level: str = "INFO") -> int:
-    """Run one actor until a signal arrives (it waits for, and outlives, any learner)."""
+    """Run one actor until a signal arrives or the learner says the run finished (exit 0).
+
+    It waits for, and outlives, any learner that did not finish the run. `actor_id` None: an id
+    drawn collision-free once the run is reachable; an explicit id already alive in the run is
+    refused (one line on stderr, exit 2). Every process plays a task stream of its own.
+    """
+    stop = StopFlag().install()
     wiring.set_actor_threads()
+    import random
+
     from dclpp_dist.launch.actor_node import ActorNode
+    from dclpp_dist.launch.identity import (EXIT_ID_TAKEN, alive_actor_ids, draw_actor_id,
+                                            new_task_stream)
+    from dclpp_dist.transport.keys import Keys
 
     wiring.setup_logging(log_level)
-    stop = StopFlag().install()
     cfg = config_from_dict(cfg_dict)
-    actor = wiring.make_actor(cfg, actor_id)
     bus = open_bus("client", endpoints, cfg)
+    taken = alive_actor_ids(bus, Keys(cfg.run.run_id))
+    if actor_id is None:
+        actor_id = draw_actor_id(taken, random.SystemRandom())
+    elif actor_id in taken:
+        print(f"dclpp-dist: actor id {actor_id} is already alive in run {cfg.run.run_id}; "
+              f"give this machine another --actor-id-base, or leave it out", file=sys.stderr,
+              flush=True)
+        bus.close()
+        return EXIT_ID_TAKEN
+    actor = wiring.make_actor(cfg, actor_id, task_stream=new_task_stream())
     node = ActorNode(cfg.run.run_id, bus, actor, status_every_s=cfg.transport.status_every_s,
                      secret=secret)
     log.info("actor %d connected to %s", actor_id, ",".join(endpoints.connect))
     try:
-        while not stop():
+        while not stop() and not node.run_finished:
             if not node.poll():
                 time.sleep(IDLE_SLEEP_S)
     finally:
         node.close()
+        if node.run_finished:
+            log.info("actor %d: the run finished; exiting", actor_id)
         # Closing the session at once can discard the last chunk and status still queued.
         time.sleep(FLUSH_BEFORE_CLOSE_S)
         bus.close()

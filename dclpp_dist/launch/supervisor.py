@@ -18,7 +18,8 @@ from pathlib import Path
 
 from dclpp_dist.config import Config
 from dclpp_dist.errors import UserError
-from dclpp_dist.launch.processes import Endpoints, StopFlag, actor_main, learner_main
+from dclpp_dist.launch.identity import EXIT_ID_TAKEN
+from dclpp_dist.launch.processes import Endpoints, StopFlag, actor_entry, learner_main
 
 log = logging.getLogger("dclpp.supervisor")
 
@@ -60,14 +61,57 @@ def check_listen_endpoint(listen: str) -> None:
                             f"pick another port, e.g. --listen tcp/127.0.0.1:{int(port) + 1}") from None
 
 
+SIGTERM_REPEAT_S = 2.0
+"""A child asked to stop gets SIGTERM again this often (it ignores signals until it installs
+its handlers, see `start_shielded`)."""
+
+
+def start_shielded(process: mp.Process) -> None:
+    """Start `process` with SIGINT and SIGTERM ignored until its entry point installs handlers.
+
+    A terminal's Ctrl-C reaches the whole process group: a child still importing torch would
+    die of it (a traceback, or exit code -15) instead of stopping cleanly.
+    """
+    previous = {sig: signal.signal(sig, signal.SIG_IGN) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        process.start()
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
+def stop_process(process: mp.Process, timeout_s: float) -> None:
+    """SIGTERM (repeated) until `process` exits, SIGKILL after `timeout_s`."""
+    deadline = time.monotonic() + timeout_s
+    while process.is_alive() and time.monotonic() < deadline:
+        try:
+            os.kill(process.pid, signal.SIGTERM)
+        except ProcessLookupError:
+            break
+        process.join(min(SIGTERM_REPEAT_S, max(0.0, deadline - time.monotonic())))
+    if process.is_alive():
+        process.kill()
+        process.join(5)
+
+
 @dataclass
 class ActorSlot:
-    actor_id: int
+    actor_id: int | None
+    """Explicit id, or None: each process draws its own."""
+    index: int = 0
     process: mp.Process | None = None
     started: float = 0.0
     consecutive_failures: int = 0
     restart_at: float | None = None
     restarts: int = 0
+    done: bool = False
+    """Exited 0 (the run finished, or it was asked to stop): never restarted."""
+    refused: bool = False
+    """Its explicit id was already alive in the run (exit 2): never restarted."""
+
+    @property
+    def label(self) -> str:
+        return str(self.actor_id) if self.actor_id is not None else f"#{self.index} (drawn id)"
 
 
 @dataclass
@@ -76,7 +120,8 @@ class ActorPool:
 
     cfg: Config
     endpoints: Endpoints
-    actor_ids: list[int]
+    actor_ids: list[int | None]
+    """One entry per process: an explicit id, or None for an id drawn by the process."""
     secret: bytes | None = None
     slots: dict[int, ActorSlot] = field(default_factory=dict)
 
@@ -90,15 +135,15 @@ class ActorPool:
 
     def _start(self, slot: ActorSlot) -> None:
         slot.process = self._ctx.Process(
-            target=actor_main, args=(self._cfg_dict, slot.actor_id, self.endpoints),
-            kwargs={"secret": self.secret}, name=f"dclpp-actor-{slot.actor_id}", daemon=False)
-        slot.process.start()
+            target=actor_entry, args=(self._cfg_dict, slot.actor_id, self.endpoints),
+            kwargs={"secret": self.secret}, name=f"dclpp-actor-{slot.index}", daemon=False)
+        start_shielded(slot.process)
         slot.started = time.monotonic()
         slot.restart_at = None
 
     def start(self) -> None:
-        for actor_id in self.actor_ids:
-            self.slots[actor_id] = slot = ActorSlot(actor_id)
+        for index, actor_id in enumerate(self.actor_ids):
+            self.slots[index] = slot = ActorSlot(actor_id, index)
             self._start(slot)
 
     def check(self) -> None:
@@ -106,6 +151,14 @@ class ActorPool:
         now = time.monotonic()
         for slot in self.slots.values():
             p = slot.process
+            if slot.done:
+                continue
+            if p is not None and not p.is_alive() and p.exitcode in (0, EXIT_ID_TAKEN):
+                slot.done = True
+                slot.refused = p.exitcode == EXIT_ID_TAKEN
+                if not slot.refused:
+                    log.info("actor %s exited (the run finished)", slot.label)
+                continue
             if p is not None and not p.is_alive() and slot.restart_at is None:
                 ran_s = now - slot.started
                 slot.consecutive_failures = 1 if ran_s >= STABLE_AFTER_S else (
@@ -113,12 +166,18 @@ class ActorPool:
                 delay = RESTART_BACKOFF_S[min(slot.consecutive_failures - 1,
                                               len(RESTART_BACKOFF_S) - 1)]
                 slot.restart_at = now + delay
-                log.warning("actor %d exited with code %s after %.1f s; restarting in %.1f s",
-                            slot.actor_id, p.exitcode, ran_s, delay)
+                log.warning("actor %s exited with code %s after %.1f s; restarting in %.1f s",
+                            slot.label, p.exitcode, ran_s, delay)
             if slot.restart_at is not None and now >= slot.restart_at:
                 slot.restarts += 1
                 self._start(slot)
-                log.info("actor %d restarted (restart #%d)", slot.actor_id, slot.restarts)
+                log.info("actor %s restarted (restart #%d)", slot.label, slot.restarts)
+
+    def all_done(self) -> bool:
+        return bool(self.slots) and all(s.done for s in self.slots.values())
+
+    def any_refused(self) -> bool:
+        return any(s.refused for s in self.slots.values())
 
     def stop(self, timeout_s: float = ACTOR_STOP_TIMEOUT_S) -> None:
         procs = [s.process for s in self.slots.values() if s.process is not None]
@@ -127,10 +186,7 @@ class ActorPool:
                 p.terminate()
         deadline = time.monotonic() + timeout_s
         for p in procs:
-            p.join(max(0.0, deadline - time.monotonic()))
-            if p.is_alive():
-                p.kill()
-                p.join(5)
+            stop_process(p, max(0.0, deadline - time.monotonic()))
 
 
 def run_training(cfg: Config, run_dir: Path, listen: str, *, zenoh_config: str = "",
@@ -147,7 +203,7 @@ def run_training(cfg: Config, run_dir: Path, listen: str, *, zenoh_config: str =
                           args=(cfg.to_dict(), str(run_dir), learner_endpoints),
                           kwargs={"resume": resume, "secret": secret}, name="dclpp-learner")
     pool = ActorPool(cfg, actor_endpoints, list(range(cfg.run.actors)), secret=secret)
-    learner.start()
+    start_shielded(learner)
     pool.start()
     log.info("started learner (pid %d) and %d actors; run dir %s", learner.pid,
              cfg.run.actors, run_dir)
@@ -158,12 +214,9 @@ def run_training(cfg: Config, run_dir: Path, listen: str, *, zenoh_config: str =
     finally:
         if learner.is_alive():
             log.info("stopping the learner (final checkpoint)...")
-            os.kill(learner.pid, signal.SIGTERM)
-            learner.join(LEARNER_STOP_TIMEOUT_S)
-            if learner.is_alive():
-                log.error("learner did not stop within %.0f s; killing it", LEARNER_STOP_TIMEOUT_S)
-                learner.kill()
-                learner.join(5)
+            stop_process(learner, LEARNER_STOP_TIMEOUT_S)
+            if learner.exitcode == -signal.SIGKILL:
+                log.error("learner did not stop within %.0f s; killed it", LEARNER_STOP_TIMEOUT_S)
         pool.stop()
     log.info("actors restarted %d times in all", pool.restarts)
     if learner.exitcode not in (0, None):
@@ -172,16 +225,20 @@ def run_training(cfg: Config, run_dir: Path, listen: str, *, zenoh_config: str =
     return 0
 
 
-def run_actors(cfg: Config, endpoints: Endpoints, actor_ids: list[int], *,
+def run_actors(cfg: Config, endpoints: Endpoints, actor_ids: list[int | None], *,
                secret: bytes | None = None, poll_s: float = 0.2) -> int:
     """N actor processes on this machine, restarted when they die, until a signal arrives."""
     stop = StopFlag().install()
     pool = ActorPool(cfg, endpoints, actor_ids, secret=secret)
     pool.start()
     try:
-        while not stop():
+        while not stop() and not pool.all_done() and not pool.any_refused():
             pool.check()
             time.sleep(poll_s)
     finally:
         pool.stop()
+    if pool.any_refused():
+        return EXIT_ID_TAKEN  # the refused process printed the one line saying why
+    if pool.all_done():
+        log.info("the run finished: all %d actors exited", len(actor_ids))
     return 0

@@ -16,10 +16,11 @@ from dclpp_dist.config import Config
 from dclpp_dist.errors import UserError
 
 
-def make_env(cfg: Config, actor_id: int):
+def make_env(cfg: Config, actor_id: int, task_stream: int = 0):
     from dclpp_dist.env import NavEnv
 
-    return NavEnv(cfg.scenario, cfg.observation, run_seed=cfg.run.seed, actor_id=actor_id)
+    return NavEnv(cfg.scenario, cfg.observation, run_seed=cfg.run.seed, actor_id=actor_id,
+                  task_stream=task_stream)
 
 
 def make_policy(cfg: Config):
@@ -28,13 +29,15 @@ def make_policy(cfg: Config):
     return Policy(cfg.model, cfg.observation.variant)
 
 
-def make_actor(cfg: Config, actor_id: int):
+def make_actor(cfg: Config, actor_id: int, task_stream: int = 0):
+    """An actor; `task_stream` 0 in serial mode, a fresh random one per actor process."""
     from dclpp_dist.actor import Actor
     from dclpp_dist.expert import PIDExpert
 
-    return Actor(make_env(cfg, actor_id), make_policy(cfg), PIDExpert(dt_s=cfg.scenario.step_time_s),
+    return Actor(make_env(cfg, actor_id, task_stream), make_policy(cfg),
+                 PIDExpert(dt_s=cfg.scenario.step_time_s),
                  actor_id=actor_id, chunk_transitions=cfg.transport.chunk_transitions,
-                 seed=cfg.run.seed * 1_000_003 + actor_id)
+                 seed=(cfg.run.seed * 1_000_003 + actor_id + task_stream) % 2**63)
 
 
 def make_learner(cfg: Config):
