@@ -20,6 +20,7 @@ from tensordict import TensorDict
 
 from dclpp_dist.checkpoint import save_checkpoint
 from dclpp_dist.config import STATE_DIM, VARIANT_CHANNELS, Config
+from dclpp_dist.launch.progress import Start, log_run_scalars
 from dclpp_dist.status import RateMeter, StatusPublisherState, encode_status
 from dclpp_dist.transport.codec import CodecError
 from dclpp_dist.transport.keys import Keys, KeyFormatError
@@ -32,6 +33,8 @@ MAX_CHUNKS_PER_POLL = 64
 CONTROL_EVERY_S = 0.5
 RECENT_EPISODES = 100
 LOG_EVERY_UPDATES = 100
+RUN_SCALARS_EVERY_S = 10.0
+"""Period of the status figures in the scalar logger (`run/*`) [s]."""
 
 
 def next_epoch(previous: int) -> int:
@@ -93,6 +96,8 @@ class LearnerNode:
         self.rejected_by_reason: collections.Counter = collections.Counter(
             c.get("rejected_by_reason", {}))
         self.actor_restarts = int(c.get("actor_restarts", 0))
+        self.start_counts = Start(env_steps=self.env_steps, updates=learner.updates)
+        """Counters at this incarnation's start: its rates and ETAs count only its own work."""
         self.epoch = next_epoch(int(c.get("learner_epoch", -1)))
         """This incarnation's weights lineage (see `Weights.epoch`)."""
         self.warm_start_done = bool(c.get("warm_start_done", False)) or (
@@ -112,6 +117,7 @@ class LearnerNode:
         self._weights_time = 0.0
         self._control_time = 0.0
         self._status_time = 0.0
+        self._scalars_time = -RUN_SCALARS_EVERY_S
         self._update_rate = RateMeter()
         self._insert_rate = RateMeter()
         self._status = StatusPublisherState(run_id=cfg.run.run_id, role="learner", id=0)
@@ -288,6 +294,10 @@ class LearnerNode:
         message = self._status.message(**self.status_fields())
         put = self.bus.put if reliable else self.bus.put_latest
         put(self.keys.status("learner", 0), encode_status(message))
+        if self.scalar_logger is not None and (
+                reliable or self._status_time - self._scalars_time >= RUN_SCALARS_EVERY_S):
+            self._scalars_time = self._status_time
+            log_run_scalars(self.scalar_logger, message)
         return message
 
     # ---- checkpoints -------------------------------------------------------------------------

@@ -21,12 +21,12 @@ log = logging.getLogger("dclpp.serial")
 
 
 def progress_line(node: LearnerNode, started: float) -> str:
-    f = node.status_fields()
-    elapsed = time.monotonic() - started
-    return (f"[{elapsed:7.0f}s] env_steps {f['env_steps']}/{node.cfg.run.env_steps}  "
-            f"episodes {f['episodes']}  success(last {len(node.recent_outcomes)}) "
-            f"{100 * f['success_rate_recent']:.0f}%  updates {f['updates']} "
-            f"({f['updates_per_s']:.1f}/s)  {'policy' if node.warm_start_done else 'pid warm-start'}")
+    from dclpp_dist.launch import progress
+
+    return progress.progress_line(node.status_fields(), node.cfg.run.env_steps,
+                                  node.cfg.sac.utd_ratio, time.monotonic() - started,
+                                  node.start_counts,
+                                  "policy" if node.warm_start_done else "pid warm-start")
 
 
 def run_serial(cfg: Config, run_dir: str | Path, *, progress_every_s: float = 10.0,

@@ -58,13 +58,34 @@ def test_poll_updates_without_reading_metrics_between_logs(tmp_path):
             assert node.poll()
         # One read per logging round, none per update.
         assert learner.metric_reads == 2
-        steps = sorted({step for _, _, step in recorder.logged})
+        losses = [entry for entry in recorder.logged if not entry[0].startswith("run/")]
+        steps = sorted({step for _, _, step in losses})
         assert steps == [LOG_EVERY_UPDATES, 2 * LOG_EVERY_UPDATES]
-        names = {name for name, _, _ in recorder.logged}
+        names = {name for name, _, _ in losses}
         assert {"loss_actor", "loss_qvalue", "q1_mean", "updates"} <= names
-        assert all(math.isfinite(v) for _, v, _ in recorder.logged)
+        assert all(math.isfinite(v) for _, v, _ in losses)
         latest = node.last_metrics  # read on demand: the latest update's, not the last logged
         assert latest["updates"] == learner.updates
+    finally:
+        node.close(final_checkpoint=False)
+        bus.close()
+
+
+def test_status_figures_go_to_the_scalar_logger(tmp_path):
+    cfg = load_config([], TINY).checked()
+    bus = LocalBus()
+    recorder = ScalarRecorder()
+    node = LearnerNode(cfg, bus, wiring.make_learner(cfg), wiring.make_replay(cfg, tmp_path),
+                       wiring.make_limiter(cfg), tmp_path, scalar_logger=recorder)
+    try:
+        node.env_steps = 120
+        node.publish_status()
+        node.publish_status()  # within RUN_SCALARS_EVERY_S: not logged again
+        names = [name for name, _, _ in recorder.logged]
+        assert names.count("run/transitions_per_s") == 1
+        assert {"run/success_rate_recent", "run/utd_ratio", "run/policy_lag_mean",
+                "run/transitions_lost", "run/messages_rejected", "run/actors_alive"} <= set(names)
+        assert {step for _, _, step in recorder.logged} == {120}
     finally:
         node.close(final_checkpoint=False)
         bus.close()
