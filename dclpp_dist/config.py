@@ -128,6 +128,8 @@ class SACConfig:
     """Target SAC updates per inserted environment transition."""
     device: str = "cpu"
     """Torch device of the learner (cpu, cuda, cuda:1, ...)."""
+    threads: int = 0
+    """Torch intra-op threads of the learner (0: the CPUs minus one per local actor, >= 1)."""
     compile: bool = False
     """torch.compile the SAC update (first updates are slow while it compiles)."""
     cudagraphs: bool = False
@@ -259,6 +261,7 @@ class Config:
         check(sac.entropy_coef >= 0, "sac.entropy_coef must be >= 0")
         check(0 < sac.tau <= 1, "sac.tau must be in (0, 1]")
         check(sac.utd_ratio > 0, "sac.utd_ratio must be > 0")
+        check(sac.threads >= 0, "sac.threads must be >= 0 (0: automatic)")
         check(sac.device == "cpu" or sac.device.startswith("cuda") or sac.device == "mps",
               f"sac.device must be cpu, cuda[:N] or mps (got {sac.device!r})")
         check(r.capacity >= sac.batch_size, "replay.capacity must be >= sac.batch_size")

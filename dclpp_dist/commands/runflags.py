@@ -20,6 +20,9 @@ def add_run_flags(parser: argparse.ArgumentParser, *, learner: bool) -> None:
                             help="environment steps of the run (default 200000)")
         parser.add_argument("--run-dir", help="checkpoints, logs and replay (default runs/<run-id>)")
         parser.add_argument("--device", help="learner device: cpu (default), cuda, cuda:N")
+        parser.add_argument("--threads", type=positive_int, metavar="N",
+                            help="learner torch threads (default: the CPUs minus one per "
+                                 "local actor)")
         parser.add_argument("--resume", metavar="RUN_DIR",
                             help="continue the run in RUN_DIR from its newest checkpoint")
     add_config_flags(parser)
@@ -42,6 +45,8 @@ def config_from_run_flags(args: argparse.Namespace, extra: dict | None = None) -
         flags["run"]["env_steps"] = args.env_steps
     if getattr(args, "device", None):
         flags["sac"]["device"] = args.device
+    if getattr(args, "threads", None):
+        flags["sac"]["threads"] = args.threads
     if getattr(args, "resume", None):
         flags["run"]["run_dir"] = args.resume
     elif getattr(args, "run_dir", None):

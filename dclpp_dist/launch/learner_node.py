@@ -106,6 +106,7 @@ class LearnerNode:
             cfg.run.checkpoint_every_env_steps)
         self.tracker = SequenceTracker()
         self._members: set[int] = set()
+        self._members_generation: int | None = None
         self._departed: set[int] = set()
         self.recent_outcomes: collections.deque = collections.deque(maxlen=RECENT_EPISODES)
         self.recent_lag: collections.deque = collections.deque(maxlen=1000)
@@ -238,7 +239,14 @@ class LearnerNode:
             secret=self.secret))
 
     def update_membership(self) -> set[int]:
-        """Ids of the actors alive now; an id that left and came back counts as a restart."""
+        """Ids of the actors alive now; an id that left and came back counts as a restart.
+
+        The set is kept from liveliness events: keys are re-read only after one.
+        """
+        generation = getattr(self._alive, "generation", None)
+        if generation is not None and generation == self._members_generation:
+            return self._members
+        self._members_generation = generation
         members = set()
         for key in self._alive.alive():
             try:

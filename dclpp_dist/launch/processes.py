@@ -41,6 +41,14 @@ class StopFlag:
     def __call__(self) -> bool:
         return self.stopped
 
+    @staticmethod
+    def ignore_from_now() -> None:
+        """Ignore SIGINT/SIGTERM for the rest of the process: it is stopping already, and the
+        interpreter's shutdown restores the default handlers, so a repeated SIGTERM would end it
+        with -15 after a clean stop."""
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, signal.SIG_IGN)
+
 
 @dataclass(frozen=True)
 class Endpoints:
@@ -61,10 +69,12 @@ def open_bus(mode: str, endpoints: Endpoints, cfg: Config):
 
 def learner_main(cfg_dict: dict, run_dir: str, endpoints: Endpoints, *, resume: bool = False,
                  secret: bytes | None = None, progress_every_s: float = 10.0,
-                 log_level: str = "INFO", collect_only: bool = False) -> int:
+                 log_level: str = "INFO", collect_only: bool = False,
+                 local_actors: int = 0) -> int:
     """Run the learner until the run's env steps are reached or a signal arrives.
 
     `collect_only` (benchmarks only): insert transitions, never update, never pause actors.
+    `local_actors`: actor processes on this machine, each left a core by the default threads.
     """
     stop = StopFlag().install()  # first: a signal during the imports below must not kill us
     from dclpp_dist.launch.learner_node import LearnerNode
@@ -75,6 +85,10 @@ def learner_main(cfg_dict: dict, run_dir: str, endpoints: Endpoints, *, resume: 
     cfg = config_from_dict(cfg_dict)
     run_dir_p = Path(run_dir)
     wiring.write_run_config(cfg, run_dir_p)
+    import torch
+
+    threads = wiring.learner_threads(cfg, local_actors)
+    torch.set_num_threads(threads)
     learner = wiring.make_learner(cfg)
     replay = wiring.make_replay(cfg, run_dir_p)
     counters = restore_learner(run_dir_p, cfg, learner, replay) if resume else None
@@ -83,9 +97,11 @@ def learner_main(cfg_dict: dict, run_dir: str, endpoints: Endpoints, *, resume: 
                        secret=secret, counters=counters,
                        scalar_logger=wiring.make_scalar_logger(cfg, run_dir_p),
                        collect_only=collect_only)
-    log.info("learner listening on %s (run %s, variant %s, device %s)",
+    log.info("learner listening on %s (run %s, variant %s, device %s, %d torch threads: %s)",
              ",".join(endpoints.listen) or "-", cfg.run.run_id, cfg.observation.variant,
-             cfg.sac.device)
+             cfg.sac.device, threads,
+             "sac.threads" if cfg.sac.threads else
+             f"{wiring.cpu_count()} CPUs less one per local actor ({local_actors})")
     started = last = time.monotonic()
     try:
         while not node.finished and not stop():
@@ -100,6 +116,7 @@ def learner_main(cfg_dict: dict, run_dir: str, endpoints: Endpoints, *, resume: 
         # The last control (run finished?) and status are reliable puts: let them leave.
         time.sleep(FLUSH_BEFORE_CLOSE_S)
         bus.close()
+    stop.ignore_from_now()
     print(progress_line(node, started), file=sys.stderr, flush=True)
     why = f"stopped by {stop.signal_name}" if stop() else "finished"
     log.info("learner %s; final checkpoint %s", why, path)
@@ -152,6 +169,7 @@ def actor_main(cfg_dict: dict, actor_id: int | None, endpoints: Endpoints, *,
                 time.sleep(IDLE_SLEEP_S)
     finally:
         node.close()
+        stop.ignore_from_now()
         if node.run_finished:
             log.info("actor %d: the run finished; exiting", actor_id)
         # Closing the session at once can discard the last chunk and status still queued.

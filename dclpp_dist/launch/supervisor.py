@@ -201,7 +201,8 @@ def run_training(cfg: Config, run_dir: Path, listen: str, *, zenoh_config: str =
     stop = StopFlag().install()
     learner = ctx.Process(target=learner_main,
                           args=(cfg.to_dict(), str(run_dir), learner_endpoints),
-                          kwargs={"resume": resume, "secret": secret}, name="dclpp-learner")
+                          kwargs={"resume": resume, "secret": secret,
+                                  "local_actors": cfg.run.actors}, name="dclpp-learner")
     pool = ActorPool(cfg, actor_endpoints, list(range(cfg.run.actors)), secret=secret)
     start_shielded(learner)
     pool.start()

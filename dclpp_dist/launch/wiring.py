@@ -88,6 +88,19 @@ def write_run_config(cfg: Config, run_dir: Path) -> None:
     (run_dir / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2, sort_keys=True))
 
 
+def cpu_count() -> int:
+    """CPUs this process may run on."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        return os.cpu_count() or 1
+
+
+def learner_threads(cfg: Config, local_actors: int) -> int:
+    """`sac.threads`, or the CPUs minus one for each actor on this machine (at least 1)."""
+    return cfg.sac.threads or max(1, cpu_count() - local_actors)
+
+
 def set_actor_threads() -> None:
     """One BLAS and torch thread per actor process (two fighting for a core swing the rate 3x)."""
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")

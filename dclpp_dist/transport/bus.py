@@ -63,6 +63,10 @@ class AliveWatcher(Protocol):
     def alive(self) -> set[str]:
         """Keys of the tokens alive now."""
 
+    @property
+    def generation(self) -> int:
+        """A number that changes whenever the set may have (liveliness events)."""
+
     def close(self) -> None: ...
 
 

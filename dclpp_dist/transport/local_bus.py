@@ -35,6 +35,8 @@ class _Network:
         self.subscriptions: list[LocalSubscription] = []
         self.servers: list[_Server] = []
         self.tokens: list[_Token] = []
+        self.generation = 0
+        """Bumped whenever a token comes or goes (under `lock`)."""
 
 
 class LocalSubscription:
@@ -131,6 +133,11 @@ class LocalAliveWatcher:
         with self._network.lock:
             return {t.key for t in self._network.tokens if matches(self.key_expr, t.key)}
 
+    @property
+    def generation(self) -> int:
+        """Changes whenever a token of the network comes or goes."""
+        return self._network.generation
+
     def close(self) -> None:
         self._closed = True
 
@@ -188,6 +195,7 @@ class LocalBus:
         token = _Token(self, key)
         with self._network.lock:
             self._network.tokens.append(token)
+            self._network.generation += 1
         return token
 
     def watch_alive(self, key_expr: str) -> LocalAliveWatcher:
@@ -202,6 +210,7 @@ class LocalBus:
             mine = [s for s in self._network.subscriptions if s._owner is self]
             self._network.servers = [s for s in self._network.servers if s._owner is not self]
             self._network.tokens = [t for t in self._network.tokens if t._owner is not self]
+            self._network.generation += 1
         for sub in mine:
             sub.close()
 
@@ -219,6 +228,8 @@ class LocalBus:
                              self._network.tokens):
                 if item in registry:
                     registry.remove(item)
+                    if registry is self._network.tokens:
+                        self._network.generation += 1
 
     def _check_open(self) -> None:
         if self._closed:

@@ -183,6 +183,7 @@ class ZenohAliveWatcher(_Declared):
         self._changed = threading.Condition(self._lock)
         self._alive: set[str] = set()
         self._seen: set[str] = set()  # keys the subscriber reported (PUT or DELETE)
+        self._generation = 0
         deadline = time.monotonic() + initial_timeout_s
         # Only the subscriber's events change the set. Pitfall: a client withdraws a remote
         # token when its link fails (the learner is killed, a partition outlives the lease)
@@ -217,11 +218,17 @@ class ZenohAliveWatcher(_Declared):
                 self._alive.add(key)
             else:
                 self._alive.discard(key)
+            self._generation += 1
             self._changed.notify_all()
 
     def alive(self) -> set[str]:
         with self._lock:
             return set() if self._closed else set(self._alive)
+
+    @property
+    def generation(self) -> int:
+        """Changes with every liveliness event: re-read `alive()` only when it did."""
+        return self._generation
 
 
 class ZenohBus:

@@ -55,7 +55,11 @@ def test_ctrl_c_of_train_logs_no_error(tmp_path, free_port, after):
                               and len(w.actors()) == 2, 180), \
                 (tmp_path / "train.log").read_text()[-3000:]
         else:
-            time.sleep(1.0)  # the children are still importing torch
+            # The learner and actor processes have just been started: they are importing torch.
+            log = tmp_path / "train.log"
+            deadline = time.monotonic() + 120
+            while "started learner (pid" not in log.read_text() and time.monotonic() < deadline:
+                time.sleep(0.05)
         # A terminal's Ctrl-C: SIGINT to the whole process group at once.
         os.killpg(proc.pid, signal.SIGINT)
         assert proc.wait(timeout=180) == 0

@@ -89,3 +89,26 @@ def test_status_figures_go_to_the_scalar_logger(tmp_path):
     finally:
         node.close(final_checkpoint=False)
         bus.close()
+
+
+def test_membership_is_kept_from_liveliness_events(tmp_path):
+    cfg = load_config([], TINY).checked()
+    bus = LocalBus()
+    node = LearnerNode(cfg, bus, wiring.make_learner(cfg), wiring.make_replay(cfg, tmp_path),
+                       wiring.make_limiter(cfg), tmp_path)
+    reads = []
+    real_alive = node._alive.alive
+    node._alive.alive = lambda: reads.append(1) or real_alive()
+    try:
+        token = bus.declare_alive(node.keys.alive("actor", 4))
+        assert node.update_membership() == {4}
+        for _ in range(50):
+            node.poll()
+        assert len(reads) == 1  # nothing changed: no re-read on any poll
+        token.close()
+        assert node.update_membership() == set() and len(reads) == 2
+        bus.declare_alive(node.keys.alive("actor", 4))
+        assert node.update_membership() == {4} and node.actor_restarts == 1
+    finally:
+        node.close(final_checkpoint=False)
+        bus.close()
