@@ -50,3 +50,13 @@ def test_yaml_file(tmp_path):
 
 def test_parse_override():
     assert parse_override("run.seed=7") == {"run": {"seed": 7}}
+
+
+def test_a_stored_config_with_the_retired_utd_tolerance_still_loads():
+    from dclpp_dist.config import Config, config_from_dict
+
+    stored = Config().to_dict()
+    del stored["replay"]["utd_error_buffer_updates"]
+    stored["replay"]["utd_tolerance"] = 0.2  # written by runs before the absolute buffer
+    cfg = config_from_dict(stored)
+    assert cfg.replay.utd_error_buffer_updates == Config().replay.utd_error_buffer_updates
