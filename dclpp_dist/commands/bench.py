@@ -5,6 +5,7 @@ from __future__ import annotations
 import importlib
 
 BENCH_MODULES = (
+    "dclpp_dist.benchmarks.ingest",
     "dclpp_dist.benchmarks.learner",
     "dclpp_dist.benchmarks.obs",
     "dclpp_dist.benchmarks.scaling",

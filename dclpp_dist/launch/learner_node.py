@@ -20,6 +20,7 @@ from tensordict import TensorDict
 
 from dclpp_dist.checkpoint import save_checkpoint
 from dclpp_dist.config import STATE_DIM, VARIANT_CHANNELS, Config
+from dclpp_dist.launch.ingest import Ingested, IngestThread, Inline
 from dclpp_dist.launch.progress import Start, log_run_scalars
 from dclpp_dist.status import RateMeter, StatusPublisherState, encode_status
 from dclpp_dist.transport.codec import CodecError
@@ -72,10 +73,12 @@ class LearnerNode:
 
     def __init__(self, cfg: Config, bus, learner, replay, limiter, run_dir: str | Path, *,
                  secret: bytes | None = None, counters: dict[str, Any] | None = None,
-                 scalar_logger=None, collect_only: bool = False):
+                 scalar_logger=None, collect_only: bool = False, ingest_thread: bool = False):
         self.cfg = cfg
         # Benchmarks only (`bench scaling`): insert but never update nor pause collection.
         self.collect_only = collect_only
+        # ingest_thread: decode and validate chunks on a thread of their own (processes); off,
+        # the training thread does it (serial mode, deterministic tests).
         self.bus = bus
         self.learner = learner
         self.replay = replay
@@ -124,7 +127,8 @@ class LearnerNode:
         self._status = StatusPublisherState(run_id=cfg.run.run_id, role="learner", id=0)
 
         self._chunks = bus.subscribe(self.keys.transitions_all(), capacity=256)
-        self._backlog: tuple[str, bytes] | None = None
+        self._ingest = (IngestThread if ingest_thread else Inline)(self._chunks, self._decode)
+        self._backlog: Ingested | None = None
         """A received chunk held back by the rate limiter (inserted once the learner catches up)."""
         self._serving = bus.serve(self.keys.weights_latest(), lambda: self._latest_weights_frame)
         self._alive = bus.watch_alive(self.keys.alive_all())
@@ -138,16 +142,22 @@ class LearnerNode:
         self.rejected_by_reason[reason] += 1
         log.warning("rejected message on %s: %s", key, reason)
 
-    def _accept(self, key: str, payload: bytes) -> int:
+    def _decode(self, key: str, payload: bytes) -> Ingested:
+        """Parse, authenticate, validate, copy into tensors: the ingest thread's work."""
         try:
             actor_id = self.keys.parse_transitions(key)
             chunk = decode_transitions(payload, self.spec, key_actor_id=actor_id,
                                        secret=self.secret)
         except KeyFormatError:
-            self._reject("bad_key", key)
-            return 0
+            return Ingested(key, reason="bad_key")
         except CodecError as exc:
-            self._reject(exc.reason, key)
+            return Ingested(key, reason=exc.reason)
+        return Ingested(key, chunk=chunk, td=chunk_to_tensordict(chunk))
+
+    def _accept(self, item: Ingested) -> int:
+        key, chunk = item.key, item.chunk
+        if item.reason:
+            self._reject(item.reason, key)
             return 0
         verdict = self.tracker.observe(chunk.actor_id, chunk.incarnation, chunk.seq,
                                        chunk.first_transition_index, chunk.n_transitions)
@@ -158,7 +168,7 @@ class LearnerNode:
             self.transitions_lost += verdict.lost
             log.warning("actor %d: %d transitions lost before seq %d", chunk.actor_id,
                         verdict.lost, chunk.seq)
-        self.replay.extend(chunk_to_tensordict(chunk))
+        self.replay.extend(item.td)
         n = chunk.n_transitions
         self.env_steps += n
         if chunk.policy_epoch == self.epoch:
@@ -193,11 +203,11 @@ class LearnerNode:
         inserted = 0
         for _ in range(max_chunks):
             if self._backlog is None:
-                self._backlog = self._chunks.try_recv()
+                self._backlog = self._ingest.try_get()
             if self._backlog is None or self.inserts_held():
                 break
             item, self._backlog = self._backlog, None
-            inserted += self._accept(*item)
+            inserted += self._accept(item)
         return inserted
 
     def collection_paused(self) -> bool:
@@ -418,6 +428,7 @@ class LearnerNode:
             self.publish_control(reliable=True)
             self.publish_status(reliable=True)
         finally:
+            self._ingest.close()
             for h in (self._chunks, self._serving, self._alive, self._token):
                 h.close()
         return path

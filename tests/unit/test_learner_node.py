@@ -112,3 +112,31 @@ def test_membership_is_kept_from_liveliness_events(tmp_path):
     finally:
         node.close(final_checkpoint=False)
         bus.close()
+
+
+def test_ingest_thread_decodes_off_the_training_thread(tmp_path):
+    import threading
+    import time
+
+    from tests.unit.test_utd_protocol import FakeActors
+
+    cfg = load_config([], [*TINY, "run.run_id=utd", "transport.chunk_transitions=10"]).checked()
+    bus = LocalBus(block_timeout_s=10)
+    node = LearnerNode(cfg, bus, wiring.make_learner(cfg), wiring.make_replay(cfg, tmp_path),
+                       wiring.make_limiter(cfg), tmp_path, ingest_thread=True)
+    threads = set()
+    real_decode = node._ingest._decode
+    node._ingest._decode = lambda *a: threads.add(threading.get_ident()) or real_decode(*a)
+    actors = FakeActors(bus, [0])
+    try:
+        actors.send(3)
+        bus.put(node.keys.transitions(0), b"not a frame")
+        deadline = time.monotonic() + 30
+        while (node.env_steps < 30 or node.messages_rejected < 1) and time.monotonic() < deadline:
+            node.poll()
+        assert node.env_steps == 30 and node.messages_rejected == 1
+        assert threads and threading.get_ident() not in threads
+    finally:
+        actors.close()
+        node.close(final_checkpoint=False)
+        bus.close()
