@@ -54,6 +54,7 @@ def test_an_explicit_id_already_alive_is_refused(tmp_path, free_port):
         second = spawn_cli(["actor", "--connect", endpoint, "--actor-id-base", "5", *common],
                            tmp_path / "second.log")
         assert second.wait(timeout=120) == 2
+        assert w.wait_for(lambda w: any(m["id"] == 5 for m in w.actors(fresh_s=1.5)), 30)
         pid = next(m["pid"] for m in w.actors() if m["id"] == 5)
         w.pump(3.0)
         # The running actor goes on (it may be paused by the UTD limiter: progress is not the
