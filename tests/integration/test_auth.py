@@ -132,7 +132,7 @@ def test_actor_refuses_forged_weights_and_control(run):
     assert w.wait_for(actor_has_weights, 120), json.dumps(w.latest)[-2000:]
     pid = w.actors()[0]["pid"]
     real = decode_weights(w.bus.query(w.keys.weights_latest(), timeout_s=5.0), secret=SECRET)
-    forged = Weights(FORGED_VERSION, 0.5, True, dict(real.arrays))
+    forged = Weights(FORGED_VERSION, 0.5, True, dict(real.arrays), epoch=real.epoch)
     tampered = bytearray(encode_weights(forged, secret=SECRET))
     tampered[-40] ^= 0x01
     for payload, reason in ((encode_weights(forged), "missing_tag"),

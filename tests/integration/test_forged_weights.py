@@ -27,7 +27,8 @@ def weights_cases(real: Weights) -> list[tuple[str, bytes, str]]:
     """(case, payload, the actor's expected reason) of every broken weights frame."""
     names = sorted(real.arrays)
     first = names[0]
-    meta = {"version": FORGED_VERSION, "motion_lambda": 0.5, "warm_start_done": True}
+    meta = {"version": FORGED_VERSION, "motion_lambda": 0.5, "warm_start_done": True,
+            "epoch": real.epoch}
 
     def forged(**arrays) -> dict:
         return {**real.arrays, **arrays}
@@ -136,7 +137,7 @@ def test_actor_rejects_broken_weights_and_keeps_its_policy(tmp_path):
         # Control: the same path with well-formed weights is adopted (an unauthenticated run
         # trusts anyone who can reach it), so the rejections above were about the defects.
         w.bus.put(w.keys.weights(), encode_weights(Weights(FORGED_VERSION, 0.5, False,
-                                                           dict(real.arrays))))
+                                                           dict(real.arrays), epoch=real.epoch)))
         assert w.wait_for(lambda w: w.actors()
                           and w.actors()[0]["policy_version"] == FORGED_VERSION, 10), w.actors()
         assert w.actors()[0]["pid"] == pid

@@ -46,7 +46,8 @@ def make_chunk(seq: int, actor_id: int = 0, incarnation: int = 12345) -> Transit
 def raw_frame(chunk: TransitionChunk, **arrays: np.ndarray) -> bytes:
     """The frame of `chunk` with some arrays replaced as they are (dtype kept, unlike encode_*)."""
     meta = {"actor_id": chunk.actor_id, "incarnation": chunk.incarnation, "seq": chunk.seq,
-            "first_transition_index": chunk.first_transition_index, "episodes": []}
+            "first_transition_index": chunk.first_transition_index, "episodes": [],
+            "policy_epoch": 0}
     return codec.encode(Kind.TRANSITIONS, meta, {**chunk.arrays(), **arrays})
 
 
