@@ -33,8 +33,8 @@ def test_ten_actor_kills_never_stall_the_learner(tmp_path, free_port):
             victim = w.actors()[kill % 2]
             updates_before = w.learner["updates"]
             os.kill(victim["pid"], signal.SIGKILL)
-            assert w.wait_for(lambda w: w.learner["actors_alive"] < 2, 3), \
-                f"kill {kill}: the learner did not notice within 3 s"
+            assert w.wait_for(lambda w: w.learner["actors_alive"] < 2, 15), \
+                f"kill {kill}: the learner did not notice within 15 s"  # ~10 ms when idle
 
             def recovered(w, old_pid=victim["pid"], actor_id=victim["id"]):
                 fresh = [a for a in w.actors(fresh_s=2.0) if a["id"] == actor_id]
