@@ -24,6 +24,8 @@ CASES = [
     (["learner", "--device", "tpu"], "sac.device"),
     (["actor", "--actor-id-base", "-1"], "--actor-id-base"),
     (["train", "--zenoh-config", "/nonexistent.json5"], "zenoh_config"),
+    (["learner", "--threads", "0"], "positive integer"),
+    (["train", "--set", "replay.utd_error_buffer_updates=0"], "utd_error_buffer_updates"),
 ]
 
 
