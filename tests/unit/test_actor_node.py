@@ -1,0 +1,87 @@
+"""ActorNode over LocalBus with a fake env: waits for a learner, obeys pause, sends chunks in
+sequence, adopts a new lineage (sending the cut chunk), notices the end of the run."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from dclpp_dist.actor import Actor
+from dclpp_dist.launch.actor_node import ActorNode
+from dclpp_dist.transport.keys import Keys
+from dclpp_dist.transport.local_bus import LocalBus
+from dclpp_dist.transport.messages import (Control, TransitionSpec, Weights, decode_transitions,
+                                           encode_control, encode_weights)
+from tests.unit.test_actor import FakeEnv, FakeExpert, FakePolicy
+
+KEYS = Keys("node")
+SPEC = TransitionSpec(n_bins=3, channels=2, state_dim=8)
+
+
+class ShapedPolicy(FakePolicy):
+    def weight_shapes(self):
+        return {"w": (2,)}
+
+
+def weights(version, epoch):
+    return encode_weights(Weights(version, 0.0, True, {"w": np.zeros(2, np.float32)}, epoch=epoch))
+
+
+def make():
+    bus = LocalBus()
+    actor = Actor(FakeEnv(), ShapedPolicy(), FakeExpert(), actor_id=4, chunk_transitions=5, seed=0)
+    node = ActorNode("node", bus, actor)
+    chunks = bus.subscribe(KEYS.transitions_all(), capacity=100)
+    return bus, node, chunks
+
+
+def received(chunks):
+    out = []
+    while (item := chunks.try_recv()) is not None:
+        out.append(decode_transitions(item[1], SPEC, key_actor_id=4))
+    return out
+
+
+def test_waits_for_a_learner_then_steps_and_sends_in_sequence():
+    bus, node, chunks = make()
+    try:
+        assert not any(node.poll() for _ in range(10)) and node.actor.env_steps == 0
+        token = bus.declare_alive(KEYS.alive("learner", 0))
+        for _ in range(12):
+            node.poll()
+        got = received(chunks)
+        assert [(c.seq, c.first_transition_index) for c in got] == [(0, 0), (1, 5)]
+        assert len({c.incarnation for c in got}) == 1
+        bus.put_latest(KEYS.control(), encode_control(Control(True, 0, 0)))
+        steps = node.actor.env_steps
+        assert not any(node.poll() for _ in range(5)) and node.paused
+        assert node.actor.env_steps == steps
+        bus.put_latest(KEYS.control(), encode_control(Control(False, 0, 0)))
+        assert node.poll() and not node.paused
+        assert not node.run_finished
+        bus.put_latest(KEYS.control(), encode_control(Control(True, 0, 0, run_finished=True)))
+        node.poll()
+        assert node.run_finished
+        token.close()
+    finally:
+        node.close()
+        bus.close()
+
+
+def test_a_new_lineage_is_adopted_at_once_and_the_cut_chunk_is_sent():
+    bus, node, chunks = make()
+    try:
+        bus.declare_alive(KEYS.alive("learner", 0))
+        bus.put_latest(KEYS.weights(), weights(900, epoch=1))
+        for _ in range(8):
+            node.poll()
+        received(chunks)
+        bus.put_latest(KEYS.weights(), weights(3, epoch=2))  # a resumed learner
+        node.poll()
+        assert node.actor.policy_version == 3 and node.actor.policy_epoch == 2
+        got = received(chunks)
+        assert got and got[0].policy_epoch == 1  # the old lineage's partial chunk
+        status = node.status_fields()
+        assert status["policy_version"] == 3 and status["policy_epoch"] == 2
+    finally:
+        node.close()
+        bus.close()
