@@ -7,8 +7,9 @@ reach none). The networks, the loss and the SAC hyper-parameters are the paper's
 learning rates 1e-4, gamma 0.99, tau 0.005, alpha 0.01).
 
 Budget: 6000 environment steps, the first 20 episodes (about 750 steps) by the PID expert, at
-sac.utd_ratio 0.5 (the rate limiter lets the learner run to the top of its band: 3571 SAC
-updates). The whole test takes 130-160 s on this 2-core CPU, evaluation included; with
+sac.utd_ratio 0.5 (the rate limiter lets the learner run to the top of its absolute band,
+replay.utd_error_buffer_updates = 100 above 0.5 x env steps: 3076 SAC updates; 90 % greedy
+success with seed 1 after that change, 398 s on the loaded 2-core box). The whole test takes 130-160 s on this 2-core CPU, evaluation included; with
 torch's generator seeded and weights published by update count, a seed gives the same result
 on the same machine. Training seeds 1-5 reached 90, 85, 90, 90 and 95 % greedy success, random
 actions 0 %, the PID expert 100 %. The budget spends its updates on fresh data rather than on
