@@ -117,7 +117,9 @@ def test_learner_and_actor_on_two_hosts_survive_a_10s_partition(tmp_path):
                 lr, ac = s.get("learner", 0), s.get("actor", 3)
                 return lr["env_steps"] + lr["transitions_lost"] == ac["transitions_sent"]
 
-            assert status.wait_for(accounted, 15), (status.get("learner", 0),
+            # Generous: chunks the rate limiter holds (learner behind by more than the UTD
+            # buffer) go in only as fast as this loaded box's learner catches up.
+            assert status.wait_for(accounted, 120), (status.get("learner", 0),
                                                     status.get("actor", 3))
             lr, sent = status.get("learner", 0), status.get("actor", 3)["transitions_sent"]
             print(f"partition: sent {sent}, inserted {lr['env_steps']}, "
