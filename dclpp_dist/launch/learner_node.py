@@ -21,6 +21,8 @@ from tensordict import TensorDict
 from dclpp_dist.checkpoint import save_checkpoint
 from dclpp_dist.config import STATE_DIM, VARIANT_CHANNELS, Config
 from dclpp_dist.replay import drain_prefetch
+from dclpp_dist.launch.ingest import Ingested, IngestThread, Inline
+from dclpp_dist.launch.progress import Start, log_run_scalars
 from dclpp_dist.status import RateMeter, StatusPublisherState, encode_status
 from dclpp_dist.transport.codec import CodecError
 from dclpp_dist.transport.keys import Keys, KeyFormatError
@@ -33,6 +35,14 @@ MAX_CHUNKS_PER_POLL = 64
 CONTROL_EVERY_S = 0.5
 RECENT_EPISODES = 100
 LOG_EVERY_UPDATES = 100
+RUN_SCALARS_EVERY_S = 10.0
+"""Period of the status figures in the scalar logger (`run/*`) [s]."""
+
+
+def next_epoch(previous: int) -> int:
+    """A lineage id above `previous` and above every earlier incarnation's: milliseconds of
+    wall-clock time, so that a learner killed before its first checkpoint is outranked too."""
+    return max(int(previous) + 1, time.time_ns() // 1_000_000)
 
 
 def health_path(checkpoint_path: Path) -> Path:
@@ -80,10 +90,12 @@ class LearnerNode:
 
     def __init__(self, cfg: Config, bus, learner, replay, limiter, run_dir: str | Path, *,
                  secret: bytes | None = None, counters: dict[str, Any] | None = None,
-                 scalar_logger=None, collect_only: bool = False):
+                 scalar_logger=None, collect_only: bool = False, ingest_thread: bool = False):
         self.cfg = cfg
         # Benchmarks only (`bench scaling`): insert but never update nor pause collection.
         self.collect_only = collect_only
+        # ingest_thread: decode and validate chunks on a thread of their own (processes); off,
+        # the training thread does it (serial mode, deterministic tests).
         self.bus = bus
         self.learner = learner
         self.replay = replay
@@ -109,12 +121,17 @@ class LearnerNode:
         # Wall time summed over every session of the run (a resume continues the sum).
         self._wall_time_before_s = float(c.get("wall_time_s", 0.0))
         self._started = time.monotonic()
+        self.start_counts = Start(env_steps=self.env_steps, updates=learner.updates)
+        """Counters at this incarnation's start: its rates and ETAs count only its own work."""
+        self.epoch = next_epoch(int(c.get("learner_epoch", -1)))
+        """This incarnation's weights lineage (see `Weights.epoch`)."""
         self.warm_start_done = bool(c.get("warm_start_done", False)) or (
             self.episodes >= cfg.run.warmup_episodes)
         self.next_checkpoint = (self.env_steps // cfg.run.checkpoint_every_env_steps + 1) * (
             cfg.run.checkpoint_every_env_steps)
         self.tracker = SequenceTracker()
         self._members: set[int] = set()
+        self._members_generation: int | None = None
         self._departed: set[int] = set()
         self.recent_outcomes: collections.deque = collections.deque(maxlen=RECENT_EPISODES)
         self.recent_lag: collections.deque = collections.deque(maxlen=1000)
@@ -129,11 +146,15 @@ class LearnerNode:
         self._weights_time = 0.0
         self._control_time = 0.0
         self._status_time = 0.0
+        self._scalars_time = -RUN_SCALARS_EVERY_S
         self._update_rate = RateMeter()
         self._insert_rate = RateMeter()
         self._status = StatusPublisherState(run_id=cfg.run.run_id, role="learner", id=0)
 
         self._chunks = bus.subscribe(self.keys.transitions_all(), capacity=256)
+        self._ingest = (IngestThread if ingest_thread else Inline)(self._chunks, self._decode)
+        self._backlog: Ingested | None = None
+        """A received chunk held back by the rate limiter (inserted once the learner catches up)."""
         self._serving = bus.serve(self.keys.weights_latest(), lambda: self._latest_weights_frame)
         self._alive = bus.watch_alive(self.keys.alive_all())
         self._token = bus.declare_alive(self.keys.alive("learner", 0))
@@ -146,16 +167,22 @@ class LearnerNode:
         self.rejected_by_reason[reason] += 1
         log.warning("rejected message on %s: %s", key, reason)
 
-    def _accept(self, key: str, payload: bytes) -> int:
+    def _decode(self, key: str, payload: bytes) -> Ingested:
+        """Parse, authenticate, validate, copy into tensors: the ingest thread's work."""
         try:
             actor_id = self.keys.parse_transitions(key)
             chunk = decode_transitions(payload, self.spec, key_actor_id=actor_id,
                                        secret=self.secret)
         except KeyFormatError:
-            self._reject("bad_key", key)
-            return 0
+            return Ingested(key, reason="bad_key")
         except CodecError as exc:
-            self._reject(exc.reason, key)
+            return Ingested(key, reason=exc.reason)
+        return Ingested(key, chunk=chunk, td=chunk_to_tensordict(chunk))
+
+    def _accept(self, item: Ingested) -> int:
+        key, chunk = item.key, item.chunk
+        if item.reason:
+            self._reject(item.reason, key)
             return 0
         verdict = self.tracker.observe(chunk.actor_id, chunk.incarnation, chunk.seq,
                                        chunk.first_transition_index, chunk.n_transitions)
@@ -166,12 +193,13 @@ class LearnerNode:
             self.transitions_lost += verdict.lost
             log.warning("actor %d: %d transitions lost before seq %d", chunk.actor_id,
                         verdict.lost, chunk.seq)
-        self.replay.extend(chunk_to_tensordict(chunk))
+        self.replay.extend(item.td)
         n = chunk.n_transitions
         self.env_steps += n
-        version = self.policy_version
-        lags = version - chunk.policy_version[chunk.policy_version >= 0]
-        self.recent_lag.extend(int(x) for x in lags)
+        if chunk.policy_epoch == self.epoch:
+            # Versions of an earlier incarnation's lineage are not comparable with ours.
+            lags = self.policy_version - chunk.policy_version[chunk.policy_version >= 0]
+            self.recent_lag.extend(int(x) for x in lags)
         for episode in chunk.episodes:
             self.episodes += 1
             self.recent_outcomes.append(bool(episode.get("arrived", False)))
@@ -181,15 +209,40 @@ class LearnerNode:
             self.publish_weights()
         return n
 
+    def can_train(self) -> bool:
+        """Whether replay holds a batch (after a resume without a replay snapshot it may not)."""
+        return not self.collect_only and len(self.replay) >= self.cfg.sac.batch_size
+
+    def inserts_held(self) -> bool:
+        """True while the learner lags the target by more than the UTD buffer and can catch up.
+
+        Chunks then wait in the transport (actors pause); a learner that cannot train yet never
+        holds them, or nothing would ever fill its replay.
+        """
+        return self.can_train() and self.limiter.collection_should_pause(
+            self.learner.updates, self.env_steps)
+
     def drain(self, max_chunks: int = MAX_CHUNKS_PER_POLL) -> int:
-        """Insert up to `max_chunks` waiting chunks; returns the transitions inserted."""
+        """Insert up to `max_chunks` waiting chunks, none while `inserts_held()`; returns the
+        transitions inserted."""
         inserted = 0
         for _ in range(max_chunks):
-            item = self._chunks.try_recv()
-            if item is None:
+            if self._backlog is None:
+                self._backlog = self._ingest.try_get()
+            if self._backlog is None or self.inserts_held():
                 break
-            inserted += self._accept(*item)
+            item, self._backlog = self._backlog, None
+            inserted += self._accept(item)
         return inserted
+
+    def collection_paused(self) -> bool:
+        """Whether actors should wait: the run is over, or inserts are held with a backlog.
+
+        Actors stay paused until the held chunks are in, so the backlog never outgrows what
+        they sent in one control period.
+        """
+        return self._target_reached() or (self.inserts_held() or (
+            self._backlog is not None and self.can_train()))
 
     @property
     def last_metrics(self) -> dict[str, float]:
@@ -202,23 +255,33 @@ class LearnerNode:
         w = self.learner.policy_weights()
         self.policy_version = int(w.version)
         frame = encode_weights(Weights(version=w.version, motion_lambda=w.motion_lambda,
-                                       warm_start_done=self.warm_start_done, arrays=w.arrays),
-                               secret=self.secret)
+                                       warm_start_done=self.warm_start_done, arrays=w.arrays,
+                                       epoch=self.epoch), secret=self.secret)
         self._latest_weights_frame = frame
         self._weights_updates = self.learner.updates
         self._weights_time = time.monotonic()
         self.bus.put_latest(self.keys.weights(), frame)
 
-    def publish_control(self) -> None:
+    def publish_control(self, reliable: bool = False) -> None:
         self._control_time = time.monotonic()
         # Latest-value state, republished every CONTROL_EVERY_S: it must never block the learner
-        # behind a stalled link to one actor (a reliable put waits for queue space).
-        self.bus.put_latest(self.keys.control(), encode_control(
+        # behind a stalled link to one actor (a reliable put waits for queue space). Only the
+        # last one, which may say that the run finished, is sent reliably.
+        put = self.bus.put if reliable else self.bus.put_latest
+        put(self.keys.control(), encode_control(
             Control(pause=self.paused, learner_updates=self.learner.updates,
-                    learner_inserts=self.env_steps), secret=self.secret))
+                    learner_inserts=self.env_steps, run_finished=self.finished),
+            secret=self.secret))
 
     def update_membership(self) -> set[int]:
-        """Ids of the actors alive now; an id that left and came back counts as a restart."""
+        """Ids of the actors alive now; an id that left and came back counts as a restart.
+
+        The set is kept from liveliness events: keys are re-read only after one.
+        """
+        generation = getattr(self._alive, "generation", None)
+        if generation is not None and generation == self._members_generation:
+            return self._members
+        self._members_generation = generation
         members = set()
         for key in self._alive.alive():
             try:
@@ -251,10 +314,13 @@ class LearnerNode:
             transitions_per_s=self._insert_rate.update(self.env_steps, now),
             replay_size=len(self.replay),
             policy_version=self.policy_version,
+            policy_epoch=self.epoch,
             actors_alive=self.actors_alive(),
             transitions_lost=self.transitions_lost,
             messages_rejected=self.messages_rejected,
             utd_ratio=updates / self.env_steps if self.env_steps else 0.0,
+            utd_lag_updates=self.limiter.lag(updates, self.env_steps),
+            utd_error_buffer_updates=self.limiter.error_buffer_updates,
             policy_lag_mean=float(np.mean(self.recent_lag)) if self.recent_lag else 0.0,
             episodes=self.episodes,
             success_rate_recent=(float(np.mean(self.recent_outcomes))
@@ -262,13 +328,19 @@ class LearnerNode:
             warm_start_done=self.warm_start_done,
             actor_restarts=self.actor_restarts,
             paused_collection=self.paused,
+            run_finished=self.finished,
             rejected_by_reason=dict(self.rejected_by_reason),
         )
 
-    def publish_status(self) -> dict[str, Any]:
+    def publish_status(self, reliable: bool = False) -> dict[str, Any]:
         self._status_time = time.monotonic()
         message = self._status.message(**self.status_fields())
-        self.bus.put_latest(self.keys.status("learner", 0), encode_status(message))
+        put = self.bus.put if reliable else self.bus.put_latest
+        put(self.keys.status("learner", 0), encode_status(message))
+        if self.scalar_logger is not None and (
+                reliable or self._status_time - self._scalars_time >= RUN_SCALARS_EVERY_S):
+            self._scalars_time = self._status_time
+            log_run_scalars(self.scalar_logger, message)
         return message
 
     # ---- checkpoints -------------------------------------------------------------------------
@@ -279,7 +351,7 @@ class LearnerNode:
                     messages_rejected=self.messages_rejected,
                     rejected_by_reason=dict(self.rejected_by_reason),
                     actor_restarts=self.actor_restarts, warm_start_done=self.warm_start_done,
-                    wall_time_s=self.wall_time_s)
+                    wall_time_s=self.wall_time_s, learner_epoch=self.epoch)
 
     @property
     def wall_time_s(self) -> float:
@@ -329,7 +401,27 @@ class LearnerNode:
         self.finished = True
         return True
 
+    def train_once(self) -> None:
+        # No host sync per update (CUDA): metrics are read only when they are logged.
+        self.learner.update(self.replay.sample())
+        if self.learner.updates % LOG_EVERY_UPDATES == 0:
+            self._log_and_check()
+
+    def catch_up(self) -> int:
+        """Updates until the learner is within the UTD buffer of the target; returns how many.
+
+        Inserts stop while the learner lags by more than the buffer, so this is at most one
+        chunk's worth: every checkpoint then satisfies |updates - ratio x env_steps| <= buffer.
+        """
+        done = 0
+        while (self.inserts_held() and not self.finished
+               and self.limiter.learner_may_update(self.learner.updates, self.env_steps)):
+            self.train_once()
+            done += 1
+        return done
+
     def checkpoint(self, final: bool = False) -> Path:
+        self.catch_up()
         weights = self.learner.policy_weights()
         health = self.learner.health()
         path = save_checkpoint(self.run_dir, self.nominal_step(final), {
@@ -363,18 +455,13 @@ class LearnerNode:
         self.update_membership()
         updates, inserts = self.learner.updates, self.env_steps
         trained = False
-        if (not self.collect_only and len(self.replay) >= self.cfg.sac.batch_size
-                and self.limiter.learner_may_update(updates, inserts)):
-            # No host sync per update (CUDA): metrics are read only when they are logged.
-            self.learner.update(self.replay.sample())
+        if self.can_train() and self.limiter.learner_may_update(updates, inserts):
+            self.train_once()
             trained = True
-            if self.learner.updates % LOG_EVERY_UPDATES == 0:
-                self._log_and_check()
-                if self.finished:
-                    return True
+            if self.finished:  # a non-finite value stopped the run
+                return True
         now = time.monotonic()
-        pause = self._target_reached() or (not self.collect_only and (
-            self.limiter.collection_should_pause(self.learner.updates, self.env_steps)))
+        pause = self.collection_paused()
         if pause != self.paused or now - self._control_time >= CONTROL_EVERY_S:
             self.paused = pause
             self.publish_control()
@@ -391,10 +478,9 @@ class LearnerNode:
             self.checkpoint()
             every = self.cfg.run.checkpoint_every_env_steps
             self.next_checkpoint = (self.env_steps // every + 1) * every
-        if self._target_reached() and (
-                self.collect_only
-                or self.learner.updates >= int(self.cfg.sac.utd_ratio * self.env_steps)
-                or not self.limiter.learner_may_update(self.learner.updates, self.env_steps)):
+        # The run ends on the serial protocol: within the UTD buffer of ratio x env steps (the
+        # final checkpoint's catch-up on frozen data is bounded by it).
+        if self._target_reached() and not self.inserts_held():
             self.finished = True
         return bool(inserted or trained)
 
@@ -405,9 +491,10 @@ class LearnerNode:
         path = self.checkpoint(final=True) if final_checkpoint and self.failed is None else None
         self.paused = True
         try:
-            self.publish_control()
-            self.publish_status()
+            self.publish_control(reliable=True)
+            self.publish_status(reliable=True)
         finally:
+            self._ingest.close()
             for h in (self._chunks, self._serving, self._alive, self._token):
                 h.close()
         return path

@@ -16,11 +16,12 @@ from dclpp_dist.config import Config
 from dclpp_dist.errors import UserError
 
 
-def make_env(cfg: Config, actor_id: int, first_episode: int = 0):
+def make_env(cfg: Config, actor_id: int, task_stream: int = 0, first_episode: int = 0):
     """Actor `actor_id`'s env; its task stream starts at episode `first_episode` (a resume)."""
     from dclpp_dist.env import NavEnv
 
-    env = NavEnv(cfg.scenario, cfg.observation, run_seed=cfg.run.seed, actor_id=actor_id)
+    env = NavEnv(cfg.scenario, cfg.observation, run_seed=cfg.run.seed, actor_id=actor_id,
+                 task_stream=task_stream)
     env.episode_index = int(first_episode)
     return env
 
@@ -31,15 +32,17 @@ def make_policy(cfg: Config):
     return Policy(cfg.model, cfg.observation.variant)
 
 
-def make_actor(cfg: Config, actor_id: int, first_episode: int = 0):
-    """An Actor whose task stream starts at `first_episode`; exploration noise differs per start."""
+def make_actor(cfg: Config, actor_id: int, task_stream: int = 0, first_episode: int = 0):
+    """An actor; `task_stream` 0 in serial mode, a fresh random one per actor process; its task
+    stream starts at episode `first_episode` (a serial resume) with exploration noise of its own."""
     from dclpp_dist.actor import Actor
     from dclpp_dist.expert import PIDExpert
 
-    return Actor(make_env(cfg, actor_id, first_episode), make_policy(cfg),
+    return Actor(make_env(cfg, actor_id, task_stream, first_episode), make_policy(cfg),
                  PIDExpert(dt_s=cfg.scenario.step_time_s),
                  actor_id=actor_id, chunk_transitions=cfg.transport.chunk_transitions,
-                 seed=cfg.run.seed * 1_000_003 + actor_id + 7_919 * int(first_episode))
+                 seed=(cfg.run.seed * 1_000_003 + actor_id + task_stream
+                       + 7_919 * int(first_episode)) % 2**63)
 
 
 def make_learner(cfg: Config):
@@ -65,7 +68,8 @@ def make_replay(cfg: Config, run_dir: Path):
 def make_limiter(cfg: Config):
     from dclpp_dist.replay import UTDRateLimiter
 
-    return UTDRateLimiter(cfg.sac.utd_ratio, cfg.replay.utd_tolerance, cfg.sac.batch_size)
+    return UTDRateLimiter(cfg.sac.utd_ratio, cfg.replay.utd_error_buffer_updates,
+                          cfg.sac.batch_size)
 
 
 def make_scalar_logger(cfg: Config, run_dir: Path):
@@ -128,6 +132,19 @@ def write_run_config(cfg: Config, run_dir: Path) -> None:
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2, sort_keys=True))
+
+
+def cpu_count() -> int:
+    """CPUs this process may run on."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        return os.cpu_count() or 1
+
+
+def learner_threads(cfg: Config, local_actors: int) -> int:
+    """`sac.threads`, or the CPUs minus one for each actor on this machine (at least 1)."""
+    return cfg.sac.threads or max(1, cpu_count() - local_actors)
 
 
 def set_actor_threads() -> None:

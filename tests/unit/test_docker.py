@@ -128,21 +128,6 @@ def test_loopback_override_is_valid_and_only_changes_endpoints():
             assert argv[argv.index("--connect") + 1] == "tcp/127.0.0.1:17447"
 
 
-def test_container_id_tells_host_network_replicas_apart(tmp_path):
-    from dclpp_dist.commands.actor import container_id
-
-    cid = "ddbf015a0ac8fd03805de7da4aedd0e8808972791b8688e646886b0379239504"
-    mountinfo = tmp_path / "mountinfo"
-    mountinfo.write_text(
-        "117 68 0:52 / / rw,relatime master:3 - overlay overlay rw,lowerdir=/var/lib/docker/o\n"
-        f"135 117 254:0 /var/lib/docker/containers/{cid}/hostname /etc/hostname rw,relatime - "
-        "ext4 /dev/vda rw\n")
-    assert container_id(str(mountinfo)) == cid
-    mountinfo.write_text("22 1 0:21 / /proc rw,nosuid - proc proc rw\n")
-    assert container_id(str(mountinfo)) == ""
-    assert container_id(str(tmp_path / "missing")) == ""
-
-
 @pytest.mark.parametrize("name", ["router", "learner", "actor"])
 def test_service_command_is_a_real_dclpp_dist_invocation(name, capsys):
     from dclpp_dist.cli import make_parser

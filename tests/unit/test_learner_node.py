@@ -58,11 +58,12 @@ def test_poll_updates_without_reading_metrics_between_logs(tmp_path):
             assert node.poll()
         # One read per logging round, none per update.
         assert learner.metric_reads == 2
-        steps = sorted({step for _, _, step in recorder.logged})
+        losses = [entry for entry in recorder.logged if not entry[0].startswith("run/")]
+        steps = sorted({step for _, _, step in losses})
         assert steps == [LOG_EVERY_UPDATES, 2 * LOG_EVERY_UPDATES]
-        names = {name for name, _, _ in recorder.logged}
+        names = {name for name, _, _ in losses}
         assert {"loss_actor", "loss_qvalue", "q1_mean", "updates"} <= names
-        assert all(math.isfinite(v) for _, v, _ in recorder.logged)
+        assert all(math.isfinite(v) for _, v, _ in losses)
         latest = node.last_metrics  # read on demand: the latest update's, not the last logged
         assert latest["updates"] == learner.updates
     finally:
@@ -94,7 +95,8 @@ def test_nonfinite_optimiser_state_stops_the_run_and_keeps_the_last_good_checkpo
     try:
         while node.learner.updates < 5:
             node.poll()
-        good = node.checkpoint()
+        good = node.checkpoint()  # catches up to the UTD buffer first
+        poisoned_at = node.learner.updates
         _poison(node.learner)
         for _ in range(2 * LOG_EVERY_UPDATES):
             node.poll()
@@ -103,7 +105,7 @@ def test_nonfinite_optimiser_state_stops_the_run_and_keeps_the_last_good_checkpo
         assert node.finished and node.failed is not None
         assert "non-finite critic optimiser state exp_avg_sq" in node.failed
         assert str(good) in node.failed
-        assert node.learner.updates <= 5 + LOG_EVERY_UPDATES  # caught at the next logged window
+        assert node.learner.updates <= poisoned_at + LOG_EVERY_UPDATES  # at the next window
     finally:
         assert node.close(final_checkpoint=True) is None  # no checkpoint of the broken state
         bus.close()
@@ -122,5 +124,76 @@ def test_stop_on_nonfinite_false_lets_the_run_go_on(tmp_path):
         assert node.learner.updates > LOG_EVERY_UPDATES
         assert node.nonfinite_seen is not None
     finally:
+        node.close(final_checkpoint=False)
+        bus.close()
+
+
+def test_status_figures_go_to_the_scalar_logger(tmp_path):
+    cfg = load_config([], TINY).checked()
+    bus = LocalBus()
+    recorder = ScalarRecorder()
+    node = LearnerNode(cfg, bus, wiring.make_learner(cfg), wiring.make_replay(cfg, tmp_path),
+                       wiring.make_limiter(cfg), tmp_path, scalar_logger=recorder)
+    try:
+        node.env_steps = 120
+        node.publish_status()
+        node.publish_status()  # within RUN_SCALARS_EVERY_S: not logged again
+        names = [name for name, _, _ in recorder.logged]
+        assert names.count("run/transitions_per_s") == 1
+        assert {"run/success_rate_recent", "run/utd_ratio", "run/policy_lag_mean",
+                "run/transitions_lost", "run/messages_rejected", "run/actors_alive"} <= set(names)
+        assert {step for _, _, step in recorder.logged} == {120}
+    finally:
+        node.close(final_checkpoint=False)
+        bus.close()
+
+
+def test_membership_is_kept_from_liveliness_events(tmp_path):
+    cfg = load_config([], TINY).checked()
+    bus = LocalBus()
+    node = LearnerNode(cfg, bus, wiring.make_learner(cfg), wiring.make_replay(cfg, tmp_path),
+                       wiring.make_limiter(cfg), tmp_path)
+    reads = []
+    real_alive = node._alive.alive
+    node._alive.alive = lambda: reads.append(1) or real_alive()
+    try:
+        token = bus.declare_alive(node.keys.alive("actor", 4))
+        assert node.update_membership() == {4}
+        for _ in range(50):
+            node.poll()
+        assert len(reads) == 1  # nothing changed: no re-read on any poll
+        token.close()
+        assert node.update_membership() == set() and len(reads) == 2
+        bus.declare_alive(node.keys.alive("actor", 4))
+        assert node.update_membership() == {4} and node.actor_restarts == 1
+    finally:
+        node.close(final_checkpoint=False)
+        bus.close()
+
+
+def test_ingest_thread_decodes_off_the_training_thread(tmp_path):
+    import threading
+    import time
+
+    from tests.unit.test_utd_protocol import FakeActors
+
+    cfg = load_config([], [*TINY, "run.run_id=utd", "transport.chunk_transitions=10"]).checked()
+    bus = LocalBus(block_timeout_s=10)
+    node = LearnerNode(cfg, bus, wiring.make_learner(cfg), wiring.make_replay(cfg, tmp_path),
+                       wiring.make_limiter(cfg), tmp_path, ingest_thread=True)
+    threads = set()
+    real_decode = node._ingest._decode
+    node._ingest._decode = lambda *a: threads.add(threading.get_ident()) or real_decode(*a)
+    actors = FakeActors(bus, [0])
+    try:
+        actors.send(3)
+        bus.put(node.keys.transitions(0), b"not a frame")
+        deadline = time.monotonic() + 30
+        while (node.env_steps < 30 or node.messages_rejected < 1) and time.monotonic() < deadline:
+            node.poll()
+        assert node.env_steps == 30 and node.messages_rejected == 1
+        assert threads and threading.get_ident() not in threads
+    finally:
+        actors.close()
         node.close(final_checkpoint=False)
         bus.close()
