@@ -6,6 +6,7 @@ import importlib
 
 BENCH_MODULES = (
     "dclpp_dist.benchmarks.drive",
+    "dclpp_dist.benchmarks.fleet",
     "dclpp_dist.benchmarks.learner",
     "dclpp_dist.benchmarks.obs",
     "dclpp_dist.benchmarks.scaling",

@@ -2,9 +2,11 @@
 
 Opens a Zenoh client to the learner's endpoint, subscribes to `dclpp/<run_id>/status/**` keeping
 the newest message of each process, and shows `status.format_table` about once a second (the
-screen is cleared only on a terminal). `--json` prints each status object received as one line.
-`--once` waits for the learner's status, prints the current view and exits: 0 when the learner
-was heard, 2 when it was not within `--timeout` (connecting counts against the timeout).
+screen is cleared only on a terminal); above 32 actors it shows `status_summary.format_summary`
+instead: per-host rows, the slowest actors and totals. `--json` prints each status object
+received as one line. `--once` waits for the learner's status, prints the current view and
+exits: 0 when the learner was heard, 2 when it was not within `--timeout` (connecting counts
+against the timeout).
 """
 
 from __future__ import annotations
@@ -121,14 +123,14 @@ def _header(run_id: str, where: str, board: StatusBoard) -> str:
 
 def _print_view(args: argparse.Namespace, where: str, board: StatusBoard) -> None:
     from dclpp_dist.cli_util import print_json
-    from dclpp_dist.status import format_table
+    from dclpp_dist.status_summary import format_view
 
     if args.json:
         for message in board.ordered():
             print_json(message)
     else:
         sys.stdout.write(_header(args.run_id, where, board) + "\n"
-                         + format_table(board.messages) + "\n")
+                         + format_view(board.messages) + "\n")
         sys.stdout.flush()
 
 
@@ -162,7 +164,7 @@ def _once(args, where, subscription, board, deadline: float) -> int:
 
 def _live(args, where, subscription, board) -> int:
     from dclpp_dist.cli_util import print_json
-    from dclpp_dist.status import format_table
+    from dclpp_dist.status_summary import format_view
 
     if args.json:
         while True:
@@ -174,7 +176,7 @@ def _live(args, where, subscription, board) -> int:
     tty = sys.stdout.isatty()
     while True:
         _drain(subscription, board)
-        text = _header(args.run_id, where, board) + "\n" + format_table(board.messages) + "\n"
+        text = _header(args.run_id, where, board) + "\n" + format_view(board.messages) + "\n"
         sys.stdout.write(CLEAR + text if tty else text + "\n")
         sys.stdout.flush()
         next_refresh = time.monotonic() + REFRESH_S
