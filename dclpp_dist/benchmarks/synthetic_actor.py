@@ -100,7 +100,7 @@ class SyntheticActor:
         if host is not None:
             self._status.host = host
         self._rate = RateMeter()
-        self._status_time = 0.0
+        self._status_time = float("-inf")
         self._weights = bus.subscribe(self.keys.weights(), capacity=1, newest_only=True)
         self._control = bus.subscribe(self.keys.control(), capacity=4, newest_only=True)
         self._learner = bus.watch_alive(self.keys.alive("learner", 0))
@@ -175,8 +175,8 @@ class SyntheticActor:
                     learner_alive=self.learner_alive, weights_rejected=self.weights_rejected,
                     control_rejected=self.control_rejected)
 
-    def publish_status(self, reliable: bool = False) -> None:
-        self._status_time = time.monotonic()
+    def publish_status(self, reliable: bool = False, now: float | None = None) -> None:
+        self._status_time = time.monotonic() if now is None else now
         put = self.bus.put if reliable else self.bus.put_latest
         put(self.keys.status("actor", self.actor_id),
             encode_status(self._status.message(**self.status_fields())))
@@ -196,7 +196,7 @@ class SyntheticActor:
                 self.send(self.next_chunk())
                 sent += 1
         if now - self._status_time >= self.status_every_s:
-            self.publish_status()
+            self.publish_status(now=now)
         return sent
 
     def close(self) -> None:
