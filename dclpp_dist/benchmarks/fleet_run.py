@@ -111,12 +111,14 @@ class FleetRun:
 
         self.ready = [self.ctx.Event() for _ in self.groups]
         self.go, self.hold = self.ctx.Event(), self.ctx.Event()
+        self.holding = [self.ctx.Event() for _ in self.groups]
         self.sent = [self.ctx.Array("q", len(g), lock=False) for g in self.groups]
         for i, ids in enumerate(self.groups):
             p = self.ctx.Process(
                 target=fleet_process_main,
                 args=(self.cfg.to_dict(), i, ids, self.connect, self.rate_steps_per_s,
-                      self.secret, self.ready[i], self.go, self.hold, self.sent[i],
+                      self.secret, self.ready[i], self.go, self.hold, self.holding[i],
+                      self.sent[i],
                       str(self.result_path(i))), name=f"dclpp-fleet-{i}")
             p.start()
             self.fleet_processes.append(p)
@@ -195,9 +197,13 @@ class FleetRun:
 
     # ---- act ---------------------------------------------------------------------------------
 
-    def set_hold(self, held: bool) -> None:
-        """Stop (or resume) sending in every fleet process; sessions stay open."""
+    def set_hold(self, held: bool, timeout_s: float = 30.0) -> None:
+        """Stop (or resume) sending in every fleet process; sessions stay open. Holding returns
+        once every live process ran a whole round held: `sent_total()` is final then."""
         (self.hold.set if held else self.hold.clear)()
+        live = [i for i in range(len(self.groups)) if i not in self.killed]
+        self.wait_for(lambda f: all(f.holding[i].is_set() == held for i in live), timeout_s,
+                      "the fleet to " + ("hold" if held else "resume"))
 
     def kill_group(self, index: int) -> int:
         """SIGKILL fleet process `index`; returns how many actors it held."""

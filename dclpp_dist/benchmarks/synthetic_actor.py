@@ -207,11 +207,11 @@ class SyntheticActor:
 
 def fleet_process_main(cfg_dict: dict, index: int, actor_ids: list[int], connect: str,
                        rate_steps_per_s: float, secret: bytes | None, ready, go, hold,
-                       sent_counts, result_path: str) -> int:
+                       holding, sent_counts, result_path: str) -> int:
     """One process of synthetic actors: each its own Zenoh client; runs until SIGTERM.
 
-    `ready`/`go`/`hold` are multiprocessing Events (imports done / open the sessions / stop
-    sending); `sent_counts` a shared array of transitions sent, indexed by position in
+    `ready`/`go`/`hold`/`holding` are multiprocessing Events (imports done / open the sessions /
+    stop sending / a whole round ran held, so `sent_counts` is final); `sent_counts` a shared array of transitions sent, indexed by position in
     `actor_ids`. On SIGTERM it writes a JSON result (sent counts, adoption times) to
     `result_path`.
     """
@@ -256,6 +256,10 @@ def fleet_process_main(cfg_dict: dict, index: int, actor_ids: list[int], connect
                 if n:
                     sent += n
                     sent_counts[i] = actor.transitions_sent
+            if held and not holding.is_set():
+                holding.set()
+            elif not held and holding.is_set():
+                holding.clear()
             if not sent:
                 time.sleep(IDLE_SLEEP_S)
     finally:
