@@ -69,6 +69,9 @@ def register(subparsers) -> None:
                    help="learner endpoint (default: a free loopback TCP port)")
     p.add_argument("--run-id", default="bench-fleet", metavar="ID", help="run id")
     p.add_argument("--variant", type=variant_name, default="b0", help="observation variant")
+    p.add_argument("--learner-threads", type=positive_int, default=None, metavar="T",
+                   help="torch threads of the learner, alone and in its process "
+                        "(OMP_NUM_THREADS; default: torch's own choice)")
     add_config_flags(p)
     p.set_defaults(handler=run)
 
@@ -155,6 +158,12 @@ def run(args: argparse.Namespace) -> int:
     listen = args.listen or free_endpoint()
     check_listen_endpoint(listen)
     n = args.actors
+    if args.learner_threads is not None:
+        # Read by torch at import in the spawned learner; set here for the alone measurement.
+        os.environ["OMP_NUM_THREADS"] = str(args.learner_threads)
+        import torch
+
+        torch.set_num_threads(args.learner_threads)
     load_start = os.getloadavg()
     with tempfile.TemporaryDirectory(prefix="dclpp-fleet-") as tmp:
         cfg = make_config(args, Path(tmp) / "run")
@@ -174,28 +183,35 @@ def run(args: argparse.Namespace) -> int:
             print(f"{n} actors alive after {join_s:.1f} s", file=sys.stderr, flush=True)
             fleet.pump(args.warmup)
             pid = fleet.learner["pid"]
-            l0, a0 = dict(fleet.learner), fleet.actors()
-            cpu0, wall0 = read_cpu_s(pid), time.time()
+            l0 = dict(fleet.learner)
+            cpu0, wall0, sent0 = read_cpu_s(pid), time.time(), fleet.sent_total()
             fleet.pump(args.seconds)
-            l1, a1 = dict(fleet.learner), fleet.actors()
-            cpu1, wall1 = read_cpu_s(pid), time.time()
+            l1, statuses_heard = dict(fleet.learner), len(fleet.actors())
+            cpu1, wall1, sent1 = read_cpu_s(pid), time.time(), fleet.sent_total()
             rss_mb = read_memory(pid)["rss_kb"] / 1024
             load_end = os.getloadavg()
             alive = [m["actors_alive"] for m in fleet.learner_history if m["time"] >= joined_wall]
-            results = fleet.stop_fleet()
-            sent_total = sum(r["transitions_sent"] for r in results.values())
+            # Hold the fleet before stopping it: a session closed with chunks still queued
+            # (backpressure) loses them after its last seq, where no tracker can count them.
+            fleet.set_hold(True)
+            sent_total = fleet.sent_total()
+            drain_start = time.monotonic()
             try:
                 fleet.wait_for(lambda f: f.learner["env_steps"] >= sent_total, DRAIN_TIMEOUT_S,
                                "the learner to ingest every transition sent")
             except UserError as exc:
                 print(f"dclpp-dist: {exc}", file=sys.stderr)
+            drain_s = time.monotonic() - drain_start
+            results = fleet.stop_fleet()
             fleet.pump(1.5)
             final = dict(fleet.learner)
             seen, frame_bytes = dict(fleet.weights_seen), fleet.weights_bytes
         # Again once the fleet and its learner are gone: load drifts on a shared machine.
         alone_after = alone_learner.updates_per_s()
         alone = (alone_before + alone_after) / 2
-    offered = sum(rate(a0[i], a1[i], "transitions_sent") for i in a1 if i in a0)
+    # Offered: the fleet's exact counters over the window (actor statuses use DROP and are the
+    # first thing lost at saturation); ingested: the learner's own count and clock.
+    offered = (sent1 - sent0) / (wall1 - wall0)
     ingested = rate(l0, l1, "env_steps")
     published = [v for v, t in seen.items() if wall0 <= t <= wall1]
     latencies, missed = weights_latency(seen, results, joined_wall, wall1)
@@ -213,8 +229,11 @@ def run(args: argparse.Namespace) -> int:
         "ingested_transitions_per_s": round(ingested, 1),
         "ingest_fraction": round(ingested / offered, 4) if offered else None,
         "transitions_sent_total": sent_total,
+        "transitions_sent_total_at_exit": sum(r["transitions_sent"] for r in results.values()),
+        "backlog_drain_s": round(drain_s, 2),
         "transitions_ingested_total": final["env_steps"],
         "transitions_lost": final["transitions_lost"],
+        "actor_statuses_heard": statuses_heard,
         "messages_rejected": final["messages_rejected"],
         "paused_collection_end": bool(l1.get("paused_collection")),
         "updates_per_s": round(rate(l0, l1, "updates"), 2),
@@ -231,6 +250,7 @@ def run(args: argparse.Namespace) -> int:
         "learner_rss_mb": round(rss_mb, 1),
         "learner_cpu_fraction": round((cpu1 - cpu0) / (wall1 - wall0), 3),
         "learner_cpu_s_per_1k_transitions": round((cpu1 - cpu0) / ingested_delta * 1000, 4),
+        "learner_threads": args.learner_threads,
         "cpu_count": os.cpu_count(),
         "loadavg_start": [round(x, 2) for x in load_start],
         "loadavg_end": [round(x, 2) for x in load_end],
