@@ -186,7 +186,8 @@ def run(args: argparse.Namespace) -> int:
             l0 = dict(fleet.learner)
             cpu0, wall0, sent0 = read_cpu_s(pid), time.time(), fleet.sent_total()
             fleet.pump(args.seconds)
-            l1, statuses_heard = dict(fleet.learner), len(fleet.actors())
+            l1 = dict(fleet.learner)
+            statuses_heard = sum(time.time() - a["time"] < 3.0 for a in fleet.actors().values())
             cpu1, wall1, sent1 = read_cpu_s(pid), time.time(), fleet.sent_total()
             rss_mb = read_memory(pid)["rss_kb"] / 1024
             load_end = os.getloadavg()
@@ -233,7 +234,7 @@ def run(args: argparse.Namespace) -> int:
         "backlog_drain_s": round(drain_s, 2),
         "transitions_ingested_total": final["env_steps"],
         "transitions_lost": final["transitions_lost"],
-        "actor_statuses_heard": statuses_heard,
+        "actor_statuses_fresh_at_end": statuses_heard,
         "messages_rejected": final["messages_rejected"],
         "paused_collection_end": bool(l1.get("paused_collection")),
         "updates_per_s": round(rate(l0, l1, "updates"), 2),
