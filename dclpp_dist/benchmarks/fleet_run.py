@@ -1,4 +1,4 @@
-"""A fleet run: the real learner process and N synthetic actors in K processes, watched from outside.
+"""A fleet run: the real learner and N synthetic actors in K processes, watched from outside.
 
 The learner is the runtime's own `learner_main` (spawned, listening on `listen`); the synthetic
 actors are `synthetic_actor.fleet_process_main` processes. An observer client subscribes to the

@@ -211,9 +211,9 @@ def fleet_process_main(cfg_dict: dict, index: int, actor_ids: list[int], connect
     """One process of synthetic actors: each its own Zenoh client; runs until SIGTERM.
 
     `ready`/`go`/`hold`/`holding` are multiprocessing Events (imports done / open the sessions /
-    stop sending / a whole round ran held, so `sent_counts` is final); `sent_counts` a shared array of transitions sent, indexed by position in
-    `actor_ids`. On SIGTERM it writes a JSON result (sent counts, adoption times) to
-    `result_path`.
+    stop sending / a whole round ran held, so `sent_counts` is final); `sent_counts` a shared
+    array of transitions sent, indexed by position in `actor_ids`. On SIGTERM it writes a JSON
+    result (sent counts, adoption times) to `result_path`.
     """
     from dclpp_dist.config import STATE_DIM, VARIANT_CHANNELS, config_from_dict
     from dclpp_dist.launch import wiring
