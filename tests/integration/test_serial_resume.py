@@ -61,8 +61,11 @@ def test_sigkilled_serial_run_resumes_counters_replay_and_task_stream(tmp_path):
     assert "restored" in resumed.stderr and "transitions of replay" in resumed.stderr
     final = load_checkpoint(latest_checkpoint(run_dir))
     assert final["env_steps"] == target
-    # The learner went on counting: UTD 1 over the whole run, not over the resumed part only.
-    assert final["learner"]["updates"] >= target - 2 * 32
+    # The learner went on counting: UTD 1 over the whole run (within the UTD error buffer), not
+    # over the resumed part only.
+    buffer = final["config"]["replay"]["utd_error_buffer_updates"]
+    assert abs(final["learner"]["updates"] - target) <= buffer
+    assert final["learner"]["updates"] > target - steps_at_kill
     assert final["counters"]["episodes"] > episodes_at_kill
     assert len(list_checkpoints(run_dir)) >= 5
 
