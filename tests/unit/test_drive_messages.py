@@ -136,13 +136,13 @@ def bridge_frame(kind, meta, arrays=()):
         data += a.tobytes()
     text = json.dumps({"meta": meta, "arrays": descriptors}).encode()
     pad = b"\0" * (-(24 + len(text)) % 8)
-    header = struct.pack("<4sBBHIIQ", b"DCLP", 1, kind, 0, len(text), 0, len(data))
+    header = struct.pack("<4sBBHIIQ", b"DCLP", 2, kind, 0, len(text), 0, len(data))
     return header + text + pad + data
 
 
 def bridge_command(payload):
     magic, version, kind, _flags, n, _, _ = struct.unpack_from("<4sBBHIIQ", payload)
-    assert (magic, version, kind) == (b"DCLP", 1, 19)
+    assert (magic, version, kind) == (b"DCLP", 2, 19)
     meta = json.loads(payload[24:24 + n])["meta"]
     return meta["v_mps"], meta["omega_radps"], meta["stop"]
 
