@@ -1,4 +1,4 @@
-"""Small helpers shared by command modules: config flags, positive-int parsing, JSON output."""
+"""Small helpers shared by command modules: config flags, positive-number parsing, JSON output."""
 
 from __future__ import annotations
 
@@ -19,6 +19,27 @@ def positive_int(text: str) -> int:
     if value < 1:
         raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
     return value
+
+
+def positive_number(what: str = "a positive number", upper: float = float("inf")):
+    """An argparse type: a finite number in (0, upper]; `what` names it in the error message,
+    e.g. `positive_number("seconds in (0, 3600]", 3600)`."""
+    import math
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            value = float("nan")
+        if not (math.isfinite(value) and 0 < value <= upper):
+            raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}")
+        return value
+
+    return parse
+
+
+positive_seconds = positive_number("seconds > 0")
+"""Seconds > 0 (finite)."""
 
 
 def variant_name(text: str) -> str:

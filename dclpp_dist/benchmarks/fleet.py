@@ -20,7 +20,11 @@ import tempfile
 import time
 from pathlib import Path
 
-from dclpp_dist.cli_util import add_config_flags, positive_int, print_json, variant_name
+from dclpp_dist.cli_util import (add_config_flags, positive_int, positive_number, print_json,
+                                  variant_name)
+
+positive_seconds = positive_number("seconds in (0, 3600]", 3600)
+positive_rate = positive_number("steps/s in (0, 100000]", 100_000)
 
 DEFAULT_CAPACITY = 200_000
 """Replay transitions kept; wrapping is harmless for a benchmark."""
@@ -31,24 +35,8 @@ ALONE_SECONDS = 5.0
 JOIN_TIMEOUT_S = 120.0
 
 
-def positive_seconds(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        value = float("nan")
-    if not 0 < value <= 3600:
-        raise argparse.ArgumentTypeError(f"expected seconds in (0, 3600], got {text!r}")
-    return value
 
 
-def positive_rate(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        value = float("nan")
-    if not 0 < value <= 100_000:
-        raise argparse.ArgumentTypeError(f"expected steps/s in (0, 100000], got {text!r}")
-    return value
 
 
 def register(subparsers) -> None:

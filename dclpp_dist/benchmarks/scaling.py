@@ -17,7 +17,9 @@ import tempfile
 import time
 from pathlib import Path
 
-from dclpp_dist.cli_util import add_config_flags, print_json, variant_name
+from dclpp_dist.cli_util import add_config_flags, positive_number, print_json, variant_name
+
+positive_seconds = positive_number("seconds in (0, 3600]", 3600)
 
 GOAL = "≥ 0.9 × N × one actor while N ≤ free cores"
 DEFAULT_CAPACITY = 100_000
@@ -35,14 +37,6 @@ def actor_counts(text: str) -> list[int]:
     return counts
 
 
-def positive_seconds(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        value = float("nan")
-    if not 0 < value <= 3600:
-        raise argparse.ArgumentTypeError(f"expected seconds in (0, 3600], got {text!r}")
-    return value
 
 
 def register(subparsers) -> None:

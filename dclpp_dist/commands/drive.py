@@ -4,19 +4,11 @@ driving a robot over Zenoh (`dclpp_dist.drive`, `dclpp_dist.launch.drive_node`).
 from __future__ import annotations
 
 import argparse
-import math
 
+from dclpp_dist.cli_util import positive_number
 from dclpp_dist.errors import UserError
 
-
-def _positive_seconds(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number of seconds, got {text!r}") from None
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
-    return value
+_positive = positive_number("a positive number")
 
 
 def register(subparsers) -> None:
@@ -34,17 +26,17 @@ def register(subparsers) -> None:
                         help="Zenoh endpoint of the robot side, e.g. tcp/192.168.1.10:7447")
     parser.add_argument("--prefix", default="dclpp/robot", metavar="KEY",
                         help="key prefix of the robot's keys (default dclpp/robot)")
-    parser.add_argument("--scan-timeout-s", type=_positive_seconds, default=0.3, metavar="S",
+    parser.add_argument("--scan-timeout-s", type=_positive, default=0.3, metavar="S",
                         help="stop when no scan came for this long (default 0.3)")
-    parser.add_argument("--odometry-timeout-s", type=_positive_seconds, default=0.3, metavar="S",
+    parser.add_argument("--odometry-timeout-s", type=_positive, default=0.3, metavar="S",
                         help="stop when odometry is older than this at a scan (default 0.3)")
-    parser.add_argument("--accel-v-mps2", type=_positive_seconds, default=None, metavar="A",
+    parser.add_argument("--accel-v-mps2", type=_positive, default=None, metavar="A",
                         help="a_v,max of the state when the goal has none (default: the "
                              "training range's midpoint)")
-    parser.add_argument("--accel-omega-radps2", type=_positive_seconds, default=None,
+    parser.add_argument("--accel-omega-radps2", type=_positive, default=None,
                         metavar="A", help="a_omega,max likewise")
     parser.add_argument("--zenoh-config", metavar="FILE", help="Zenoh JSON5 config passed through")
-    parser.add_argument("--max-seconds", type=_positive_seconds, default=None, metavar="S",
+    parser.add_argument("--max-seconds", type=_positive, default=None, metavar="S",
                         help="exit after this long (default: run until SIGINT/SIGTERM)")
     parser.set_defaults(handler=run)
 

@@ -17,6 +17,7 @@ import sys
 import time
 from typing import Any
 
+from dclpp_dist.cli_util import positive_seconds
 from dclpp_dist.errors import UserError
 
 DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
@@ -29,14 +30,6 @@ CAPACITY = 1024
 CLEAR = "\x1b[H\x1b[2J"
 
 
-def positive_seconds(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected seconds > 0, got {text!r}") from None
-    if not value > 0 or value == float("inf"):
-        raise argparse.ArgumentTypeError(f"expected seconds > 0, got {text!r}")
-    return value
 
 
 def register(subparsers) -> None:
