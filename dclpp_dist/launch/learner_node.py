@@ -420,8 +420,11 @@ class LearnerNode:
             done += 1
         return done
 
-    def checkpoint(self, final: bool = False) -> Path:
+    def checkpoint(self, final: bool = False) -> Path | None:
+        """Catch up to the UTD buffer, then save; None when the catch-up hit a non-finite stop."""
         self.catch_up()
+        if self.failed is not None:
+            return None  # never save the broken state: the last good checkpoint stays newest
         weights = self.learner.policy_weights()
         health = self.learner.health()
         path = save_checkpoint(self.run_dir, self.nominal_step(final), {

@@ -197,3 +197,18 @@ def test_ingest_thread_decodes_off_the_training_thread(tmp_path):
         actors.close()
         node.close(final_checkpoint=False)
         bus.close()
+
+
+def test_a_non_finite_value_met_during_the_checkpoint_catch_up_saves_nothing(tmp_path):
+    from dclpp_dist.checkpoint import list_checkpoints
+
+    node, bus = _node_with_data(tmp_path)  # 250 env steps, 0 updates: the catch-up must train
+    try:
+        node.poll()
+        _poison(node.learner)
+        assert node.checkpoint() is None
+        assert node.failed is not None and node.finished
+        assert list_checkpoints(tmp_path) == []
+    finally:
+        assert node.close(final_checkpoint=True) is None
+        bus.close()
