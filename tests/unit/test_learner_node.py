@@ -35,12 +35,7 @@ class ScalarRecorder:
         self.logged.append((name, value, step))
 
 
-@pytest.fixture(autouse=True)
-def _one_torch_thread():
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def test_poll_updates_without_reading_metrics_between_logs(tmp_path):

@@ -105,12 +105,7 @@ def checkpoint_gaps(run_dir, ratio: float = 1.0) -> list[float]:
     return gaps
 
 
-@pytest.fixture(autouse=True)
-def _one_torch_thread():
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 @pytest.mark.parametrize("chunks_per_round, rounds_per_send", [(3, 1), (1, 25)],
