@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-import torch
 
 from dclpp_dist.checkpoint import list_checkpoints, load_checkpoint
 from dclpp_dist.config import load_config
