@@ -414,7 +414,9 @@ class LearnerNode:
         chunk's worth: every checkpoint then satisfies |updates - ratio x env_steps| <= buffer.
         """
         done = 0
-        while (self.inserts_held() and not self.finished
+        # `failed`, not `finished`: the final checkpoint catches up too, after the last drain
+        # inserted what the actors had in flight when the target was reached.
+        while (self.inserts_held() and self.failed is None
                and self.limiter.learner_may_update(self.learner.updates, self.env_steps)):
             self.train_once()
             done += 1

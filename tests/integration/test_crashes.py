@@ -41,7 +41,10 @@ def test_ten_actor_kills_never_stall_the_learner(tmp_path, free_port):
                 return (w.learner["actors_alive"] == 2 and bool(fresh)
                         and fresh[0]["pid"] != old_pid and fresh[0]["policy_version"] >= 0)
 
-            assert w.wait_for(recovered, 30), f"kill {kill}: actor {victim['id']} not back"
+            # A restart is a fresh spawn (imports torch, IR-SIM, Zenoh): 10-17 s on an idle
+            # 2-core box, more on a loaded one.
+            assert w.wait_for(recovered, 90), (f"kill {kill}: actor {victim['id']} not back\n"
+                                               + (tmp_path / "train.log").read_text()[-3000:])
             assert w.learner["updates"] > updates_before, f"kill {kill}: learner stalled"
         assert w.wait_for(lambda w: w.learner.get("actor_restarts", 0) >= 10, 10)
         assert proc.poll() is None

@@ -207,3 +207,20 @@ def test_a_non_finite_value_met_during_the_checkpoint_catch_up_saves_nothing(tmp
     finally:
         assert node.close(final_checkpoint=True) is None
         bus.close()
+
+
+def test_the_final_checkpoint_catches_up_after_the_run_finished(tmp_path):
+    from dclpp_dist.checkpoint import load_checkpoint
+
+    # As at the end of `train`: the target was reached within the buffer, then the last drain
+    # inserted what the actors had in flight (here 250 steps with no update yet).
+    node, bus = _node_with_data(tmp_path, ["replay.utd_error_buffer_updates=40"])
+    try:
+        node.finished = True
+        assert node.inserts_held()
+        path = node.close(final_checkpoint=True)
+    finally:
+        bus.close()
+    data = load_checkpoint(path)
+    gap = data["learner"]["updates"] - data["counters"]["env_steps"]
+    assert -40 <= gap <= 0, gap
