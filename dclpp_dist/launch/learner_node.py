@@ -153,6 +153,9 @@ class LearnerNode:
 
         self._chunks = bus.subscribe(self.keys.transitions_all(), capacity=256)
         self._ingest = (IngestThread if ingest_thread else Inline)(self._chunks, self._decode)
+        self._pending: list[TensorDict] = []
+        self._pending_rows = 0
+        """Chunks accepted in the current drain, inserted together at its end."""
         self._backlog: Ingested | None = None
         """A received chunk held back by the rate limiter (inserted once the learner catches up)."""
         self._serving = bus.serve(self.keys.weights_latest(), lambda: self._latest_weights_frame)
@@ -193,7 +196,8 @@ class LearnerNode:
             self.transitions_lost += verdict.lost
             log.warning("actor %d: %d transitions lost before seq %d", chunk.actor_id,
                         verdict.lost, chunk.seq)
-        self.replay.extend(item.td)
+        self._pending.append(item.td)
+        self._pending_rows += item.td.shape[0]
         n = chunk.n_transitions
         self.env_steps += n
         if chunk.policy_epoch == self.epoch:
@@ -211,7 +215,8 @@ class LearnerNode:
 
     def can_train(self) -> bool:
         """Whether replay holds a batch (after a resume without a replay snapshot it may not)."""
-        return not self.collect_only and len(self.replay) >= self.cfg.sac.batch_size
+        rows = len(self.replay) + self._pending_rows
+        return not self.collect_only and rows >= self.cfg.sac.batch_size
 
     def inserts_held(self) -> bool:
         """True while the learner lags the target by more than the UTD buffer and can catch up.
@@ -226,14 +231,25 @@ class LearnerNode:
         """Insert up to `max_chunks` waiting chunks, none while `inserts_held()`; returns the
         transitions inserted."""
         inserted = 0
-        for _ in range(max_chunks):
-            if self._backlog is None:
-                self._backlog = self._ingest.try_get()
-            if self._backlog is None or self.inserts_held():
-                break
-            item, self._backlog = self._backlog, None
-            inserted += self._accept(item)
+        try:
+            for _ in range(max_chunks):
+                if self._backlog is None:
+                    self._backlog = self._ingest.try_get()
+                if self._backlog is None or self.inserts_held():
+                    break
+                item, self._backlog = self._backlog, None
+                inserted += self._accept(item)
+        finally:
+            self._flush_pending()
         return inserted
+
+    def _flush_pending(self) -> None:
+        """One replay insert for the chunks accepted in this drain: TorchRL's `extend` costs
+        ~0.3 ms a call whatever its size, so one per 50-row chunk halved ingest capacity."""
+        if not self._pending:
+            return
+        pending, self._pending, self._pending_rows = self._pending, [], 0
+        self.replay.extend(pending[0] if len(pending) == 1 else torch.cat(pending))
 
     def collection_paused(self) -> bool:
         """Whether actors should wait: the run is over, or inserts are held with a backlog.

@@ -224,3 +224,31 @@ def test_the_final_checkpoint_catches_up_after_the_run_finished(tmp_path):
     data = load_checkpoint(path)
     gap = data["learner"]["updates"] - data["counters"]["env_steps"]
     assert -40 <= gap <= 0, gap
+
+
+def test_one_drain_inserts_its_chunks_in_one_replay_extend(tmp_path):
+    from tests.unit.test_utd_protocol import FakeActors
+
+    cfg = load_config([], [*TINY, "run.run_id=utd", "transport.chunk_transitions=10"]).checked()
+    bus = LocalBus(block_timeout_s=10)
+    node = LearnerNode(cfg, bus, wiring.make_learner(cfg), wiring.make_replay(cfg, tmp_path),
+                       wiring.make_limiter(cfg), tmp_path)
+    extends = []
+    real_extend = node.replay.extend
+    node.replay.extend = lambda td: extends.append(td.shape[0]) or real_extend(td)
+    accepted = []
+    real_accept = node._accept
+    node._accept = lambda item: accepted.append(item.td) or real_accept(item)
+    actors = FakeActors(bus, [0, 1])
+    try:
+        actors.send(3)  # 6 chunks of 10 waiting
+        assert node.drain() == 60
+        assert extends == [60] and len(node.replay) == 60 and node.env_steps == 60
+        stored = node.replay.storage[:60]
+        for key in ("points", ("next", "reward"), ("next", "state")):
+            assert torch.equal(stored[key], torch.cat([td[key] for td in accepted])), key
+        assert node.drain() == 0 and extends == [60]
+    finally:
+        actors.close()
+        node.close(final_checkpoint=False)
+        bus.close()
