@@ -3,7 +3,9 @@
 Real training (learner updating under its rate limiter, actors at full rate, checkpoints on)
 through the runtime's process entry points, in a temporary run directory, with a replay capacity
 large enough not to wrap. The resident set (VmRSS, /proc/<pid>/status, pids from the status
-topic) is read after a warm-up (60 s or 10 % of the run, whichever is smaller) and at the end.
+topic) is read after a warm-up (60 s or 10 % of the run, whichever is smaller, or `--warmup-s`),
+and not before the learner's first `FIRST_SAMPLE_MIN_UPDATES` updates (their optimiser state
+and autograd buffers are allocated once, not leaked), and at the end.
 
 The replay buffer is memory-mapped: its written pages count in the learner's RSS (as RssFile),
 growing by design with every insert. Growth is therefore reported raw and with the replay
@@ -30,6 +32,7 @@ PROGRESS_EVERY_S = 30.0
 MAX_STEPS_PER_S_PER_ACTOR = 500
 """Upper bound on one actor's rate, to size a replay that does not wrap [env steps/s]."""
 MIN_CAPACITY = 10_000
+FIRST_SAMPLE_MIN_UPDATES = 10
 CHECKPOINT_EVERY_ENV_STEPS = 1_000
 """Default checkpoint period here: a slow CPU learner throttles collection to a few steps/s, so
 the run's 10 000 would checkpoint rarely, if at all, in a soak (`--set` overrides)."""
@@ -45,11 +48,24 @@ def positive_minutes(text: str) -> float:
     return value
 
 
+def non_negative_seconds(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not 0 <= value < 24 * 3600:
+        raise argparse.ArgumentTypeError(f"expected seconds in [0, 86400), got {text!r}")
+    return value
+
+
 def register(subparsers) -> None:
     p = subparsers.add_parser("soak", help="RSS growth of learner and actors over a training run")
     p.add_argument("--minutes", type=positive_minutes, default=30.0,
                    help="length of the run once every process is up (default 30)")
     p.add_argument("--actors", type=positive_int, default=2, help="actor processes (default 2)")
+    p.add_argument("--warmup-s", type=non_negative_seconds, default=None,
+                   help=f"seconds before the first sample (default: {WARMUP_MAX_S:.0f} s or "
+                        f"{WARMUP_FRACTION:.0%} of the run, whichever is smaller)")
     p.add_argument("--variant", type=variant_name, default="b0", help="observation variant")
     p.add_argument("--capacity", type=positive_int, default=None,
                    help=f"replay capacity (default: minutes x 60 x {MAX_STEPS_PER_S_PER_ACTOR} "
@@ -143,7 +159,11 @@ def run(args: argparse.Namespace) -> int:
 
     exit_on_sigterm()
     total_s = args.minutes * 60.0
-    warmup_s = min(WARMUP_MAX_S, WARMUP_FRACTION * total_s)
+    warmup_s = (min(WARMUP_MAX_S, WARMUP_FRACTION * total_s) if args.warmup_s is None
+                else args.warmup_s)
+    if warmup_s >= total_s:
+        raise UserError(f"--warmup-s {warmup_s:g} leaves nothing to measure in a "
+                        f"{total_s:g} s run (--minutes {args.minutes:g})")
     capacity = args.capacity or max(MIN_CAPACITY, math.ceil(
         total_s * MAX_STEPS_PER_S_PER_ACTOR * args.actors))
     per_transition = transition_bytes(args.variant)
@@ -158,6 +178,9 @@ def run(args: argparse.Namespace) -> int:
             print(f"[soak] all {args.actors + 1} processes up; first sample after "
                   f"{warmup_s:.0f} s, last after {total_s:.0f} s", file=sys.stderr, flush=True)
             pump_until(live, started + warmup_s, started, total_s, replay_dir, state)
+            while (live.learner["updates"] < FIRST_SAMPLE_MIN_UPDATES
+                   and time.monotonic() < started + total_s):
+                live.pump(1.0)
             first, t_first = sample(live, replay_dir, per_transition), time.monotonic()
             pump_until(live, started + total_s, started, total_s, replay_dir, state)
             last, t_last = sample(live, replay_dir, per_transition), time.monotonic()
@@ -172,7 +195,8 @@ def run(args: argparse.Namespace) -> int:
     worst = max(p["growth_pct_replay_adjusted"] for p in processes.values())
     print_json({
         "bench": "soak", "minutes": args.minutes, "actors": args.actors, "variant": args.variant,
-        "warmup_s": round(warmup_s, 1), "measured_minutes": round(measured_min, 3),
+        "warmup_s": round(warmup_s, 1), "first_sample_s": round(t_first - started, 1),
+        "measured_minutes": round(measured_min, 3),
         "processes": processes,
         "learner_env_steps": {"start": first["learner"]["env_steps"],
                               "end": learner["env_steps"]},

@@ -47,8 +47,15 @@ def test_scaling_reports_the_collection_rate_of_one_actor(tmp_path):
     assert result["transitions_lost"]["1"] == 0
 
 
-def test_soak_reports_rss_of_learner_and_actor(tmp_path):
-    result = run_bench(["soak", "--minutes", "0.3", "--actors", "1", *TINY], tmp_path)
+SOAK_GROWTH_BOUND_PCT = 5.0
+"""Per process, replay pages subtracted, over the ~60 s measured: 20 MB of a ~400 MB learner.
+Measured: learner -0.4 %, actor +0.04 % over 108 s (loaded 2-core box, ~2 updates/s); a leak
+of what one SAC update allocates (graphs, batch copies: MBs) breaks it within the window."""
+
+
+def test_soak_bounds_the_memory_growth_of_learner_and_actor(tmp_path):
+    result = run_bench(["soak", "--minutes", "1.5", "--warmup-s", "30", "--actors", "1", *TINY],
+                       tmp_path, timeout_s=300.0)
     processes = result["processes"]
     assert set(processes) == {"learner", "actor-0"}
     for p in processes.values():
@@ -58,3 +65,8 @@ def test_soak_reports_rss_of_learner_and_actor(tmp_path):
     assert learner["replay_expected_end_kb"] >= 0 and "replay_resident_end_kb" in learner
     assert not result["replay_wrapped"] and result["goal"]
     assert result["learner_updates"]["end"] > 0
+    assert result["first_sample_s"] >= 30.0 and result["measured_minutes"] > 0.4
+    # Enough updates between the samples that a per-update leak would show.
+    assert result["learner_updates"]["end"] - result["learner_updates"]["start"] >= 30, result
+    for name, p in processes.items():
+        assert p["growth_pct_replay_adjusted"] <= SOAK_GROWTH_BOUND_PCT, (name, p)
