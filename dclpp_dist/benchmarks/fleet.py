@@ -61,8 +61,33 @@ def register(subparsers) -> None:
     p.add_argument("--learner-threads", type=positive_int, default=None, metavar="T",
                    help="torch threads of the learner, alone and in its process "
                         "(OMP_NUM_THREADS; default: torch's own choice)")
+    p.add_argument("--learner-cpus", type=cpu_list, default=None, metavar="LIST",
+                   help="CPUs for the learner and the alone measurement, e.g. 0 or 0-1 "
+                        "(default: all; with --fleet-cpus, a learner host beside a remote fleet)")
+    p.add_argument("--fleet-cpus", type=cpu_list, default=None, metavar="LIST",
+                   help="CPUs for the synthetic actors and this observer (default: all)")
     add_config_flags(p)
     p.set_defaults(handler=run)
+
+
+def cpu_list(text: str) -> set[int]:
+    """`0`, `0,2` or `0-3` as a set of CPU ids this process may use."""
+    cpus: set[int] = set()
+    try:
+        for part in text.split(","):
+            lo, _, hi = part.strip().partition("-")
+            first, last = int(lo), int(hi or lo)
+            if first < 0 or last < first:
+                raise ValueError
+            cpus.update(range(first, last + 1))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected CPU ids like 0, 0,2 or 0-3, got {text!r}")
+    allowed = os.sched_getaffinity(0)
+    if not cpus <= allowed:
+        raise argparse.ArgumentTypeError(
+            f"CPUs {sorted(cpus - allowed)} are not available here (this process may use "
+            f"{sorted(allowed)})")
+    return cpus
 
 
 def make_config(args: argparse.Namespace, run_dir: Path):
@@ -160,10 +185,14 @@ def run(args: argparse.Namespace) -> int:
         cfg = make_config(args, Path(tmp) / "run")
         secret = run_secret(cfg)
         alone_learner = AloneLearner(cfg, Path(tmp))
+        own_cpus = os.sched_getaffinity(0)
+        os.sched_setaffinity(0, args.learner_cpus or own_cpus)  # alone: where the learner runs
         alone_before = alone_learner.updates_per_s()
+        os.sched_setaffinity(0, args.fleet_cpus or own_cpus)  # the observer: with the fleet
         print(f"learner alone: {alone_before:.1f} updates/s", file=sys.stderr, flush=True)
         with FleetRun(cfg, Path(tmp) / "run", n_actors=n, processes=args.processes,
-                      rate_steps_per_s=args.rate, listen=listen, secret=secret) as fleet:
+                      rate_steps_per_s=args.rate, listen=listen, secret=secret,
+                      learner_cpus=args.learner_cpus, fleet_cpus=args.fleet_cpus) as fleet:
             print(f"learner up at {listen}, run {args.run_id}; starting {n} synthetic actors "
                   f"in {len(fleet.groups)} processes", file=sys.stderr, flush=True)
             fleet.start_fleet()
@@ -199,7 +228,9 @@ def run(args: argparse.Namespace) -> int:
             final = dict(fleet.learner)
             seen, frame_bytes = dict(fleet.weights_seen), fleet.weights_bytes
         # Again once the fleet and its learner are gone: load drifts on a shared machine.
+        os.sched_setaffinity(0, args.learner_cpus or own_cpus)
         alone_after = alone_learner.updates_per_s()
+        os.sched_setaffinity(0, own_cpus)
         alone = (alone_before + alone_after) / 2
     # Offered: the fleet's exact counters over the window (actor statuses use DROP and are the
     # first thing lost at saturation); ingested: the learner's own count and clock.
@@ -243,6 +274,8 @@ def run(args: argparse.Namespace) -> int:
         "learner_cpu_fraction": round((cpu1 - cpu0) / (wall1 - wall0), 3),
         "learner_cpu_s_per_1k_transitions": round((cpu1 - cpu0) / ingested_delta * 1000, 4),
         "learner_threads": args.learner_threads,
+        "learner_cpus": sorted(args.learner_cpus) if args.learner_cpus else None,
+        "fleet_cpus": sorted(args.fleet_cpus) if args.fleet_cpus else None,
         "cpu_count": os.cpu_count(),
         "loadavg_start": [round(x, 2) for x in load_start],
         "loadavg_end": [round(x, 2) for x in load_end],

@@ -51,12 +51,29 @@ def split_ids(n_actors: int, processes: int) -> list[list[int]]:
     return out
 
 
+def pin(pid: int, cpus: set[int] | None) -> None:
+    """Restrict every thread of process `pid` to `cpus` (None: leave it as it is)."""
+    if cpus is None:
+        return
+    try:
+        tids = [int(t) for t in os.listdir(f"/proc/{pid}/task")]
+    except FileNotFoundError:
+        return  # already gone: the caller's liveness checks report it
+    for tid in tids:
+        try:
+            os.sched_setaffinity(tid, cpus)
+        except (ProcessLookupError, FileNotFoundError):
+            pass
+
+
 class FleetRun:
     """Learner + synthetic fleet + observer; a context manager that leaves nothing behind."""
 
     def __init__(self, cfg: Config, run_dir: Path, *, n_actors: int, processes: int,
-                 rate_steps_per_s: float, listen: str, secret: bytes | None = None):
+                 rate_steps_per_s: float, listen: str, secret: bytes | None = None,
+                 learner_cpus: set[int] | None = None, fleet_cpus: set[int] | None = None):
         self.cfg = cfg
+        self.learner_cpus, self.fleet_cpus = learner_cpus, fleet_cpus
         self.run_dir = Path(run_dir)
         self.n_actors = n_actors
         self.groups = split_ids(n_actors, processes)
@@ -97,6 +114,7 @@ class FleetRun:
             kwargs={"secret": self.secret, "log_level": "WARNING", "progress_every_s": 1e9},
             name="dclpp-fleet-learner")
         self.learner_process.start()
+        pin(self.learner_process.pid, self.learner_cpus)
         self.bus = ZenohBus.open("client", connect=[self.connect],
                                  connect_timeout_ms=int(START_TIMEOUT_S * 1000))
         keys = Keys(self.cfg.run.run_id)
@@ -121,6 +139,7 @@ class FleetRun:
                       self.sent[i],
                       str(self.result_path(i))), name=f"dclpp-fleet-{i}")
             p.start()
+            pin(p.pid, self.fleet_cpus)
             self.fleet_processes.append(p)
         deadline = time.monotonic() + START_TIMEOUT_S
         for i, event in enumerate(self.ready):
@@ -128,6 +147,10 @@ class FleetRun:
                 self.pump(0.0)
                 if time.monotonic() > deadline:
                     raise UserError(f"fleet process {i} not ready after {START_TIMEOUT_S:.0f} s")
+        # Again: threads started during the imports (torch, Zenoh) kept the old mask.
+        pin(self.learner_process.pid, self.learner_cpus)
+        for p in self.fleet_processes:
+            pin(p.pid, self.fleet_cpus)
         self.go_time = time.monotonic()
         self.go.set()
 

@@ -132,3 +132,41 @@ def test_summary_host_row_counts_actors_and_versions():
     row = [line for line in format_summary(messages, now).splitlines()
            if line.split() and line.split()[0] == "h"][0].split()
     assert row[1:4] == ["3", "0", "0"] and row[7] == "0-2"
+
+
+def test_cpu_lists_parse_and_bad_ones_are_refused():
+    import argparse
+    import os
+
+    from dclpp_dist.benchmarks.fleet import cpu_list
+
+    first = min(os.sched_getaffinity(0))
+    assert cpu_list(str(first)) == {first}
+    assert cpu_list(f"{first}-{first}") == {first}
+    for bad in ("x", "1-0", "-1", "4096"):
+        with pytest.raises(argparse.ArgumentTypeError):
+            cpu_list(bad)
+
+
+def test_pin_restricts_every_thread_of_a_process():
+    import os
+    import subprocess
+    import sys
+    import time
+
+    from dclpp_dist.benchmarks.fleet_run import pin
+
+    cpu = min(os.sched_getaffinity(0))
+    child = subprocess.Popen([sys.executable, "-c", "import threading, time\n"
+                              "threading.Thread(target=time.sleep, args=(30,), daemon=True).start()\n"
+                              "time.sleep(30)"])
+    try:
+        deadline = time.monotonic() + 20
+        while len(os.listdir(f"/proc/{child.pid}/task")) < 2 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        pin(child.pid, {cpu})
+        tids = [int(t) for t in os.listdir(f"/proc/{child.pid}/task")]
+        assert len(tids) >= 2 and all(os.sched_getaffinity(t) == {cpu} for t in tids)
+    finally:
+        child.kill()
+        child.wait(10)
