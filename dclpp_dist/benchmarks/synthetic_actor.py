@@ -171,7 +171,8 @@ class SyntheticActor:
         return dict(env_steps=self.transitions_sent,
                     env_steps_per_s=self._rate.update(self.transitions_sent),
                     episodes=self.episodes, policy_version=self.policy_version,
-                    transitions_sent=self.transitions_sent, mode=self.mode, paused=self.paused,
+                    transitions_sent=self.transitions_sent, incarnation=self.incarnation,
+                    mode=self.mode, paused=self.paused,
                     learner_alive=self.learner_alive, weights_rejected=self.weights_rejected,
                     control_rejected=self.control_rejected)
 

@@ -110,6 +110,7 @@ class ActorNode:
             policy_epoch=self.actor.policy_epoch,
             task_seed=getattr(getattr(self.actor.env, "_task", None), "seed", None),
             transitions_sent=self.transitions_sent,
+            incarnation=self.incarnation,
             mode=self.actor.mode,
             paused=self.paused,
             learner_alive=self.learner_alive,

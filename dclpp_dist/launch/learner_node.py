@@ -23,11 +23,12 @@ from dclpp_dist.config import STATE_DIM, VARIANT_CHANNELS, Config
 from dclpp_dist.replay import drain_prefetch
 from dclpp_dist.launch.ingest import Ingested, IngestThread, Inline
 from dclpp_dist.launch.progress import Start, log_run_scalars
-from dclpp_dist.status import RateMeter, StatusPublisherState, encode_status
+from dclpp_dist.status import RateMeter, StatusPublisherState, decode_status, encode_status
 from dclpp_dist.transport.codec import CodecError
 from dclpp_dist.transport.keys import Keys, KeyFormatError
 from dclpp_dist.transport.messages import (Control, SequenceTracker, TransitionSpec, Weights,
                                            decode_transitions, encode_control, encode_weights)
+from dclpp_dist.transport.sent_ledger import SentLedger
 
 log = logging.getLogger("dclpp.learner")
 
@@ -35,6 +36,10 @@ MAX_CHUNKS_PER_POLL = 64
 CONTROL_EVERY_S = 0.5
 RECENT_EPISODES = 100
 LOG_EVERY_UPDATES = 100
+LEDGER_EVERY_S = 1.0
+"""How often actor statuses are read into the sent ledger and departed streams judged [s]."""
+TAIL_GRACE_S = 10.0
+"""Seconds after an actor left before what it sent but never arrived counts as lost."""
 RUN_SCALARS_EVERY_S = 10.0
 """Period of the status figures in the scalar logger (`run/*`) [s]."""
 
@@ -113,7 +118,10 @@ class LearnerNode:
         c = counters or {}
         self.env_steps = int(c.get("env_steps", 0))
         self.episodes = int(c.get("episodes", 0))
-        self.transitions_lost = int(c.get("transitions_lost", 0))
+        self._gap_lost = int(c.get("transitions_lost", 0))
+        """Lost in gaps of sequence numbers (and every loss of earlier sessions)."""
+        self.ledger = SentLedger(grace_s=TAIL_GRACE_S)
+        self._ledger_time = 0.0
         self.messages_rejected = int(c.get("messages_rejected", 0))
         self.rejected_by_reason: collections.Counter = collections.Counter(
             c.get("rejected_by_reason", {}))
@@ -160,6 +168,7 @@ class LearnerNode:
         """A received chunk held back by the rate limiter (inserted once the learner catches up)."""
         self._serving = bus.serve(self.keys.weights_latest(), lambda: self._latest_weights_frame)
         self._alive = bus.watch_alive(self.keys.alive_all())
+        self._statuses = bus.subscribe(self.keys.status_all(), capacity=4096, newest_only=True)
         self._token = bus.declare_alive(self.keys.alive("learner", 0))
         self.publish_weights()
 
@@ -193,7 +202,7 @@ class LearnerNode:
             self._reject(verdict.reason, key)
             return 0
         if verdict.lost:
-            self.transitions_lost += verdict.lost
+            self._gap_lost += verdict.lost
             log.warning("actor %d: %d transitions lost before seq %d", chunk.actor_id,
                         verdict.lost, chunk.seq)
         self._pending.append(item.td)
@@ -306,16 +315,43 @@ class LearnerNode:
                 continue
             if role == "actor":
                 members.add(ident)
+        now = time.monotonic()
         for ident in members - self._members:
+            self.ledger.on_return(ident)
             if ident in self._departed:
                 self.actor_restarts += 1
                 self._departed.discard(ident)
                 log.info("actor %d is back (restart #%d)", ident, self.actor_restarts)
         for ident in self._members - members:
             self._departed.add(ident)
+            self.ledger.on_departure(ident, now)
             log.warning("actor %d left the run", ident)
         self._members = members
         return members
+
+    @property
+    def transitions_lost(self) -> int:
+        """Sent by actors and never inserted: sequence gaps plus the tails of departed streams."""
+        return self._gap_lost + self.ledger.lost
+
+    def read_ledger(self) -> int:
+        """Read the actors' newest statuses, judge departed streams; returns the change of
+        the tail loss."""
+        while (item := self._statuses.try_recv()) is not None:
+            m = decode_status(item[1])
+            if m is None or m["role"] != "actor" or not isinstance(m.get("incarnation"), int):
+                continue  # the learner's own, or an actor that predates the field
+            self.ledger.on_status(int(m["id"]), m["incarnation"], int(m["transitions_sent"]))
+
+        def next_index(actor_id: int, incarnation: int) -> int | None:
+            expected = self.tracker.expected(actor_id, incarnation)
+            return None if expected is None else expected[1]
+
+        change = self.ledger.settle(next_index, time.monotonic())
+        if change > 0:
+            log.warning("%d transitions sent by actors that left the run never arrived "
+                        "(%d lost in all)", change, self.transitions_lost)
+        return change
 
     def actors_alive(self) -> int:
         return len(self.update_membership())
@@ -491,6 +527,9 @@ class LearnerNode:
                 self.learner.updates - self._weights_updates >= t.weights_every_updates
                 or now - self._weights_time >= t.weights_every_s):
             self.publish_weights()
+        if now - self._ledger_time >= LEDGER_EVERY_S:
+            self._ledger_time = now
+            self.read_ledger()
         if now - self._status_time >= t.status_every_s:
             self.publish_status()
         if self.env_steps >= self.next_checkpoint:
@@ -516,6 +555,6 @@ class LearnerNode:
             self.publish_status(reliable=True)
         finally:
             self._ingest.close()
-            for h in (self._chunks, self._serving, self._alive, self._token):
+            for h in (self._chunks, self._statuses, self._serving, self._alive, self._token):
                 h.close()
         return path

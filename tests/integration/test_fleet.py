@@ -111,7 +111,10 @@ def test_killing_one_fleet_process_drops_exactly_its_actors_and_loses_nothing_el
     # Every survivor transition arrived; of the killed process, at least what it sent before
     # the hold and at most what its put() calls returned for.
     assert observed["killed_at_hold"] <= got <= observed["killed_final"]
-    assert observed["lost_phase2"] == 0 and observed["rejected_phase2"] == 0
+    # Survivors lose nothing; the killed actors' chunks that never arrived may be counted lost
+    # (their last status's `transitions_sent`, 10 s after they left), never more than that.
+    assert 0 <= observed["lost_phase2"] <= observed["killed_final"] - got
+    assert observed["rejected_phase2"] == 0
     survivors = [r for r in observed["results"].values()]
     assert len(survivors) == N - n_killed
     assert sum(r["transitions_sent"] for r in survivors) == observed["survivors"]

@@ -252,3 +252,43 @@ def test_one_drain_inserts_its_chunks_in_one_replay_extend(tmp_path):
         actors.close()
         node.close(final_checkpoint=False)
         bus.close()
+
+
+def test_what_a_departed_actor_sent_and_never_arrived_counts_as_lost(tmp_path):
+    from dclpp_dist.status import StatusPublisherState, decode_status, encode_status
+    from tests.unit.test_utd_protocol import FakeActors
+
+    cfg = load_config([], [*TINY, "run.run_id=utd", "transport.chunk_transitions=10"]).checked()
+    bus = LocalBus(block_timeout_s=10)
+    node = LearnerNode(cfg, bus, wiring.make_learner(cfg), wiring.make_replay(cfg, tmp_path),
+                       wiring.make_limiter(cfg), tmp_path)
+    node.ledger.grace_s = 0.0
+    actors = FakeActors(bus, [0, 1])
+    statuses = bus.subscribe(node.keys.status("learner", 0), capacity=8, newest_only=True)
+
+    def actor_status(actor_id, sent):
+        fields = dict(env_steps=sent, env_steps_per_s=0.0, episodes=0, policy_version=0,
+                      transitions_sent=sent, mode="pid", incarnation=actors.streams[actor_id][0])
+        bus.put(node.keys.status("actor", actor_id),
+                encode_status(StatusPublisherState("utd", "actor", actor_id).message(**fields)))
+
+    try:
+        actors.send(2)  # 2 chunks of 10 each
+        node.drain()
+        assert node.update_membership() == {0, 1}
+        actor_status(0, 40)  # actor 0 says it sent 4 chunks: the last 2 never came
+        actor_status(1, 20)
+        node.read_ledger()
+        assert node.transitions_lost == 0  # both still members: chunks may be in flight
+        actors.leave(0)
+        actors.leave(1)
+        node.update_membership()
+        assert node.read_ledger() == 20 and node.transitions_lost == 20
+        node.publish_status()
+        learner = decode_status(statuses.try_recv()[1])
+        assert learner["transitions_lost"] == 20
+        assert node.counters()["transitions_lost"] == 20
+    finally:
+        actors.close()
+        node.close(final_checkpoint=False)
+        bus.close()
