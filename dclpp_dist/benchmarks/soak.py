@@ -33,6 +33,8 @@ MAX_STEPS_PER_S_PER_ACTOR = 500
 """Upper bound on one actor's rate, to size a replay that does not wrap [env steps/s]."""
 MIN_CAPACITY = 10_000
 FIRST_SAMPLE_MIN_UPDATES = 10
+FIRST_UPDATES_TIMEOUT_S = 900.0
+"""A learner that has not made its first updates by then is reported, not waited for."""
 CHECKPOINT_EVERY_ENV_STEPS = 1_000
 """Default checkpoint period here: a slow CPU learner throttles collection to a few steps/s, so
 the run's 10 000 would checkpoint rarely, if at all, in a soak (`--set` overrides)."""
@@ -61,7 +63,9 @@ def non_negative_seconds(text: str) -> float:
 def register(subparsers) -> None:
     p = subparsers.add_parser("soak", help="RSS growth of learner and actors over a training run")
     p.add_argument("--minutes", type=positive_minutes, default=30.0,
-                   help="length of the run once every process is up (default 30)")
+                   help="length of the run once every process is up (default 30); the "
+                        "measured window is this less the warm-up, and starts no earlier than "
+                        f"the learner's {FIRST_SAMPLE_MIN_UPDATES}th update")
     p.add_argument("--actors", type=positive_int, default=2, help="actor processes (default 2)")
     p.add_argument("--warmup-s", type=non_negative_seconds, default=None,
                    help=f"seconds before the first sample (default: {WARMUP_MAX_S:.0f} s or "
@@ -178,11 +182,16 @@ def run(args: argparse.Namespace) -> int:
             print(f"[soak] all {args.actors + 1} processes up; first sample after "
                   f"{warmup_s:.0f} s, last after {total_s:.0f} s", file=sys.stderr, flush=True)
             pump_until(live, started + warmup_s, started, total_s, replay_dir, state)
-            while (live.learner["updates"] < FIRST_SAMPLE_MIN_UPDATES
-                   and time.monotonic() < started + total_s):
-                live.pump(1.0)
+            if live.learner["updates"] < FIRST_SAMPLE_MIN_UPDATES:
+                print(f"[soak] waiting for the learner's first {FIRST_SAMPLE_MIN_UPDATES} updates "
+                      f"(it has {live.learner['updates']})", file=sys.stderr, flush=True)
+            live.wait_for(lambda r: r.learner["updates"] >= FIRST_SAMPLE_MIN_UPDATES,
+                          FIRST_UPDATES_TIMEOUT_S,
+                          f"the learner's first {FIRST_SAMPLE_MIN_UPDATES} updates")
             first, t_first = sample(live, replay_dir, per_transition), time.monotonic()
-            pump_until(live, started + total_s, started, total_s, replay_dir, state)
+            # The measured window keeps its length when the first updates came late.
+            end = t_first + total_s - warmup_s
+            pump_until(live, end, started, end - started, replay_dir, state)
             last, t_last = sample(live, replay_dir, per_transition), time.monotonic()
             learner = dict(live.learner)
             modes = sorted({a["mode"] for a in live.actors()})

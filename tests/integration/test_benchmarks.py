@@ -54,8 +54,12 @@ of what one SAC update allocates (graphs, batch copies: MBs) breaks it within th
 
 
 def test_soak_bounds_the_memory_growth_of_learner_and_actor(tmp_path):
-    result = run_bench(["soak", "--minutes", "1.5", "--warmup-s", "30", "--actors", "1", *TINY],
-                       tmp_path, timeout_s=300.0)
+    # A small learner, so that its first updates come soon on a loaded box too (the paper's
+    # networks at UTD 1 made none in 90 s beside three training runs).
+    small = ["--set", "model.encoder_channels=[16]", "--set", "model.hidden_width=32",
+             "--set", "model.n_hidden_layers=1", "--set", "sac.batch_size=32"]
+    result = run_bench(["soak", "--minutes", "1.5", "--warmup-s", "30", "--actors", "1", *TINY,
+                        *small], tmp_path, timeout_s=1200.0)
     processes = result["processes"]
     assert set(processes) == {"learner", "actor-0"}
     for p in processes.values():
@@ -65,7 +69,7 @@ def test_soak_bounds_the_memory_growth_of_learner_and_actor(tmp_path):
     assert learner["replay_expected_end_kb"] >= 0 and "replay_resident_end_kb" in learner
     assert not result["replay_wrapped"] and result["goal"]
     assert result["learner_updates"]["end"] > 0
-    assert result["first_sample_s"] >= 30.0 and result["measured_minutes"] > 0.4
+    assert result["first_sample_s"] >= 30.0 and result["measured_minutes"] >= 0.99
     # Enough updates between the samples that a per-update leak would show.
     assert result["learner_updates"]["end"] - result["learner_updates"]["start"] >= 30, result
     for name, p in processes.items():
