@@ -117,7 +117,10 @@ def _check_safety(bus, keys, robot):
     assert stop.stop and stop.reason == "scan_timeout" and stop.v_mps == stop.omega_radps == 0
     status = _wait(statuses, lambda s: s["reason"] == "scan_timeout", decode_drive_status)
     assert status["state"] == "stopped" and status["malformed"] == 4
-    assert status["scans"] > 0 and status["scans_skipped"] == 0  # lock-step skips none
+    # No `scans_skipped == 0` here: the real-time phase before may skip scans by design when the
+    # node falls behind (3 at 20 Hz on a loaded box); lock-step exactness is what the episode
+    # comparison with `evaluate` checks.
+    assert status["scans"] > 0
 
 
 def _wait(sub, accept, decode=decode_command, timeout_s=60.0):

@@ -177,7 +177,7 @@ def test_live_json_streams_until_interrupted(endpoint, fake_run):
                 learner_versions.append(message["policy_version"])
         assert len(learner_versions) == 3 and learner_versions == sorted(learner_versions)
         proc.send_signal(signal.SIGINT)
-        assert proc.wait(timeout=10) == 0
+        assert proc.wait(timeout=60) == 0  # 10 s was too short on a loaded 2-core box
     finally:
         if proc.poll() is None:
             proc.kill()
