@@ -711,8 +711,16 @@ class NavEnv(EnvBase):
         elif self._variant == "g2":
             relative = self.relative_velocity_body(pose, valid)
         return observation.observe(self._variant, ranges, self._angles, valid, radial, relative,
-                                   n_bins=self.obs_config.n_bins, range_max=s.lidar_range_max_m,
-                                   footprint=self._footprint, rule=self.obs_config.pooling_rule)
+                                   **self._pooling())
+
+    def _pooling(self) -> dict[str, Any]:
+        return {"n_bins": self.obs_config.n_bins,
+                "range_max": self.scenario_config.lidar_range_max_m,
+                "footprint": self._footprint, "rule": self.obs_config.pooling_rule}
+
+    def empty_points(self) -> np.ndarray:
+        """The (n_bins, C) "points" of a scan with every bin empty (no obstacle in range)."""
+        return observation.empty_scan(self._variant, self._angles, **self._pooling())
 
     def relative_velocity_body(self, pose, valid: np.ndarray) -> np.ndarray:
         """(N, 2) oracle R_WB^T (v_obj - v_robot) per beam, zero where `valid` is False."""

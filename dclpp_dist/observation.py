@@ -250,5 +250,20 @@ def observe(variant: str, ranges, angles, valid, radial_velocity=None,
     return b0_features(pooled)
 
 
+def empty_scan(variant: str, angles, *, n_bins: int = 90, range_max: float = 15.0,
+               sensor_pose=(0.0, 0.0, 0.0), footprint: Footprint = PAPER_FOOTPRINT,
+               rule: str = "range") -> np.ndarray:
+    """The (n_bins, C) features of a scan with no valid beam: every bin empty (nothing in range).
+
+    What `observe` returns when no obstacle lies within `range_max`: each bin's virtual point at
+    `range_max` along its mean bearing, its clearance (see the module docstring), zero motion.
+    """
+    n = np.asarray(angles).shape[0]
+    zeros = np.zeros(n)
+    return observe(variant, np.full(n, range_max), angles, np.zeros(n, dtype=bool), zeros,
+                   np.zeros((n, 2)), n_bins=n_bins, range_max=range_max, sensor_pose=sensor_pose,
+                   footprint=footprint, rule=rule)
+
+
 __all__ = ["PAPER_FOOTPRINT", "PooledScan", "b0_features", "b0_prec_features", "e3_features",
-           "f1_features", "g2_features", "observe", "pool_scan"]
+           "empty_scan", "f1_features", "g2_features", "observe", "pool_scan"]

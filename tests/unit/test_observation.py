@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 from dclpp_dist.config import VARIANT_CHANNELS, VARIANTS
 from dclpp_dist.geometry import Circle, Rectangle, clearance, scan_to_points
 from dclpp_dist.observation import (PAPER_FOOTPRINT, b0_features, b0_prec_features, e3_features,
-                                    f1_features, g2_features, observe, pool_scan)
+                                    empty_scan, f1_features, g2_features, observe, pool_scan)
 
 N_BEAMS = 540
 HALF_SPAN = math.pi * (N_BEAMS - 1) / N_BEAMS
@@ -225,6 +225,29 @@ def test_empty_bins_get_zero_velocity():
     g2 = g2_features(p, relative)
     assert g2[1, 3:].tolist() == [0.0, 0.0, 0.0]  # no entry, δ̄_min = 1, no t_e
     assert g2[0, 3] == 1.0
+
+
+def test_empty_scan_is_every_bin_empty_at_range_max_with_no_motion():
+    bearing = np.arange(90) * (2 * math.pi / 90) + ANGLES[0] + 2.5 * (ANGLES[1] - ANGLES[0])
+    unit = np.column_stack([np.cos(bearing), np.sin(bearing)])
+    unit = np.where(np.abs(unit) < 1e-12, 0.0, unit)
+    for variant in VARIANTS:
+        f = empty_scan(variant, ANGLES, range_max=15.0)
+        assert f.shape == (90, VARIANT_CHANNELS[variant]) and f.dtype == np.float32
+        assert np.allclose(f[:, :2], unit, atol=1e-6)  # each bin's mean bearing
+        far = clearance(15.0 * unit, PAPER_FOOTPRINT)  # 14.7-14.75 m
+        assert np.allclose(f[:, 2], 15.0 if variant == "e3" else far, atol=1e-5)
+    gate = 0.1 / (far + 0.1) * math.exp(-0.1 / 0.8)  # eq. (7) of a still point, tiny
+    assert np.allclose(empty_scan("f1", ANGLES)[:, 3], gate, rtol=1e-5)
+    assert not empty_scan("g2", ANGLES)[:, 3:].any()  # no entry, δ̄_min clipped to 1
+    assert np.allclose(empty_scan("b0", ANGLES, rule="clearance")[:, 2], 15.0)
+    # The same as a scan whose beams all returned nothing, whatever their ranges and velocities.
+    ranges, _, radial, relative = random_scan(3)
+    none = np.zeros(N_BEAMS, dtype=bool)
+    for variant in VARIANTS:
+        assert np.array_equal(empty_scan(variant, ANGLES, range_max=9.0, n_bins=30),
+                              observe(variant, ranges, ANGLES, none, radial, relative,
+                                      range_max=9.0, n_bins=30))
 
 
 # ---- observe -----------------------------------------------------------------------------
