@@ -9,6 +9,10 @@ task seed, so the same checkpoint gives the same results whatever the worker cou
     doc["metrics"]["rates"]["success"]          # also in step_000010000.eval.json / .eval.csv
     doc = evaluate_expert(load_config(), tasks=10)   # the PID expert baseline, nothing written
     doc = evaluate_baseline(load_config(), "random")  # also "still" (zero velocity), "pid"
+    doc = evaluate_checkpoint(path, tasks=20, write=False, empty_scan=True)  # scan ablation
+
+`empty_scan` plays the policy with every scan bin replaced by an empty bin (what it would see
+with no obstacle in range, `NavEnv.empty_points`): a policy that uses its scan does worse so.
 
 `progress(label, done, total, successes)` is called after every finished episode.
 """
@@ -70,6 +74,26 @@ class PolicyAgent:
         return self.policy.act(points, state, deterministic=True)
 
 
+class EmptyScanAgent:
+    """An agent that sees `empty_points` (n_bins, C) instead of every real scan."""
+
+    def __init__(self, agent: Agent, empty_points) -> None:
+        import numpy as np
+
+        self.agent = agent
+        self.empty_points = np.array(empty_points, dtype=np.float32)
+        self.empty_points.flags.writeable = False
+
+    def reset(self, task_seed: int = 0) -> None:
+        self.agent.reset(task_seed)
+
+    def act(self, points, state):
+        if points is not None and points.shape != self.empty_points.shape:
+            raise ValueError(f"points {points.shape} do not match the empty scan "
+                             f"{self.empty_points.shape}")
+        return self.agent.act(self.empty_points, state)
+
+
 class ExpertAgent:
     """The PID expert, which reads only the state vector."""
 
@@ -127,7 +151,8 @@ def make_baseline_agent(name: str, cfg: Config) -> Agent:
 
 def as_agent(policy_or_expert) -> Agent:
     """A Policy (has `load_weights`) or a PIDExpert (has `act(state)`) as an `Agent`."""
-    if isinstance(policy_or_expert, (PolicyAgent, ExpertAgent, RandomAgent, StillAgent)):
+    if isinstance(policy_or_expert, (PolicyAgent, EmptyScanAgent, ExpertAgent, RandomAgent,
+                                     StillAgent)):
         return policy_or_expert
     if hasattr(policy_or_expert, "load_weights"):
         return PolicyAgent(policy_or_expert)
@@ -237,17 +262,17 @@ _WORKER: dict[str, Any] = {}
 
 
 def _init_worker(config_dict: dict[str, Any], checkpoint_path: str | None,
-                 baseline: str = "pid") -> None:
+                 baseline: str = "pid", empty_scan: bool = False) -> None:
     """Spawned worker: one torch thread, one NavEnv, the checkpoint's policy or a baseline."""
     # A raising initializer makes Pool respawn workers forever: keep the error for _run_task.
     try:
-        _build_worker(config_dict, checkpoint_path, baseline)
+        _build_worker(config_dict, checkpoint_path, baseline, empty_scan)
     except BaseException as exc:  # noqa: BLE001 -- re-raised in the first task
         _WORKER["error"] = exc
 
 
 def _build_worker(config_dict: dict[str, Any], checkpoint_path: str | None,
-                  baseline: str = "pid") -> None:
+                  baseline: str = "pid", empty_scan: bool = False) -> None:
     for key, value in _WORKER_ENV.items():
         os.environ.setdefault(key, value)
     import torch
@@ -262,6 +287,8 @@ def _build_worker(config_dict: dict[str, Any], checkpoint_path: str | None,
     else:
         loaded = load_for_evaluation(checkpoint_path)
         _WORKER["agent"] = PolicyAgent(make_policy(loaded.config, loaded.weights, checkpoint_path))
+    if empty_scan:
+        _WORKER["agent"] = EmptyScanAgent(_WORKER["agent"], _WORKER["env"].empty_points())
 
 
 def _run_task(task) -> dict[str, Any]:
@@ -287,10 +314,11 @@ def _worker_environment() -> Iterator[None]:
 
 def play_tasks(cfg: Config, checkpoint_path: str | Path | None, tasks: Sequence, workers: int,
                progress: Progress | None = None, label: str = "",
-               baseline: str = "pid") -> list[dict[str, Any]]:
+               baseline: str = "pid", empty_scan: bool = False) -> list[dict[str, Any]]:
     """Episode summaries of `tasks` (sorted by task seed), played in `workers` spawned processes.
 
-    `checkpoint_path` None plays the `baseline` agent. Every worker builds its own world.
+    `checkpoint_path` None plays the `baseline` agent; `empty_scan` shows the agent only empty
+    bins (`EmptyScanAgent`). Every worker builds its own world.
     """
     from dclpp_dist.metrics import outcome
 
@@ -302,7 +330,7 @@ def play_tasks(cfg: Config, checkpoint_path: str | Path | None, tasks: Sequence,
     ctx = multiprocessing.get_context("spawn")
     with _worker_environment():
         pool = ctx.Pool(n_workers, initializer=_init_worker,
-                        initargs=(cfg.to_dict(), ckpt, baseline))
+                        initargs=(cfg.to_dict(), ckpt, baseline, bool(empty_scan)))
     try:
         for summary in pool.imap_unordered(_run_task, tasks):
             summaries.append(summary)
@@ -330,18 +358,25 @@ def select_tasks(n_tasks: int) -> list:
 
 def evaluate_checkpoint(path: str | Path, tasks: int = 100, workers: int | None = None,
                         progress: Progress | None = None, expected_variant: str | None = None,
-                        write: bool = True) -> dict[str, Any]:
-    """Evaluate one checkpoint; writes `<checkpoint>.eval.json/.csv` and returns the document."""
+                        write: bool = True, empty_scan: bool = False) -> dict[str, Any]:
+    """Evaluate one checkpoint; writes `<checkpoint>.eval.json/.csv` and returns the document.
+
+    `empty_scan`: the policy sees only empty bins (an ablation, never written: `write` False).
+    """
     from dclpp_dist.eval_results import eval_json_path, read_eval_results, write_eval_results
     from dclpp_dist.metrics import summarize_episodes
 
+    if empty_scan and write:
+        raise UserError("an empty-scan evaluation is not written beside the checkpoint "
+                        "(use write=False)")
     task_list = select_tasks(tasks)
     loaded = load_for_evaluation(path, expected_variant)
     summaries = play_tasks(loaded.config, loaded.path, task_list, workers or default_workers(),
-                           progress, label=loaded.path.name)
+                           progress, label=loaded.path.name, empty_scan=empty_scan)
     if not write:
-        return {**loaded.meta, "checkpoint": loaded.path.name, "n_tasks": len(summaries),
-                "metrics": summarize_episodes(summaries), "episodes": summaries}
+        return {**loaded.meta, "empty_scan": bool(empty_scan), "checkpoint": loaded.path.name,
+                "n_tasks": len(summaries), "metrics": summarize_episodes(summaries),
+                "episodes": summaries}
     write_eval_results(loaded.path, loaded.meta, summaries)
     return read_eval_results(eval_json_path(loaded.path))
 
@@ -407,7 +442,7 @@ def evaluate_run(run_dir: str | Path, tasks: int = 100, workers: int | None = No
             for c in pending_checkpoints(run_dir, tasks, force)]
 
 
-__all__ = ["Agent", "BASELINES", "ExpertAgent", "LoadedCheckpoint", "PolicyAgent", "RandomAgent",
+__all__ = ["Agent", "BASELINES", "EmptyScanAgent", "ExpertAgent", "LoadedCheckpoint", "PolicyAgent", "RandomAgent",
            "StillAgent", "as_agent", "default_workers", "evaluate_baseline",
            "evaluate_checkpoint", "evaluate_expert", "evaluate_run", "make_baseline_agent",
            "is_evaluated", "load_for_evaluation", "make_policy", "pending_checkpoints",

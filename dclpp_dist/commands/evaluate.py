@@ -57,6 +57,9 @@ def register(subparsers) -> None:
                         help="worker processes (default min(4, CPU count))")
     parser.add_argument("--force", action="store_true",
                         help="re-evaluate checkpoints that already have results")
+    parser.add_argument("--empty-scan", action="store_true",
+                        help="ablation: the policy sees every scan bin empty (no obstacle in "
+                             "range); one checkpoint file only, results are printed, not written")
     parser.add_argument("--json", action="store_true",
                         help="print the results as one JSON object last on stdout")
     parser.add_argument("--out", metavar="FILE",
@@ -84,6 +87,11 @@ def _check_args(args: argparse.Namespace) -> None:
                             "with the config stored in it")
     elif args.force:
         raise UserError("--force applies to checkpoints only")
+    if args.empty_scan and args.expert:
+        raise UserError("--empty-scan applies to a checkpoint's policy; baselines read no scan")
+    if args.empty_scan and not Path(args.path).is_file():
+        raise UserError(f"--empty-scan evaluates one checkpoint file, not {args.path} (nothing "
+                        "is written, so a run directory has nothing to skip)")
 
 
 def _summary_lines(name: str, doc: dict[str, Any]) -> list[str]:
@@ -136,6 +144,15 @@ def run(args: argparse.Namespace) -> int:
         return 0
 
     path = Path(args.path)
+    if args.empty_scan:
+        doc = ev.evaluate_checkpoint(path, args.tasks, workers, progress, write=False,
+                                     empty_scan=True)
+        if args.json:
+            print_json({"results": [{**_result_entry(path, doc), "eval_json": None,
+                                     "empty_scan": True}], "skipped": []})
+        else:
+            out.write("\n".join(_summary_lines(f"{path.name} (empty scan)", doc)) + "\n")
+        return 0
     if path.is_file():
         todo, skipped = [path], []
     elif path.is_dir():

@@ -219,6 +219,78 @@ def test_random_baseline_is_seeded_per_task_and_still_baseline_never_moves():
     assert not summary["arrived"]
 
 
+class RecordingPolicy:
+    """A fake `Policy` that drives forward, turning slightly, and keeps every observation."""
+
+    def __init__(self):
+        self.points, self.states = [], []
+
+    def load_weights(self, weights):
+        pass
+
+    def act(self, points, state, deterministic):
+        import numpy as np
+
+        self.points.append(points.copy())
+        self.states.append(state.copy())
+        return np.array([0.5, 0.2], np.float32)
+
+
+def test_empty_scan_agent_shows_only_empty_bins_and_the_real_state():
+    import numpy as np
+
+    from dclpp_dist.env import NavEnv
+    from dclpp_dist.evaluate import EmptyScanAgent, PolicyAgent, run_episode
+
+    for variant in ("b0", "e3"):
+        cfg = tiny_config(variant)
+        env = NavEnv(cfg.scenario, cfg.observation, run_seed=cfg.run.seed)
+        empty = env.empty_points()
+        real, blind = RecordingPolicy(), RecordingPolicy()
+        task = select_tasks(3)[2]
+        a = run_episode(env, real, task)
+        b = run_episode(env, EmptyScanAgent(PolicyAgent(blind), empty), task)
+        assert a == b  # the same actions, so the same episode: only the scan differs
+        assert len(blind.points) == a["steps"] > 0
+        assert all(np.array_equal(p, empty) for p in blind.points)
+        assert np.array_equal(np.stack(blind.states), np.stack(real.states))
+        assert any(not np.array_equal(p, empty) for p in real.points)  # obstacles were in range
+    # An empty world's observation is the empty scan itself.
+    cfg = tiny_config("b0", ["scenario.n_obstacles=0", "scenario.n_obstacles_consider_robot=0"])
+    env = NavEnv(cfg.scenario, cfg.observation, run_seed=cfg.run.seed)
+    assert np.array_equal(env.reset_task(select_tasks(1)[0])["points"].numpy(), env.empty_points())
+    with pytest.raises(ValueError, match="empty scan"):
+        EmptyScanAgent(PolicyAgent(RecordingPolicy()), empty).act(empty[:10], np.zeros(8))
+
+
+def test_empty_scan_flag_mistakes_are_one_line_and_nothing_is_written(tmp_path, capsys):
+    path = write_checkpoint(tmp_path, env_steps=100)
+    for argv in (["evaluate", "--expert", "--empty-scan"],
+                 ["evaluate", "--baseline", "random", "--empty-scan"],
+                 ["evaluate", str(tmp_path), "--empty-scan"],
+                 ["evaluate", str(tmp_path / "missing.pt"), "--empty-scan"]):
+        code, _out, err = cli(capsys, *argv)
+        assert code == 2 and len(err.strip().splitlines()) == 1, argv
+        assert err.startswith("dclpp-dist: error: ")
+    with pytest.raises(UserError, match="write=False"):
+        evaluate_checkpoint(path, tasks=1, workers=1, empty_scan=True)
+    assert not eval_json_path(path).exists()
+
+
+@pytest.mark.slow
+def test_empty_scan_evaluation_of_a_checkpoint_prints_and_writes_nothing(tmp_path, capsys):
+    path = write_checkpoint(tmp_path, env_steps=100)
+    code, out, _err = cli(capsys, "evaluate", str(path), "--empty-scan", "--tasks", "2",
+                          "--workers", "1", "--json")
+    assert code == 0 and not eval_json_path(path).exists()
+    result = json.loads(out.strip().splitlines()[-1])["results"][0]
+    assert result["empty_scan"] is True and result["n_tasks"] == 2
+    assert result["eval_json"] is None
+    code, out, _err = cli(capsys, "evaluate", str(path), "--empty-scan", "--tasks", "1",
+                          "--workers", "1")
+    assert code == 0 and "(empty scan)" in out and not eval_json_path(path).exists()
+
+
 def test_baseline_flag_mistakes_are_one_line(capsys):
     for argv in (["evaluate", "--baseline", "random", "--expert"],
                  ["evaluate", "--baseline", "random", "--out", "/no/such/dir/x.json",
