@@ -82,7 +82,6 @@ class EmptyScanAgent:
 
         self.agent = agent
         self.empty_points = np.array(empty_points, dtype=np.float32)
-        self.empty_points.flags.writeable = False
 
     def reset(self, task_seed: int = 0) -> None:
         self.agent.reset(task_seed)
@@ -442,8 +441,8 @@ def evaluate_run(run_dir: str | Path, tasks: int = 100, workers: int | None = No
             for c in pending_checkpoints(run_dir, tasks, force)]
 
 
-__all__ = ["Agent", "BASELINES", "EmptyScanAgent", "ExpertAgent", "LoadedCheckpoint", "PolicyAgent", "RandomAgent",
-           "StillAgent", "as_agent", "default_workers", "evaluate_baseline",
+__all__ = ["Agent", "BASELINES", "EmptyScanAgent", "ExpertAgent", "LoadedCheckpoint", "PolicyAgent",
+           "RandomAgent", "StillAgent", "as_agent", "default_workers", "evaluate_baseline",
            "evaluate_checkpoint", "evaluate_expert", "evaluate_run", "make_baseline_agent",
            "is_evaluated", "load_for_evaluation", "make_policy", "pending_checkpoints",
            "play_tasks", "resolve_run_dir", "run_episode", "select_tasks"]
