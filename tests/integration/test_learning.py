@@ -105,7 +105,6 @@ def test_serial_trainer_learns_to_reach_goals_in_an_empty_world(tmp_path, one_to
                                 f"(random {random_rate:.0%}, PID {expert_rate:.0%}); steps {steps}")
 
 
-
 OBSTACLE_SEED = 1
 OBSTACLE_TASKS = 30
 OBSTACLE_SCENARIO = [
