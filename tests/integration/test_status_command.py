@@ -177,7 +177,9 @@ def test_live_json_streams_until_interrupted(endpoint, fake_run):
                 learner_versions.append(message["policy_version"])
         assert len(learner_versions) == 3 and learner_versions == sorted(learner_versions)
         proc.send_signal(signal.SIGINT)
-        assert proc.wait(timeout=60) == 0  # 10 s was too short on a loaded 2-core box
+        # Keep reading: a stream nobody drains fills the pipe, and its last flush never ends.
+        proc.communicate(timeout=60)
+        assert proc.returncode == 0
     finally:
         if proc.poll() is None:
             proc.kill()
