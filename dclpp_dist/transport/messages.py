@@ -349,7 +349,7 @@ class SequenceTracker:
 
     A first chunk of an unseen incarnation with seq > 0 (the learner joined late, or restarted)
     is accepted as `joined_late` without counting loss. Loss after the last received chunk of an
-    incarnation cannot be seen. Rejected chunks leave the state unchanged, so the transitions
+    incarnation cannot be seen here (`SentLedger` counts it once the actor has left). Rejected chunks leave the state unchanged, so the transitions
     of a rejected chunk are counted as lost once a later chunk arrives.
     """
 
