@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import re
+import signal
 import sys
 import time
 from typing import Any
@@ -182,6 +183,9 @@ def run(args: argparse.Namespace) -> int:
     from dclpp_dist.transport.keys import KeyFormatError, Keys
     from dclpp_dist.transport.zenoh_bus import ZenohBus
 
+    # "Until interrupted" must hold when SIGINT came ignored: a shell starts background jobs
+    # (`cmd &`) with SIGINT ignored, and children inherit that through exec.
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     started = time.monotonic()
     try:
         keys = Keys(args.run_id)
