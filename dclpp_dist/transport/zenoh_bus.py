@@ -38,6 +38,8 @@ CLIENT_RETRY = {"period_init_ms": 250, "period_max_ms": 1000, "period_increase_f
 """How often a client retries its connection [ms]: it picks up a late learner within ~1 s."""
 _POLL_MIN_S = 50e-6
 _POLL_MAX_S = 2e-3
+RECHECK_TIMEOUT_S = 0.5
+"""Longest wait for the liveliness get that checks a withdrawn key [s]."""
 
 
 def _json(config: zenoh.Config, key: str) -> Any:
@@ -183,6 +185,9 @@ class ZenohAliveWatcher(_Declared):
         self._changed = threading.Condition(self._lock)
         self._alive: set[str] = set()
         self._seen: set[str] = set()  # keys the subscriber reported (PUT or DELETE)
+        self._recheck: set[str] = set()
+        """Keys withdrawn since the last `alive()`: checked with a get there (see `alive`)."""
+        self._session = session
         self._generation = 0
         deadline = time.monotonic() + initial_timeout_s
         # Only the subscriber's events change the set. Pitfall: a client withdraws a remote
@@ -216,14 +221,40 @@ class ZenohAliveWatcher(_Declared):
             self._seen.add(key)
             if sample.kind == zenoh.SampleKind.PUT:
                 self._alive.add(key)
+                self._recheck.discard(key)
             else:
                 self._alive.discard(key)
+                self._recheck.add(key)
             self._generation += 1
             self._changed.notify_all()
 
     def alive(self) -> set[str]:
+        """The keys alive now.
+
+        A withdrawal can be stale: after a partition a client that reconnected redeclares its
+        token on its new link, and the old link's lease expiring later withdraws the same key,
+        leaving a live member out (seen: `actors_alive` 0 while its chunks arrive). So a key
+        withdrawn since the last call is asked for with a liveliness get (not a callback: those
+        must not call Zenoh) and kept if a token answers.
+        """
         with self._lock:
-            return set() if self._closed else set(self._alive)
+            if self._closed:
+                return set()
+            recheck, self._recheck = self._recheck, set()
+        if recheck:
+            answered = set()
+            try:
+                for reply in self._session.liveliness().get(self.key_expr,
+                                                            timeout=RECHECK_TIMEOUT_S):
+                    if reply.ok is not None:
+                        answered.add(str(reply.ok.key_expr))
+            except zenoh.ZError:
+                answered = set()  # the session is closing
+            with self._lock:
+                # Not if it was withdrawn again meanwhile: that is a fresh event to recheck.
+                self._alive |= (recheck & answered) - self._recheck
+        with self._lock:
+            return set(self._alive)
 
     @property
     def generation(self) -> int:
