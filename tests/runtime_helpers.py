@@ -28,6 +28,12 @@ variant can collapse (non-finite critic state) within a few hundred updates, as 
 unreported seeds did, and `run.stop_on_nonfinite` then ends the run; the CI failure "kill 7:
 actor 1 not back" was that stop, seen by a test of the runtime, not of the math."""
 
+SMALL_MODEL = ["--set", "model.encoder_channels=[16]", "--set", "model.hidden_width=32",
+               "--set", "model.n_hidden_layers=1", "--set", "sac.batch_size=32"]
+"""A small learner: at UTD 1 collection waits for updates, and the paper's networks make ~2
+updates/s on a loaded 2-core box (one actor saw only 2 episodes in 240 s, a soak's learner none
+in 90 s)."""
+
 
 def child_env() -> dict:
     return dict(os.environ, MPLBACKEND="Agg", OPENBLAS_NUM_THREADS="1", PYTHONUNBUFFERED="1")

@@ -6,15 +6,9 @@ from __future__ import annotations
 
 import pytest
 
-from tests.runtime_helpers import TINY, StatusWatcher, kill_group, spawn_cli
+from tests.runtime_helpers import SMALL_MODEL, TINY, StatusWatcher, kill_group, spawn_cli
 
 pytestmark = pytest.mark.slow
-
-
-# A small learner: at UTD 1 collection waits for updates, and the paper's networks make ~2
-# updates/s on a loaded 2-core box (one actor saw only 2 episodes in 240 s).
-SMALL_MODEL = ["--set", "model.encoder_channels=[16]", "--set", "model.hidden_width=32",
-               "--set", "model.n_hidden_layers=1", "--set", "sac.batch_size=32"]
 
 
 def test_two_actor_commands_without_ids_get_distinct_ids_and_tasks(tmp_path, free_port):

@@ -10,7 +10,7 @@ import sys
 
 import pytest
 
-from tests.runtime_helpers import TINY, child_env
+from tests.runtime_helpers import SMALL_MODEL, TINY, child_env
 
 pytestmark = pytest.mark.slow
 
@@ -54,12 +54,8 @@ of what one SAC update allocates (graphs, batch copies: MBs) breaks it within th
 
 
 def test_soak_bounds_the_memory_growth_of_learner_and_actor(tmp_path):
-    # A small learner, so that its first updates come soon on a loaded box too (the paper's
-    # networks at UTD 1 made none in 90 s beside three training runs).
-    small = ["--set", "model.encoder_channels=[16]", "--set", "model.hidden_width=32",
-             "--set", "model.n_hidden_layers=1", "--set", "sac.batch_size=32"]
     result = run_bench(["soak", "--minutes", "1.5", "--warmup-s", "30", "--actors", "1", *TINY,
-                        *small], tmp_path, timeout_s=1200.0)
+                        *SMALL_MODEL], tmp_path, timeout_s=1200.0)
     processes = result["processes"]
     assert set(processes) == {"learner", "actor-0"}
     for p in processes.values():

@@ -9,12 +9,9 @@ import time
 
 import pytest
 
-from tests.runtime_helpers import TINY, StatusWatcher, kill_group, spawn_cli
+from tests.runtime_helpers import SMALL_MODEL, TINY, StatusWatcher, kill_group, spawn_cli
 
 pytestmark = pytest.mark.slow
-
-SMALL_MODEL = ["--set", "model.encoder_channels=[16]", "--set", "model.hidden_width=32",
-               "--set", "model.n_hidden_layers=1", "--set", "sac.batch_size=32"]
 
 
 def test_remote_actors_exit_0_when_the_run_finishes(tmp_path, free_port):

@@ -18,13 +18,11 @@ from dclpp_dist.checkpoint import latest_checkpoint, list_checkpoints, load_chec
 from dclpp_dist.config import load_config
 from dclpp_dist.env import training_task_seed
 from dclpp_dist.launch import wiring
-from tests.runtime_helpers import TINY, child_env, spawn_cli
+from tests.runtime_helpers import SMALL_MODEL, TINY, child_env, spawn_cli
 
 pytestmark = pytest.mark.slow
 
-RUN = [*TINY, "--set", "run.checkpoint_every_env_steps=100", "--set", "sac.batch_size=32",
-       "--set", "model.encoder_channels=[16]", "--set", "model.hidden_width=32",
-       "--set", "model.n_hidden_layers=1"]
+RUN = [*TINY, "--set", "run.checkpoint_every_env_steps=100", *SMALL_MODEL]
 
 
 def _wait_for_checkpoint(run_dir, at_least_steps: int, proc, timeout_s: float) -> None:

@@ -7,13 +7,11 @@ from __future__ import annotations
 import pytest
 
 from dclpp_dist.checkpoint import list_checkpoints, load_checkpoint
-from tests.runtime_helpers import TINY, StatusWatcher, kill_group, spawn_cli
+from tests.runtime_helpers import SMALL_MODEL, TINY, StatusWatcher, kill_group, spawn_cli
 
 pytestmark = pytest.mark.slow
 
 BUFFER = 40
-SMALL_MODEL = ["--set", "model.encoder_channels=[16]", "--set", "model.hidden_width=32",
-               "--set", "model.n_hidden_layers=1", "--set", "sac.batch_size=32"]
 
 
 def test_train_holds_the_utd_buffer_at_every_checkpoint_and_pauses_actors(tmp_path, free_port):

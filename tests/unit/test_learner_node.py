@@ -166,16 +166,22 @@ def test_membership_is_kept_from_liveliness_events(tmp_path):
         bus.close()
 
 
+def _node_for_fake_actors(tmp_path, ingest_thread=False):
+    """A node of run `utd` on a LocalBus, for `FakeActors` (chunks of 10 transitions)."""
+    cfg = load_config([], [*TINY, "run.run_id=utd", "transport.chunk_transitions=10"]).checked()
+    bus = LocalBus(block_timeout_s=10)
+    node = LearnerNode(cfg, bus, wiring.make_learner(cfg), wiring.make_replay(cfg, tmp_path),
+                       wiring.make_limiter(cfg), tmp_path, ingest_thread=ingest_thread)
+    return node, bus
+
+
 def test_ingest_thread_decodes_off_the_training_thread(tmp_path):
     import threading
     import time
 
     from tests.unit.test_utd_protocol import FakeActors
 
-    cfg = load_config([], [*TINY, "run.run_id=utd", "transport.chunk_transitions=10"]).checked()
-    bus = LocalBus(block_timeout_s=10)
-    node = LearnerNode(cfg, bus, wiring.make_learner(cfg), wiring.make_replay(cfg, tmp_path),
-                       wiring.make_limiter(cfg), tmp_path, ingest_thread=True)
+    node, bus = _node_for_fake_actors(tmp_path, ingest_thread=True)
     threads = set()
     real_decode = node._ingest._decode
     node._ingest._decode = lambda *a: threads.add(threading.get_ident()) or real_decode(*a)
@@ -229,10 +235,7 @@ def test_the_final_checkpoint_catches_up_after_the_run_finished(tmp_path):
 def test_one_drain_inserts_its_chunks_in_one_replay_extend(tmp_path):
     from tests.unit.test_utd_protocol import FakeActors
 
-    cfg = load_config([], [*TINY, "run.run_id=utd", "transport.chunk_transitions=10"]).checked()
-    bus = LocalBus(block_timeout_s=10)
-    node = LearnerNode(cfg, bus, wiring.make_learner(cfg), wiring.make_replay(cfg, tmp_path),
-                       wiring.make_limiter(cfg), tmp_path)
+    node, bus = _node_for_fake_actors(tmp_path)
     extends = []
     real_extend = node.replay.extend
     node.replay.extend = lambda td: extends.append(td.shape[0]) or real_extend(td)
@@ -258,10 +261,7 @@ def test_what_a_departed_actor_sent_and_never_arrived_counts_as_lost(tmp_path):
     from dclpp_dist.status import StatusPublisherState, decode_status, encode_status
     from tests.unit.test_utd_protocol import FakeActors
 
-    cfg = load_config([], [*TINY, "run.run_id=utd", "transport.chunk_transitions=10"]).checked()
-    bus = LocalBus(block_timeout_s=10)
-    node = LearnerNode(cfg, bus, wiring.make_learner(cfg), wiring.make_replay(cfg, tmp_path),
-                       wiring.make_limiter(cfg), tmp_path)
+    node, bus = _node_for_fake_actors(tmp_path)
     node.ledger.grace_s = 0.0
     actors = FakeActors(bus, [0, 1])
     statuses = bus.subscribe(node.keys.status("learner", 0), capacity=8, newest_only=True)
