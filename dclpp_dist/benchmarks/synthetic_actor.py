@@ -132,7 +132,10 @@ class SyntheticActor:
             self.on_weights_frame(item[1])
         while (nxt := self._control.try_recv()) is not None:
             try:
-                self.paused = decode_control(nxt[1], secret=self.secret).pause
+                pause = decode_control(nxt[1], secret=self.secret).pause
+                if pause != self.paused:
+                    self._status_time = 0.0  # status on every pause and resume, as a real actor
+                self.paused = pause
             except CodecError as exc:
                 self.control_rejected += 1
                 log.warning("synthetic actor %d rejected control: %s", self.actor_id, exc.reason)

@@ -77,6 +77,9 @@ class ActorNode:
         while (nxt := self._control.try_recv()) is not None:
             try:
                 control = decode_control(nxt[1], secret=self.secret)
+                if control.pause != self.paused:
+                    # Observers see every pause and resume, even one shorter than a status period.
+                    self._status_time = 0.0
                 self.paused = control.pause
                 self.run_finished = self.run_finished or control.run_finished
             except CodecError as exc:

@@ -9,6 +9,7 @@ from dclpp_dist.actor import Actor
 from dclpp_dist.launch.actor_node import ActorNode
 from dclpp_dist.transport.keys import Keys
 from dclpp_dist.transport.local_bus import LocalBus
+from dclpp_dist.status import decode_status
 from dclpp_dist.transport.messages import (Control, TransitionSpec, Weights, decode_transitions,
                                            encode_control, encode_weights)
 from tests.unit.test_actor import FakeEnv, FakeExpert, FakePolicy
@@ -82,6 +83,29 @@ def test_a_new_lineage_is_adopted_at_once_and_the_cut_chunk_is_sent():
         assert got and got[0].policy_epoch == 1  # the old lineage's partial chunk
         status = node.status_fields()
         assert status["policy_version"] == 3 and status["policy_epoch"] == 2
+    finally:
+        node.close()
+        bus.close()
+
+
+def test_every_pause_and_resume_is_published_at_once_not_at_the_next_status_period():
+    bus, node, _ = make()
+    node.status_every_s = 3600.0
+    statuses = bus.subscribe(KEYS.status("actor", 4), capacity=100)
+    try:
+        token = bus.declare_alive(KEYS.alive("learner", 0))
+        node.poll()
+        while statuses.try_recv() is not None:
+            pass
+        seen = []
+        for pause in (True, False, True):
+            bus.put_latest(KEYS.control(), encode_control(Control(pause, 0, 0)))
+            node.poll()
+            node.poll()  # no further status while the state holds
+            while (item := statuses.try_recv()) is not None:
+                seen.append(decode_status(item[1])["paused"])
+        assert seen == [True, False, True]
+        token.close()
     finally:
         node.close()
         bus.close()
