@@ -8,3 +8,4 @@ transport:
   weights_every_s: 2.0
   wait_before_close_ms: 600000
   status_every_s: 1.0
+  ingest_thread: false   # true: decode chunks on a thread of their own (slower under the GIL here)

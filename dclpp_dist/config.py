@@ -177,6 +177,10 @@ class TransportConfig:
     """How long a blocked publisher waits for a stalled reader before Zenoh closes the link [ms]."""
     status_every_s: float = 1.0
     """Status message period [s]."""
+    ingest_thread: bool = False
+    """Decode received chunks on a learner thread of their own. Off by default: under one GIL the
+    thread slowed the updates more than decoding on the training thread between them does
+    (pinned learner, 10,000 t/s fleet: 0.75-0.77 x alone with the thread, 0.83-0.84 without)."""
 
 
 @dataclass(frozen=True)

@@ -1,9 +1,14 @@
 """Ingest of transition frames off the learner's update path.
 
 Decoding, authenticating (HMAC), validating and copying a chunk into tensors is most of what a
-received chunk costs; `IngestThread` does it on a thread of its own, so the training thread only
-sequences and inserts ready chunks. `Inline` does the same work when asked (serial mode stays
-deterministic). Both hand out `Ingested` items in arrival order.
+received chunk costs (~5 us per transition here). `Inline` does it on the caller's thread when
+asked: the learner's default (`transport.ingest_thread: false`), between updates. `IngestThread`
+does it on a thread of its own, so the training thread only sequences and inserts ready chunks;
+under one GIL that cost more than it saved (the thread takes the GIL each time a torch op of the
+training thread releases it, and the training thread then waits for it back): with the learner
+on a core of its own and a 10,000 t/s fleet, updates ran at 0.75-0.77 of the learner alone with
+the thread and 0.83-0.84 inline (`bench fleet`, README "Scaling"). Both hand out `Ingested`
+items in arrival order.
 
     ingest = IngestThread(subscription, decode_frame_fn)
     while (item := ingest.try_get()) is not None:

@@ -99,8 +99,8 @@ class LearnerNode:
         self.cfg = cfg
         # Benchmarks only (`bench scaling`): insert but never update nor pause collection.
         self.collect_only = collect_only
-        # ingest_thread: decode and validate chunks on a thread of their own (processes); off,
-        # the training thread does it (serial mode, deterministic tests).
+        # ingest_thread: decode and validate chunks on a thread of their own; off (the default,
+        # `transport.ingest_thread`), the training thread does it between updates.
         self.bus = bus
         self.learner = learner
         self.replay = replay

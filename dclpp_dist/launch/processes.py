@@ -96,7 +96,8 @@ def learner_main(cfg_dict: dict, run_dir: str, endpoints: Endpoints, *, resume: 
     node = LearnerNode(cfg, bus, learner, replay, wiring.make_limiter(cfg), run_dir_p,
                        secret=secret, counters=counters,
                        scalar_logger=wiring.make_scalar_logger(cfg, run_dir_p),
-                       collect_only=collect_only, ingest_thread=True)
+                       collect_only=collect_only,
+                       ingest_thread=cfg.transport.ingest_thread)
     log.info("learner listening on %s (run %s, variant %s, device %s, %d torch threads: %s)",
              ",".join(endpoints.listen) or "-", cfg.run.run_id, cfg.observation.variant,
              cfg.sac.device, threads,
