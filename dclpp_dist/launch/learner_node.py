@@ -238,13 +238,14 @@ class LearnerNode:
 
     def drain(self, max_chunks: int = MAX_CHUNKS_PER_POLL) -> int:
         """Insert up to `max_chunks` waiting chunks, none while `inserts_held()`; returns the
-        transitions inserted."""
+        transitions inserted. A frame that failed to decode inserts nothing, so it is counted
+        as rejected at once, held or not (a slow learner must not hide an attack)."""
         inserted = 0
         try:
             for _ in range(max_chunks):
                 if self._backlog is None:
                     self._backlog = self._ingest.try_get()
-                if self._backlog is None or self.inserts_held():
+                if self._backlog is None or (not self._backlog.reason and self.inserts_held()):
                     break
                 item, self._backlog = self._backlog, None
                 inserted += self._accept(item)

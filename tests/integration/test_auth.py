@@ -22,7 +22,7 @@ from tests.integration.test_forged_weights import (FORGED_VERSION, actor_has_wei
                                                    rejections)
 from tests.conftest import _free_port
 from tests.integration.test_hostile import REJECTED_LINE, make_chunk
-from tests.runtime_helpers import TINY, StatusWatcher, kill_group, spawn_cli
+from tests.runtime_helpers import SMALL_MODEL, TINY, StatusWatcher, kill_group, spawn_cli
 
 pytestmark = pytest.mark.slow
 
@@ -49,7 +49,8 @@ def run(tmp_path_factory):
     secret_file.write_bytes(SECRET + b"\n")
     os.chmod(secret_file, 0o600)
     endpoint = f"tcp/127.0.0.1:{_free_port()}"
-    common = ["--run-id", RUN_ID, *TINY, "--set", "sac.utd_ratio=0.1"]  # see test_forged_weights
+    common = ["--run-id", RUN_ID, *TINY, *SMALL_MODEL,  # see test_forged_weights
+              "--set", "sac.utd_ratio=0.1"]
     learner = spawn_cli(["learner", "--listen", endpoint, "--run-dir", str(tmp / "run"),
                          "--env-steps", "1000000", *common], tmp / "learner.log",
                         ["env", f"DCLPP_SECRET={SECRET.decode()}"])
@@ -118,7 +119,7 @@ def test_transitions_without_the_runs_tag_are_rejected(run):
         w.bus.put(key, payload)
         run.injected[reason] += 1
     expected = dict(run.injected)
-    assert w.wait_for(lambda w: w.learner["rejected_by_reason"] == expected, 20), w.learner
+    assert w.wait_for(lambda w: w.learner["rejected_by_reason"] == expected, 60), w.learner
     w.pump(1.5)
     assert w.learner["rejected_by_reason"] == expected, w.learner
     assert w.learner["messages_rejected"] == sum(expected.values()), w.learner

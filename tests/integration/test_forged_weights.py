@@ -14,7 +14,7 @@ from dclpp_dist.transport.messages import (Kind, Weights, decode_weights, encode
                                            encode_weights)
 from tests.conftest import _free_port
 from tests.integration.test_hostile import make_chunk
-from tests.runtime_helpers import TINY, StatusWatcher, kill_group, spawn_cli
+from tests.runtime_helpers import SMALL_MODEL, TINY, StatusWatcher, kill_group, spawn_cli
 
 pytestmark = pytest.mark.slow
 
@@ -92,8 +92,9 @@ def deliver(w: StatusWatcher, key: str, payload: bytes, log_path: Path, what: st
 def start_run(tmp: Path, run_id: str, prefix: list[str]):
     """A real learner and one real actor process, and a status watcher that saw both."""
     endpoint = f"tcp/127.0.0.1:{_free_port()}"
-    # A low update-to-data ratio: a learner slowed by a busy machine does not pause collection.
-    common = ["--run-id", run_id, *TINY, "--set", "sac.utd_ratio=0.1"]
+    # A small learner at a low update-to-data ratio: one slowed by a busy machine does not hold
+    # inserts and pause collection (the paper's networks at 0.5 updates/s on a loaded box did).
+    common = ["--run-id", run_id, *TINY, *SMALL_MODEL, "--set", "sac.utd_ratio=0.1"]
     learner = spawn_cli(["learner", "--listen", endpoint, "--run-dir", str(tmp / "run"),
                          "--env-steps", "1000000", *common], tmp / "learner.log", prefix)
     actor = spawn_cli(["actor", "--connect", endpoint, "--actors", "1", *common],

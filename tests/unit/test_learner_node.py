@@ -215,6 +215,19 @@ def test_a_non_finite_value_met_during_the_checkpoint_catch_up_saves_nothing(tmp
         bus.close()
 
 
+def test_a_frame_that_fails_to_decode_is_counted_while_inserts_are_held(tmp_path):
+    node, bus = _node_with_data(tmp_path, ["replay.utd_error_buffer_updates=40"])
+    try:
+        assert node.inserts_held()  # 250 env steps, no update yet
+        for _ in range(3):
+            bus.put(node.keys.transitions(0), b"not a frame")
+        assert node.drain() == 0
+        assert node.messages_rejected == 3 and node.env_steps == 250
+    finally:
+        node.close(final_checkpoint=False)
+        bus.close()
+
+
 def test_the_final_checkpoint_catches_up_after_the_run_finished(tmp_path):
     from dclpp_dist.checkpoint import load_checkpoint
 
