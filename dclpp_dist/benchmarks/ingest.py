@@ -3,8 +3,9 @@
 One `LearnerNode` over `LocalBus`, its replay pre-filled with synthetic transitions and its rate
 limiter opened wide, polls for `--seconds` in each of three modes, interleaved `--rounds` times:
 no load; a feeder thread putting `--rate` transitions/s of freshly encoded, HMAC-tagged chunks
-decoded on the training thread (`inline`, the old path); the same load decoded by the ingest
-thread (`thread`, what `learner` and `train` run).
+decoded on the training thread (`inline`, what `learner` and `train` run by default); the same
+load decoded by the ingest thread (`thread`, `transport.ingest_thread: true`). The feeder is a
+thread of the same process and takes the GIL too: `bench fleet` measures the real thing.
 """
 
 from __future__ import annotations
