@@ -180,7 +180,7 @@ class TransportConfig:
     ingest_thread: bool = False
     """Decode received chunks on a learner thread of their own. Off by default: under one GIL the
     thread slowed the updates more than decoding on the training thread between them does
-    (pinned learner, 10,000 t/s fleet: 0.75-0.77 x alone with the thread, 0.83-0.84 without)."""
+    (pinned learner, 10,000 t/s fleet: 0.75-0.78 x alone with the thread, 0.83-0.92 without)."""
 
 
 @dataclass(frozen=True)

@@ -4,11 +4,11 @@ Decoding, authenticating (HMAC), validating and copying a chunk into tensors is 
 received chunk costs (~5 us per transition here). `Inline` does it on the caller's thread when
 asked: the learner's default (`transport.ingest_thread: false`), between updates. `IngestThread`
 does it on a thread of its own, so the training thread only sequences and inserts ready chunks;
-under one GIL that cost more than it saved (the thread takes the GIL each time a torch op of the
-training thread releases it, and the training thread then waits for it back): with the learner
-on a core of its own and a 10,000 t/s fleet, updates ran at 0.75-0.77 of the learner alone with
-the thread and 0.83-0.84 inline (`bench fleet`, README "Scaling"). Both hand out `Ingested`
-items in arrival order.
+under one GIL that cost more than it saved (likely: the thread takes the GIL each time a torch
+op of the training thread releases it, and the training thread then waits for it back). With
+the learner on a core of its own and a 10,000 t/s fleet, updates ran at 0.75-0.78 of the learner
+alone with the thread and 0.83-0.92 inline (`bench fleet`, README "Scaling"). Both hand out
+`Ingested` items in arrival order.
 
     ingest = IngestThread(subscription, decode_frame_fn)
     while (item := ingest.try_get()) is not None:
