@@ -241,19 +241,19 @@ class ZenohAliveWatcher(_Declared):
             if self._closed:
                 return set()
             recheck, self._recheck = self._recheck, set()
-        if recheck:
-            answered = set()
-            try:
-                for reply in self._session.liveliness().get(self.key_expr,
-                                                            timeout=RECHECK_TIMEOUT_S):
-                    if reply.ok is not None:
-                        answered.add(str(reply.ok.key_expr))
-            except zenoh.ZError:
-                answered = set()  # the session is closing
-            with self._lock:
-                # Not if it was withdrawn again meanwhile: that is a fresh event to recheck.
-                self._alive |= (recheck & answered) - self._recheck
+            if not recheck:  # the common case, once per poll: one lock, no Zenoh call
+                return set(self._alive)
+        answered = set()
+        try:
+            for reply in self._session.liveliness().get(self.key_expr,
+                                                        timeout=RECHECK_TIMEOUT_S):
+                if reply.ok is not None:
+                    answered.add(str(reply.ok.key_expr))
+        except zenoh.ZError:
+            answered = set()  # the session is closing
         with self._lock:
+            # Not if it was withdrawn again meanwhile: that is a fresh event to recheck.
+            self._alive |= (recheck & answered) - self._recheck
             return set(self._alive)
 
     @property
