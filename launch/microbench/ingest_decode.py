@@ -1,0 +1,43 @@
+"""What one received chunk costs the learner: decode + validation, then TensorDict, per 50-row
+chunk of b0's shapes, without and with HMAC.
+
+    MPLBACKEND=Agg python launch/microbench/ingest_decode.py
+
+The figure behind README "Scaling": decoding between updates costs ~5 us per transition, far
+less than the update time the ingest thread cost under the GIL.
+"""
+
+import time
+
+import torch
+
+from dclpp_dist.benchmarks.synthetic_actor import make_transition_pool
+from dclpp_dist.launch.learner_node import chunk_to_tensordict
+from dclpp_dist.transport.messages import (TransitionChunk, TransitionSpec, decode_transitions,
+                                           encode_transitions)
+
+CHUNKS, ROWS = 200, 50
+SPEC = TransitionSpec(n_bins=90, channels=2, state_dim=8)
+
+
+def main() -> None:
+    torch.set_num_threads(1)
+    pool = make_transition_pool(SPEC)
+    arrays = {k: v[:ROWS] for k, v in pool.items()}
+    for secret in (None, b"k" * 32):
+        frames = [encode_transitions(TransitionChunk.from_arrays(3, 1, i, i * ROWS, arrays),
+                                     secret=secret) for i in range(CHUNKS)]
+        t0 = time.perf_counter()
+        chunks = [decode_transitions(f, SPEC, key_actor_id=3, secret=secret) for f in frames]
+        t1 = time.perf_counter()
+        for c in chunks:
+            chunk_to_tensordict(c)
+        t2 = time.perf_counter()
+        per_chunk_us = (t2 - t0) / CHUNKS * 1e6
+        print(f"HMAC {'on ' if secret else 'off'}: frame {len(frames[0])} B, decode+validate "
+              f"{(t1 - t0) / CHUNKS * 1e6:.0f} us, TensorDict {(t2 - t1) / CHUNKS * 1e6:.0f} us "
+              f"per {ROWS}-row chunk: {per_chunk_us / ROWS:.1f} us per transition")
+
+
+if __name__ == "__main__":
+    main()
