@@ -3,7 +3,10 @@
 A run is *collapsed* from checkpoint k on when its evaluated success at k and at every later
 checkpoint is more than `drop_points` (30) points below its best success before k; its *critic
 froze* at the first checkpoint whose critic optimiser state holds a non-finite second moment
-(Adam then divides by inf: the parameter never moves again). Pure: lists in, a verdict out.
+(Adam then divides by inf: the parameter never moves again). A run that `run.stop_on_nonfinite`
+stopped (a non-finite loss, gradient or optimiser state; the run log's "failed" event) collapsed
+at the env steps of that stop, whether or not a checkpoint was evaluated before it. Pure: lists
+in, a verdict out.
 
     verdict = collapse_verdict([(10_000, 48.0), (20_000, 12.0), (30_000, 0.0)],
                                {10_000: {"critic_optim_nonfinite": 1.0}})
@@ -30,10 +33,16 @@ class CollapseVerdict:
     """First checkpoint whose critic optimiser state was non-finite, None if never."""
     checkpoints_collapsed: int
     """How many evaluated checkpoints the collapsed tail spans."""
+    stopped_non_finite_at_env_steps: int | None = None
+    """Env steps at which `run.stop_on_nonfinite` stopped the run, None if it did not."""
+    stop_reason: str | None = None
+    """That stop's one line (`training stopped: non-finite ...`)."""
 
     @property
     def collapsed(self) -> bool:
-        return self.collapsed_at_env_steps is not None or self.critic_frozen_at_env_steps is not None
+        return (self.collapsed_at_env_steps is not None
+                or self.critic_frozen_at_env_steps is not None
+                or self.stopped_non_finite_at_env_steps is not None)
 
     def describe(self) -> str:
         """A short phrase for the report ('' when the run is healthy)."""
@@ -45,13 +54,18 @@ class CollapseVerdict:
         if self.critic_frozen_at_env_steps is not None:
             parts.append(f"critic optimiser state non-finite (frozen) from "
                          f"{self.critic_frozen_at_env_steps:,} env steps")
+        if self.stopped_non_finite_at_env_steps is not None:
+            parts.append(f"stopped non-finite at {self.stopped_non_finite_at_env_steps:,} env "
+                         f"steps (\"{self.stop_reason}\")")
         return "; ".join(parts)
 
 
 def collapse_verdict(curve: list[tuple[int, float]],
                      health: dict[int, dict[str, float]] | None = None,
-                     drop_points: float = DROP_POINTS) -> CollapseVerdict:
-    """The verdict for `curve` [(env_steps, success %)] and `health` {env_steps: health record}."""
+                     drop_points: float = DROP_POINTS,
+                     stopped_non_finite: tuple[int, str] | None = None) -> CollapseVerdict:
+    """The verdict for `curve` [(env_steps, success %)], `health` {env_steps: health record} and
+    `stopped_non_finite` (env steps, reason) of a non-finite stop, None when there was none."""
     points = sorted(curve)
     collapsed_at, best_before = None, None
     # Scan from the end: the collapsed tail is the longest suffix every point of which lies more
@@ -71,4 +85,7 @@ def collapse_verdict(curve: list[tuple[int, float]],
     n_tail = sum(1 for steps, _ in points if collapsed_at is not None and steps >= collapsed_at)
     return CollapseVerdict(collapsed_at_env_steps=collapsed_at,
                            best_success=best_before if collapsed_at is not None else best_any,
-                           critic_frozen_at_env_steps=frozen_at, checkpoints_collapsed=n_tail)
+                           critic_frozen_at_env_steps=frozen_at, checkpoints_collapsed=n_tail,
+                           stopped_non_finite_at_env_steps=(None if stopped_non_finite is None
+                                                            else int(stopped_non_finite[0])),
+                           stop_reason=None if stopped_non_finite is None else stopped_non_finite[1])

@@ -2,7 +2,11 @@
 
 Each run directory contributes its `checkpoints/*.eval.json`; the variant and seed come from the
 files' meta, not from the directory name. A run's "final" result is its evaluated checkpoint with
-the most env steps. Every run given enters the table: no seed is dropped or selected.
+the most env steps. Every run given enters the table: no seed is dropped or selected. A run with
+no evaluation but a session log (`run_log.jsonl`: it started, then stopped non-finite before its
+first checkpoint) is reported too, its variant and seed read from its `config.json`: it has a
+cell in Table I ("no checkpoint") but no success value, so it is not in any mean, and the text
+says how many such runs there are.
 
 Runs are grouped into *arms*: the variant plus any deliberate option that departs from the
 paper (`DELIBERATE_OPTIONS`, read from the run's `config.json`), so that a stabilised B0 is a row
@@ -28,6 +32,7 @@ from dclpp_dist.config import VARIANTS, Config
 from dclpp_dist.errors import UserError
 from dclpp_dist.eval_results import list_eval_results, read_eval_results
 from dclpp_dist.metrics import OUTCOMES, confidence_interval_95
+from dclpp_dist.run_log import logged_env_steps, non_finite_stop, read_run_log
 
 VARIANT_LABELS = {"e3": "Range (E3)", "b0": "Clearance (B0)",
                   "b0_prec": "Power reciprocal (B0-Prec)", "f1": "Radial motion (F1)",
@@ -94,22 +99,41 @@ class RunResults:
     label: str = ""
     target_env_steps: int | None = None
     health: dict[int, dict[str, float]] = field(default_factory=dict)
+    non_finite_stop: tuple[int, str] | None = None
+    """(env steps, reason) when `run.stop_on_nonfinite` ended the run (its run log says so)."""
+    logged_env_steps: int | None = None
+    """The most env steps its run log records (what a run without checkpoints reached)."""
 
     @property
     def verdict(self) -> CollapseVerdict:
-        return collapse_verdict(self.success_curve(), self.health)
+        return collapse_verdict(self.success_curve(), self.health,
+                                stopped_non_finite=self.non_finite_stop)
+
+    @property
+    def evaluated(self) -> bool:
+        return bool(self.evals)
 
     @property
     def status(self) -> str:
-        """'finished', or 'stopped at N env steps' when the final checkpoint is short of the target."""
+        """'finished', 'stopped at N of M env steps' when short of the target, 'stopped
+        non-finite at N of M env steps' after a non-finite stop."""
+        target = (f" of {self.target_env_steps:,}" if self.target_env_steps is not None else "")
+        if self.non_finite_stop is not None:
+            where = ("before its first checkpoint" if not self.evals
+                     else f"newest evaluated checkpoint {self.final['env_steps']:,}")
+            return f"stopped non-finite at {self.non_finite_stop[0]:,}{target} env steps ({where})"
+        if not self.evals:
+            return (f"stopped at {self.logged_env_steps or 0:,}{target} env steps, before its "
+                    f"first checkpoint")
         final = self.final["env_steps"]
         if self.target_env_steps is None or final >= self.target_env_steps:
             return "finished"
-        return f"stopped at {final:,} of {self.target_env_steps:,} env steps"
+        return f"stopped at {final:,}{target} env steps"
 
     @property
-    def final(self) -> dict[str, Any]:
-        return self.evals[-1]
+    def final(self) -> dict[str, Any] | None:
+        """The evaluation with the most env steps, None for a run without evaluations."""
+        return self.evals[-1] if self.evals else None
 
     def success_curve(self) -> list[tuple[int, float]]:
         """[(env_steps, success %)] of every evaluated checkpoint."""
@@ -117,13 +141,15 @@ class RunResults:
 
 
 def load_run(run_dir: str | Path) -> RunResults:
-    """The run's evaluations, or a UserError when it has none or they disagree on variant/seed."""
+    """The run's evaluations, or a UserError when they disagree on variant/seed or when it has
+    none and is not a run that stopped before its first checkpoint (`_load_unevaluated`)."""
     d = Path(run_dir)
     if not d.is_dir():
         raise UserError(f"run directory not found: {d}")
     paths = list_eval_results(d)
+    log = read_run_log(d)
     if not paths:
-        raise UserError(f"{d}: no evaluation results; run `dclpp-dist evaluate {d}` first")
+        return _load_unevaluated(d, log)
     evals = sorted((read_eval_results(p) for p in paths), key=lambda e: e["env_steps"])
     identities = {(e["variant"], e["run_seed"]) for e in evals}
     if len(identities) > 1:
@@ -135,7 +161,26 @@ def load_run(run_dir: str | Path) -> RunResults:
     variant, seed = identities.pop()
     arm, label = run_arm(d, variant)
     return RunResults(run_dir=d, variant=variant, run_seed=seed, evals=evals, arm=arm,
-                      label=label, target_env_steps=run_target_env_steps(d), health=read_health(d))
+                      label=label, target_env_steps=run_target_env_steps(d), health=read_health(d),
+                      non_finite_stop=non_finite_stop(log), logged_env_steps=logged_env_steps(log))
+
+
+def _load_unevaluated(d: Path, log: list[dict[str, Any]]) -> RunResults:
+    """A run without evaluations: reported only when it has no checkpoint to evaluate and its
+    run log shows that it started (it stopped, or was stopped, before its first checkpoint)."""
+    checkpoints = d / "checkpoints"
+    if (checkpoints.is_dir() and any(checkpoints.glob("step_*.pt"))) or not log:
+        raise UserError(f"{d}: no evaluation results; run `dclpp-dist evaluate {d}` first")
+    try:
+        stored = json.loads((d / "config.json").read_text())
+        variant, seed = str(stored["observation"]["variant"]), int(stored["run"]["seed"])
+    except (OSError, ValueError, KeyError, TypeError):
+        raise UserError(f"{d}: no evaluation results and no readable config.json to say which "
+                        f"variant and seed it ran") from None
+    arm, label = run_arm(d, variant)
+    return RunResults(run_dir=d, variant=variant, run_seed=seed, evals=[], arm=arm, label=label,
+                      target_env_steps=run_target_env_steps(d), health=read_health(d),
+                      non_finite_stop=non_finite_stop(log), logged_env_steps=logged_env_steps(log))
 
 
 def load_runs(run_dirs: list[str | Path]) -> list[RunResults]:
@@ -165,17 +210,20 @@ def _by_variant(runs: list[RunResults]) -> dict[str, list[RunResults]]:
 
 def table_rows(runs: list[RunResults]) -> list[dict[str, Any]]:
     """One row per variant: {variant, label, seeds: {seed: final success %}, mean, ci_low,
-    ci_high, n_seeds, final_env_steps: sorted distinct final env steps}."""
+    ci_high, n_seeds (evaluated), final_env_steps: sorted distinct final env steps,
+    collapsed_seeds, unevaluated_seeds: seeds without any evaluation (in no mean)}."""
     rows = []
     for arm, group in _by_variant(runs).items():
-        finals = {r.run_seed: 100.0 * r.final["metrics"]["rates"]["success"] for r in group}
+        evaluated = [r for r in group if r.evaluated]
+        finals = {r.run_seed: 100.0 * r.final["metrics"]["rates"]["success"] for r in evaluated}
         mean, low, high = confidence_interval_95(list(finals.values()))
         rows.append({"variant": group[0].variant, "arm": arm,
                      "label": group[0].label or VARIANT_LABELS.get(arm, arm),
                      "seeds": finals, "mean": mean, "ci_low": low, "ci_high": high,
-                     "n_seeds": len(group),
+                     "n_seeds": len(evaluated),
                      "collapsed_seeds": sorted(r.run_seed for r in group if r.verdict.collapsed),
-                     "final_env_steps": sorted({r.final["env_steps"] for r in group})})
+                     "unevaluated_seeds": sorted(r.run_seed for r in group if not r.evaluated),
+                     "final_env_steps": sorted({r.final["env_steps"] for r in evaluated})})
     return rows
 
 
@@ -185,18 +233,26 @@ def _pct(value: float | None) -> str:
 
 def markdown_table(rows: list[dict[str, Any]]) -> str:
     """Table I in Markdown: a column per seed seen in any run ("—" where a variant lacks it)."""
-    seeds = sorted({s for row in rows for s in row["seeds"]})
+    seeds = sorted({s for row in rows
+                    for s in [*row["seeds"], *row.get("unevaluated_seeds", ())]})
     head = ["Variant", *(f"Seed {s}" for s in seeds), "Mean", "95 % CI", "n seeds", "Env steps"]
     lines = ["| " + " | ".join(head) + " |",
              "|" + "|".join([":---"] + ["---:"] * (len(head) - 1)) + "|"]
     for row in rows:
         collapsed = set(row.get("collapsed_seeds", ()))
-        per_seed = [(_pct(row["seeds"][s]) + (" †" if s in collapsed else ""))
-                    if s in row["seeds"] else "—" for s in seeds]
+        unevaluated = set(row.get("unevaluated_seeds", ()))
+
+        def cell(s: int) -> str:
+            mark = " †" if s in collapsed else ""
+            if s in row["seeds"]:
+                return _pct(row["seeds"][s]) + mark
+            return "no checkpoint" + mark if s in unevaluated else "—"
+
+        per_seed = [cell(s) for s in seeds]
         ci = ("n/a" if row["ci_low"] is None
               else f"[{row['ci_low']:.1f}, {row['ci_high']:.1f}]")
         fs = row["final_env_steps"]
-        steps = f"{fs[0]:,}" if len(fs) == 1 else f"{fs[0]:,}–{fs[-1]:,}"
+        steps = "—" if not fs else f"{fs[0]:,}" if len(fs) == 1 else f"{fs[0]:,}–{fs[-1]:,}"
         cells = [row["label"], *per_seed, _pct(row["mean"]), ci, str(row["n_seeds"]), steps]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
@@ -207,7 +263,7 @@ def outcome_table(runs: list[RunResults]) -> str:
     head = ["Variant", *(o.replace("_", " ") for o in OUTCOMES), "n seeds"]
     lines = ["| " + " | ".join(head) + " |",
              "|" + "|".join([":---"] + ["---:"] * (len(head) - 1)) + "|"]
-    for arm, group in _by_variant(runs).items():
+    for arm, group in _by_variant([r for r in runs if r.evaluated]).items():
         means = [100.0 * sum(r.final["metrics"]["rates"][o] for r in group) / len(group)
                  for o in OUTCOMES]
         lines.append("| " + " | ".join([group[0].label or VARIANT_LABELS.get(arm, arm),
@@ -221,6 +277,7 @@ def _speed_limits(metrics_list: list[dict[str, Any]]) -> list[str]:
 
 def speed_limit_table(runs: list[RunResults]) -> str:
     """Final success (%) per obstacle speed limit L, mean over each arm's seeds, in Markdown."""
+    runs = [r for r in runs if r.evaluated]
     limits = _speed_limits([r.final["metrics"] for r in runs])
     head = ["Arm", *(f"L = {v} m/s" for v in limits), "n seeds"]
     lines = ["| " + " | ".join(head) + " |",
@@ -238,7 +295,7 @@ def speed_limit_table(runs: list[RunResults]) -> str:
 def checkpoint_table(runs: list[RunResults]) -> str:
     """Success (%) of every arm at every evaluated env-step count (mean over the seeds that have
     it, with their number), so that arms compare at the same checkpoints."""
-    groups = _by_variant(runs)
+    groups = _by_variant([r for r in runs if r.evaluated])
     steps = sorted({e["env_steps"] for r in runs for e in r.evals})
     head = ["Env steps", *(g[0].label or arm for arm, g in groups.items())]
     lines = ["| " + " | ".join(head) + " |", "|" + "|".join(["---:"] * len(head)) + "|"]
@@ -286,17 +343,23 @@ def baseline_table(baselines: list[dict[str, Any]]) -> str:
 def results_markdown(runs: list[RunResults], table: str,
                      baselines: list[dict[str, Any]] = (),
                      density: dict[str, float] | None = None) -> str:
-    n_tasks = sorted({r.final["n_tasks"] for r in runs})
-    tasks = " or ".join(str(n) for n in n_tasks)
+    evaluated = [r for r in runs if r.evaluated]
+    n_tasks = sorted({r.final["n_tasks"] for r in evaluated})
+    tasks = " or ".join(str(n) for n in n_tasks) or "no"
     collapsed = [r for r in runs if r.verdict.collapsed]
+    unevaluated = len(runs) - len(evaluated)
+    covered = (f"all {len(runs)} runs given" if not unevaluated else
+               f"all {len(evaluated)} evaluated runs of the {len(runs)} given; the "
+               f"{unevaluated} that stopped before a first checkpoint (\"no checkpoint\") "
+               f"have no success value and are in no mean")
     parts = [
         "# Results\n\n",
         f"Success rate (%) at each run's final evaluated checkpoint on the fixed validation set "
-        f"({tasks} tasks). Mean and 95 % confidence interval (Student's t over seeds) cover all "
-        f"{len(runs)} runs given; none was dropped or selected. The interval is not clipped to "
+        f"({tasks} tasks). Mean and 95 % confidence interval (Student's t over seeds) cover "
+        f"{covered}; none was dropped or selected. The interval is not clipped to "
         f"[0, 100]; with few seeds it is wide. † marks a run the collapse rule flags (success "
-        f"more than 30 points below its best to the end, or a non-finite critic optimiser "
-        f"state).\n\n",
+        f"more than 30 points below its best to the end, a non-finite critic optimiser "
+        f"state, or a stop on a non-finite value).\n\n",
         f"{table}\n",
     ]
     if baselines:
@@ -324,7 +387,8 @@ def results_markdown(runs: list[RunResults], table: str,
             f"- {r.label} seed {r.run_seed}: {r.verdict.describe()}\n" for r in collapsed) + "\n")
     parts.append("## Runs\n\n" + "".join(
         f"- {r.label} seed {r.run_seed}: `{r.run_dir}`, {r.status} "
-        f"({len(r.evals)} checkpoints evaluated, final {r.final['checkpoint']})\n"
+        + (f"({len(r.evals)} checkpoints evaluated, final {r.final['checkpoint']})\n"
+           if r.evaluated else "(no checkpoint, nothing evaluated)\n")
         for r in runs))
     return "".join(parts)
 
@@ -362,7 +426,8 @@ def make_report(run_dirs: list[str | Path], out_dir: str | Path,
     curves: dict[str, dict[int, list[tuple[int, float]]]] = {}
     labels = dict(VARIANT_LABELS)
     for run in runs:
-        curves.setdefault(run.arm, {})[run.run_seed] = run.success_curve()
+        if run.evaluated:
+            curves.setdefault(run.arm, {})[run.run_seed] = run.success_curve()
         labels[run.arm] = run.label
     png = plot_success_curves(curves, out / "success_curves.png", labels=labels,
                               title="Offline success on the validation tasks")

@@ -32,3 +32,15 @@ def test_non_finite_critic_optimiser_state_is_a_frozen_critic():
     assert v.critic_frozen_at_env_steps == 20_000
     nan = collapse_verdict([(1, 1.0)], {1: {"critic_optim_nonfinite": math.nan}})
     assert nan.critic_frozen_at_env_steps == 1
+
+
+def test_a_stop_on_a_non_finite_value_is_a_collapse_even_with_a_healthy_curve():
+    reason = "training stopped: non-finite loss loss_qvalue after 2500 updates"
+    v = collapse_verdict([(1_000, 40.0), (2_000, 45.0)], {2_000: {"critic_optim_nonfinite": 0.0}},
+                         stopped_non_finite=(2_517, reason))
+    assert v.collapsed and v.collapsed_at_env_steps is None
+    assert v.critic_frozen_at_env_steps is None and v.stopped_non_finite_at_env_steps == 2_517
+    assert "2,517" in v.describe() and reason in v.describe()
+    # No evaluated checkpoint at all (a stop in the warm start) is still a verdict.
+    assert collapse_verdict([], None, stopped_non_finite=(5_029, reason)).collapsed
+    assert not collapse_verdict([(1_000, 40.0)], None, stopped_non_finite=None).collapsed

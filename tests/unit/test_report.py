@@ -175,3 +175,59 @@ def test_baselines_and_density_enter_the_report(tmp_path, runs):
     bad.write_text("{}")
     with pytest.raises(UserError):
         make_report(runs, tmp_path / "out2", [bad])
+
+
+def _log(run_dir, *events):
+    with open(run_dir / "run_log.jsonl", "a") as f:
+        for e in events:
+            f.write(json.dumps(e) + "\n")
+    return run_dir
+
+
+REASON = ("training stopped: non-finite critic optimiser state exp_avg_sq "
+          "encoders.0.encoding.alpha (1 of 1 element(s)) after 5000 updates; last good "
+          "checkpoint: none")
+
+
+def test_a_run_stopped_before_its_first_checkpoint_is_reported_but_in_no_mean(tmp_path, runs):
+    died = tmp_path / "died"
+    died.mkdir()
+    cfg = Config().to_dict()
+    cfg["observation"]["variant"], cfg["run"]["seed"] = "b0", 2
+    (died / "config.json").write_text(json.dumps(cfg))
+    _log(died, {"event": "start", "env_steps": 0, "updates": 0},
+         {"event": "failed", "env_steps": 5029, "updates": 5000, "reason": REASON})
+    loaded = load_runs([*runs, died])
+    rows = {r["variant"]: r for r in table_rows(loaded)}
+    assert rows["b0"]["seeds"] == {1: 64.0, 3: 76.0} and rows["b0"]["n_seeds"] == 2
+    assert rows["b0"]["mean"] == pytest.approx(70.0)  # the stopped seed is in no mean
+    assert rows["b0"]["unevaluated_seeds"] == [2] and rows["b0"]["collapsed_seeds"] == [2]
+    table = markdown_table(table_rows(loaded))
+    assert "| Clearance (B0) | 64.0 | no checkpoint † | 76.0 | 70.0 |" in table
+    assert "| Range (E3) | 42.0 | — | 42.0 | 42.0 |" in table
+    out = make_report([*runs, died], tmp_path / "out")
+    md = out["markdown"].read_text()
+    assert "all 4 evaluated runs of the 5 given" in md
+    assert "stopped non-finite at 5,029 of 200,000 env steps (before its first checkpoint)" in md
+    assert REASON in md.split("## Collapsed runs")[1]
+    with open(out["csv"]) as f:
+        assert {row["run_seed"] for row in csv.DictReader(f) if row["variant"] == "b0"} == {"1", "3"}
+    # Without a run log it is not a run that started: the one-line hint to evaluate stays.
+    (died / "run_log.jsonl").unlink()
+    with pytest.raises(UserError, match="dclpp-dist evaluate"):
+        load_runs([died])
+
+
+def test_a_non_finite_stop_after_evaluated_checkpoints_is_flagged(tmp_path):
+    stopped = _log(_with_config(write_run(tmp_path / "a", "b0", 1, [40, 45])),
+                   {"event": "start", "env_steps": 0},
+                   {"event": "failed", "env_steps": 25_100, "reason": REASON})
+    resumed = _log(_with_config(write_run(tmp_path / "b", "b0", 2, [40, 45])),
+                   {"event": "start", "env_steps": 0},
+                   {"event": "failed", "env_steps": 25_100, "reason": REASON},
+                   {"event": "start", "env_steps": 20_000}, {"event": "stop", "env_steps": 30_000})
+    a, b = load_runs([stopped, resumed])
+    assert a.verdict.collapsed and a.verdict.stopped_non_finite_at_env_steps == 25_100
+    assert a.status == ("stopped non-finite at 25,100 of 200,000 env steps (newest evaluated "
+                        "checkpoint 20,000)")
+    assert not b.verdict.collapsed and b.status == "stopped at 20,000 of 200,000 env steps"

@@ -71,3 +71,24 @@ def test_collect_mistakes_are_one_line(tmp_path, capsys):
     assert main(["collect", str(tmp_path / "empty"), "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 2 and all(line.startswith("dclpp-dist: error:") for line in err)
+
+
+def test_a_run_that_stopped_before_its_first_checkpoint_is_collected_from_its_log(tmp_path):
+    run_dir, out = tmp_path / "b0_s2", tmp_path / "results" / "b0_s2"
+    cfg = load_config([], TINY).checked()
+    wiring.write_run_config(cfg, run_dir)
+    wiring.append_run_log(run_dir, "start", env_steps=0, updates=0)
+    wiring.append_run_log(run_dir, "failed", env_steps=2029, updates=2000, wall_time_s=61.5,
+                          reason="training stopped: non-finite loss loss_qvalue after 2000 updates")
+    (run_dir / "logs" / "train").mkdir(parents=True)
+    (run_dir / "logs" / "train" / "loss.csv").write_text("step,value\n100,1.0\n")
+    (run_dir / "replay").mkdir()
+    (run_dir / "replay" / "big.memmap").write_bytes(b"x" * 1000)
+    info = collect_run(run_dir, out)
+    assert info["status"] == "failed: training stopped: non-finite loss loss_qvalue after 2000 updates"
+    assert info["env_steps"] == 2029 and info["updates"] == 2000 and info["wall_time_s"] == 61.5
+    assert info["variant"] == cfg.observation.variant and info["run_seed"] == cfg.run.seed
+    assert sorted(p.name for p in out.iterdir()) == ["config.json", "logs", "run_info.json",
+                                                     "run_log.jsonl"]
+    assert (out / "logs" / "train" / "loss.csv").is_file()
+    assert json.loads((out / "run_info.json").read_text()) == info
