@@ -1,14 +1,23 @@
 #!/usr/bin/env bash
 # Evaluate every new checkpoint of the science runs on the 100 validation tasks, then wait a
-# minute and look again (at most ITERATIONS rounds): `evaluate RUN_DIR` skips evaluated ones.
+# minute and look again (at most ITERATIONS rounds). Only the protocol's checkpoints are played,
+# those at multiples of EVAL_EVERY env steps (default 10,000): a run stopped by `stop.sh` writes
+# a final checkpoint at whatever step it had reached, so that it resumes without losing work,
+# and that one is not a point of the success curve.
 SCIENCE_DIR=${SCIENCE_DIR:-/root/dclpp-science}
+EVAL_EVERY=${EVAL_EVERY:-10000}
 cd "$SCIENCE_DIR" || exit 1
 export PYTHONPATH=$SCIENCE_DIR/code-$(cat CODE_SHA) MPLBACKEND=Agg OMP_NUM_THREADS=1
 for _ in $(seq 1 "${ITERATIONS:-2000}"); do
   for r in runs/*/; do
-    ls "$r"checkpoints/step_*.pt >/dev/null 2>&1 || continue
-    nice -n 3 venv/bin/python -m dclpp_dist evaluate "$r" --tasks 100 --workers 1 \
-      >> "logs/eval_$(basename "$r").log" 2>&1
+    for c in "$r"checkpoints/step_*.pt; do
+      [ -e "$c" ] || continue
+      step=$(basename "$c" .pt); step=$((10#${step#step_}))
+      [ $((step % EVAL_EVERY)) -eq 0 ] || continue
+      [ -e "${c%.pt}.eval.json" ] && continue
+      nice -n 3 venv/bin/python -m dclpp_dist evaluate "$c" --tasks 100 --workers 1 \
+        >> "logs/eval_$(basename "$r").log" 2>&1
+    done
   done
   sleep 60
 done
