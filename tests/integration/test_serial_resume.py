@@ -68,6 +68,35 @@ def test_sigkilled_serial_run_resumes_counters_replay_and_task_stream(tmp_path):
     assert len(list_checkpoints(run_dir)) >= 5
 
 
+def test_sigterm_stops_a_serial_run_with_a_final_checkpoint_that_resume_continues(tmp_path):
+    # launch/science/stop.sh relies on this: no env step is lost when a session ends.
+    run_dir = tmp_path / "run"
+    log = tmp_path / "first.log"
+    proc = spawn_cli(["train", "--serial", "--env-steps", "100000", "--run-dir", str(run_dir),
+                      *RUN], log)
+    try:
+        _wait_for_checkpoint(run_dir, 200, proc, 240)
+        time.sleep(2.0)  # off the 100-step grid
+        os.killpg(proc.pid, signal.SIGTERM)
+        assert proc.wait(120) == 0
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(10)
+    assert "serial run stopped by SIGTERM" in log.read_text()
+    final = load_checkpoint(latest_checkpoint(run_dir))
+    steps = final["counters"]["env_steps"]
+    assert final["env_steps"] == steps  # the final checkpoint is where the run stood
+    assert (run_dir / "replay").is_dir()
+    target = steps + 100
+    resumed = subprocess.run([sys.executable, "-m", "dclpp_dist", "train", "--serial", "--resume",
+                              str(run_dir), "--env-steps", str(target)], env=child_env(),
+                             capture_output=True, text=True, timeout=300)
+    assert resumed.returncode == 0, resumed.stderr[-3000:]
+    assert "restored" in resumed.stderr and "transitions of replay" in resumed.stderr
+    assert load_checkpoint(latest_checkpoint(run_dir))["env_steps"] == target
+
+
 def test_resumed_actor_plays_the_next_tasks_of_its_stream(tmp_path):
     cfg = load_config([], ["scenario.n_obstacles=2", "scenario.n_obstacles_consider_robot=1"])
     actor = wiring.make_actor(cfg, actor_id=0, first_episode=7)
