@@ -216,7 +216,8 @@ def table_rows(runs: list[RunResults]) -> list[dict[str, Any]]:
     for arm, group in _by_variant(runs).items():
         evaluated = [r for r in group if r.evaluated]
         finals = {r.run_seed: 100.0 * r.final["metrics"]["rates"]["success"] for r in evaluated}
-        mean, low, high = confidence_interval_95(list(finals.values()))
+        mean, low, high = (confidence_interval_95(list(finals.values())) if finals
+                           else (None, None, None))
         rows.append({"variant": group[0].variant, "arm": arm,
                      "label": group[0].label or VARIANT_LABELS.get(arm, arm),
                      "seeds": finals, "mean": mean, "ci_low": low, "ci_high": high,
@@ -345,7 +346,7 @@ def results_markdown(runs: list[RunResults], table: str,
                      density: dict[str, float] | None = None) -> str:
     evaluated = [r for r in runs if r.evaluated]
     n_tasks = sorted({r.final["n_tasks"] for r in evaluated})
-    tasks = " or ".join(str(n) for n in n_tasks) or "no"
+    tasks = f" ({' or '.join(str(n) for n in n_tasks)} tasks)" if n_tasks else ""
     collapsed = [r for r in runs if r.verdict.collapsed]
     unevaluated = len(runs) - len(evaluated)
     covered = (f"all {len(runs)} runs given" if not unevaluated else
@@ -354,8 +355,8 @@ def results_markdown(runs: list[RunResults], table: str,
                f"have no success value and are in no mean")
     parts = [
         "# Results\n\n",
-        f"Success rate (%) at each run's final evaluated checkpoint on the fixed validation set "
-        f"({tasks} tasks). Mean and 95 % confidence interval (Student's t over seeds) cover "
+        f"Success rate (%) at each run's final evaluated checkpoint on the fixed validation set"
+        f"{tasks}. Mean and 95 % confidence interval (Student's t over seeds) cover "
         f"{covered}; none was dropped or selected. The interval is not clipped to "
         f"[0, 100]; with few seeds it is wide. † marks a run the collapse rule flags (success "
         f"more than 30 points below its best to the end, a non-finite critic optimiser "

@@ -212,6 +212,8 @@ def test_a_run_stopped_before_its_first_checkpoint_is_reported_but_in_no_mean(tm
     assert REASON in md.split("## Collapsed runs")[1]
     with open(out["csv"]) as f:
         assert {row["run_seed"] for row in csv.DictReader(f) if row["variant"] == "b0"} == {"1", "3"}
+    alone = make_report([died], tmp_path / "alone")  # nothing evaluated at all: still a report
+    assert "| Clearance (B0) | no checkpoint † | n/a | n/a | 0 | — |" in alone["table"]
     # Without a run log it is not a run that started: the one-line hint to evaluate stays.
     (died / "run_log.jsonl").unlink()
     with pytest.raises(UserError, match="dclpp-dist evaluate"):
