@@ -310,6 +310,38 @@ def checkpoint_table(runs: list[RunResults]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def paired_table(runs: list[RunResults], reference: str = "e3") -> str:
+    """Each arm against the `reference` arm (E3) on the same seed, over the checkpoints both
+    evaluated: the mean success of each and their difference, in points. A single checkpoint
+    is one draw of 100 tasks (a standard error of about 5 points near 50 %); the mean over
+    shared checkpoints is the steadier comparison at equal steps. '' when nothing pairs."""
+    evaluated = [r for r in runs if r.evaluated]
+    refs = {r.run_seed: r for r in evaluated if r.arm == reference}
+    lines = []
+    for r in evaluated:
+        ref = refs.get(r.run_seed)
+        if r.arm == reference or ref is None:
+            continue
+        mine = {e["env_steps"]: 100.0 * e["metrics"]["rates"]["success"] for e in r.evals}
+        theirs = {e["env_steps"]: 100.0 * e["metrics"]["rates"]["success"] for e in ref.evals}
+        common = sorted(set(mine) & set(theirs))
+        if not common:
+            continue
+        a = sum(mine[n] for n in common) / len(common)
+        b = sum(theirs[n] for n in common) / len(common)
+        wins = sum(1 for n in common if mine[n] > theirs[n])
+        lines.append(f"| {r.label} | {r.run_seed} | {common[0]:,}–{common[-1]:,} ({len(common)}) "
+                     f"| {a:.1f} | {b:.1f} | {a - b:+.1f} | {wins} of {len(common)} |")
+    if not lines:
+        return ""
+    ref_label = next(iter(refs.values())).label
+    head = ["Arm", "Seed", "Shared checkpoints", "Arm: mean success", f"{ref_label}: mean success",
+            "Difference (points)", "Checkpoints where the arm is higher"]
+    return "\n".join(["| " + " | ".join(head) + " |",
+                      "|" + "|".join([":---", "---:", ":---"] + ["---:"] * 4) + "|",
+                      *lines]) + "\n"
+
+
 def load_baselines(paths: list[str | Path]) -> list[dict[str, Any]]:
     """Baseline result documents (`evaluate --baseline NAME --out FILE`); UserError if unreadable."""
     docs = []
@@ -383,6 +415,12 @@ def results_markdown(runs: list[RunResults], table: str,
         "brackets)\n\n",
         f"{checkpoint_table(runs)}\n",
     ]
+    paired = paired_table(runs)
+    if paired:
+        parts += ["## Against E3 on the same seed, at the same checkpoints\n\n"
+                  "Mean success over the checkpoints both runs evaluated (one checkpoint is one "
+                  "draw of the tasks, ±5 points of standard error near 50 % on 100 tasks).\n\n",
+                  f"{paired}\n"]
     if collapsed:
         parts.append("## Collapsed runs\n\n" + "".join(
             f"- {r.label} seed {r.run_seed}: {r.verdict.describe()}\n" for r in collapsed) + "\n")

@@ -9,7 +9,7 @@ from dclpp_dist.config import Config
 from dclpp_dist.errors import UserError
 from dclpp_dist.eval_results import write_eval_results
 from dclpp_dist.metrics import summarize_episodes
-from dclpp_dist.report import load_runs, make_report, markdown_table, table_rows
+from dclpp_dist.report import load_runs, make_report, markdown_table, paired_table, table_rows
 
 # Final successes match the paper's Table I rows for E3 and B0; earlier checkpoints are lower.
 SUCCESS = {("e3", 1): (20, 30, 42), ("e3", 3): (25, 35, 42),
@@ -233,3 +233,18 @@ def test_a_non_finite_stop_after_evaluated_checkpoints_is_flagged(tmp_path):
     assert a.status == ("stopped non-finite at 25,100 of 200,000 env steps (newest evaluated "
                         "checkpoint 20,000)")
     assert not b.verdict.collapsed and b.status == "stopped at 20,000 of 200,000 env steps"
+
+
+def test_each_arm_is_compared_with_e3_on_the_same_seed_over_shared_checkpoints(tmp_path, runs):
+    # B0 seed 1: 30 / 50 / 64 against E3 seed 1: 20 / 30 / 42; a G2 seed 3 run with two of the
+    # three checkpoints; a seed without an E3 run is not paired.
+    g2 = write_run(tmp_path / "g2", "g2", 3, (10, 60), steps=(20_000, 40_000))
+    lonely = write_run(tmp_path / "b0_9", "b0", 9, (50,), steps=(10_000,))
+    table = paired_table(load_runs([*runs, g2, lonely]))
+    lines = table.strip().splitlines()
+    assert "Range (E3): mean success" in lines[0]
+    assert "| Clearance (B0) | 1 | 10,000–30,000 (3) | 48.0 | 30.7 | +17.3 | 3 of 3 |" in lines
+    assert "| Clearance (B0) | 3 | 10,000–30,000 (3) | 58.7 | 34.0 | +24.7 | 3 of 3 |" in lines
+    assert "| Oracle motion (G2) | 3 | 20,000–20,000 (1) | 10.0 | 35.0 | -25.0 | 0 of 1 |" in lines
+    assert not any("| 9 |" in line for line in lines) and len(lines) == 5
+    assert paired_table(load_runs([lonely])) == ""
