@@ -13,7 +13,7 @@ from dclpp_dist.report import load_run
 def row(run_dir: Path) -> str:
     info = json.loads((run_dir / "run_info.json").read_text())
     run = load_run(run_dir)
-    curve = ", ".join(f"{s:.0f} % at {n // 1000}k" for n, s in run.success_curve())
+    curve = ", ".join(f"{s:.0f} % at {n // 1000}k" for n, s in run.success_curve()) or "—"
     verdict = run.verdict.describe() or "—"
     wall = info["wall_time_s"]
     return (f"| `{run_dir.name}` | {run.label} | {info['run_seed']} | {info['status']} | "
