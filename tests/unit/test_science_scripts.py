@@ -30,8 +30,12 @@ def test_eval_loop_plays_unevaluated_grid_checkpoints_only(tmp_path):
         (ckpts / f"step_{step:09d}.pt").write_bytes(b"")
     (ckpts / "step_000010000.eval.json").write_text("{}")  # already evaluated
     (science / "runs" / "empty").mkdir()
+    other = science / "runs" / "b0_s1" / "checkpoints"
+    other.mkdir(parents=True)
+    (other / "step_000010000.pt").write_bytes(b"")  # left out by RUNS below
     calls = tmp_path / "calls"
-    env = {**os.environ, "SCIENCE_DIR": str(science), "ITERATIONS": "1", "CALLS": str(calls)}
+    env = {**os.environ, "SCIENCE_DIR": str(science), "ITERATIONS": "1", "CALLS": str(calls),
+           "RUNS": "empty e3_s1"}
     # The loop sleeps a minute after each round: stop it once the round is done.
     proc = subprocess.Popen(["bash", str(ROOT / "launch/science/eval_loop.sh")], env=env,
                             start_new_session=True)
