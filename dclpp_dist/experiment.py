@@ -200,6 +200,7 @@ def run_grid(grid: Grid, root: str | Path, parallel: int = 1, workers: int | Non
     """Train, evaluate and report the grid under `root`; returns a summary dict."""
     from dclpp_dist.evaluate import evaluate_run
     from dclpp_dist.report import make_report
+    from dclpp_dist.run_log import read_run_log
 
     actions = plan(grid, root)
     for a in actions:
@@ -208,18 +209,24 @@ def run_grid(grid: Grid, root: str | Path, parallel: int = 1, workers: int | Non
     codes = run_trainings(actions, grid, parallel, should_stop, say)
     failed = sorted(str(d) for d, c in codes.items() if c != 0)
     evaluated: list[Path] = []
+    stopped_early: list[Path] = []
     for a in actions:
         if a.kind != "evaluate" or should_stop():
             continue
         if not list_checkpoints(a.run_dir):
-            say(f"[experiment] no checkpoints in {a.run_dir}: not evaluated")
+            if read_run_log(a.run_dir):  # it started: every run started is reported
+                say(f"[experiment] no checkpoints in {a.run_dir}: not evaluated; reported as "
+                    f"stopped before its first checkpoint")
+                stopped_early.append(a.run_dir)
+            else:
+                say(f"[experiment] no checkpoints in {a.run_dir}: not evaluated")
             continue
         docs = evaluate_run(a.run_dir, grid.tasks, workers, _progress(say))
         say(f"[experiment] evaluated {len(docs)} new checkpoint(s) of {a.run_id}")
         evaluated.append(a.run_dir)
     report = None
     if evaluated and not should_stop():
-        report = make_report(evaluated, Path(root) / REPORT_DIR)
+        report = make_report(evaluated + stopped_early, Path(root) / REPORT_DIR)
         say(report["table"].rstrip("\n"))
     return {"trained": sorted(str(d) for d, c in codes.items() if c == 0), "failed": failed,
             "evaluated": [str(d) for d in evaluated],

@@ -73,9 +73,14 @@ def _fake_trainer(monkeypatch, exit_codes):
         launched.append((action.kind, action.run_id, port))
         code = exit_codes.get(action.run_id, 0)
         ckpt = action.run_dir / "checkpoints" / f"step_{grid.env_steps:09d}.pt"
+        log = action.run_dir / "run_log.jsonl"
+        # A failing run writes the run log of a non-finite stop before its first checkpoint.
+        events = ('{"event": "start", "env_steps": 0}\n'
+                  '{"event": "failed", "env_steps": 42, "reason": "training stopped: x"}\n')
         script = (f"import pathlib, sys; print('training {action.run_id}');"
                   f"p = pathlib.Path({str(ckpt)!r}); p.parent.mkdir(parents=True, exist_ok=True);"
-                  f"(p.write_bytes(b'x') if {code} == 0 else None); sys.exit({code})")
+                  f"(p.write_bytes(b'x') if {code} == 0 else "
+                  f"pathlib.Path({str(log)!r}).write_text({events!r})); sys.exit({code})")
         return [python, "-c", script]
 
     monkeypatch.setattr(experiment, "train_command", fake)
@@ -109,9 +114,11 @@ def test_run_grid_evaluates_runs_with_checkpoints_and_reports(tmp_path, monkeypa
     summary = run_grid(GRID, tmp_path, parallel=1, say=lines.append)
     assert evaluated == [("e3_seed1", 4), ("e3_seed2", 4), ("b0_seed1", 4)]
     assert summary["failed"] == [str(tmp_path / "b0_seed2")]
-    assert reported[0][1] == tmp_path / "report" and len(reported[0][0]) == 3
+    # The failed run has no checkpoint but started: it is reported (as stopped), not evaluated.
+    assert reported[0][1] == tmp_path / "report"
+    assert [d.name for d in reported[0][0]] == ["e3_seed1", "e3_seed2", "b0_seed1", "b0_seed2"]
     assert any("b0_seed2 FAILED" in line for line in lines)
-    assert any("no checkpoints" in line for line in lines)
+    assert any("no checkpoints" in line and "reported as stopped" in line for line in lines)
 
 
 def test_cli_dry_run_and_bad_grid(tmp_path, capsys):
