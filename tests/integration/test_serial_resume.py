@@ -36,6 +36,15 @@ def _wait_for_checkpoint(run_dir, at_least_steps: int, proc, timeout_s: float) -
     raise AssertionError(f"no checkpoint at >= {at_least_steps} env steps in {timeout_s} s")
 
 
+def _resume_to(run_dir, target: int) -> None:
+    """`train --serial --resume RUN_DIR --env-steps TARGET`: exits 0, restoring counters and replay."""
+    resumed = subprocess.run([sys.executable, "-m", "dclpp_dist", "train", "--serial", "--resume",
+                              str(run_dir), "--env-steps", str(target)], env=child_env(),
+                             capture_output=True, text=True, timeout=300)
+    assert resumed.returncode == 0, resumed.stderr[-3000:]
+    assert "restored" in resumed.stderr and "transitions of replay" in resumed.stderr
+
+
 def test_sigkilled_serial_run_resumes_counters_replay_and_task_stream(tmp_path):
     run_dir = tmp_path / "run"
     proc = spawn_cli(["train", "--serial", "--env-steps", "100000", "--run-dir", str(run_dir),
@@ -52,11 +61,7 @@ def test_sigkilled_serial_run_resumes_counters_replay_and_task_stream(tmp_path):
     assert updates_at_kill > 0 and episodes_at_kill > 0
 
     target = steps_at_kill + 200
-    resumed = subprocess.run([sys.executable, "-m", "dclpp_dist", "train", "--serial", "--resume",
-                              str(run_dir), "--env-steps", str(target)], env=child_env(),
-                             capture_output=True, text=True, timeout=300)
-    assert resumed.returncode == 0, resumed.stderr[-3000:]
-    assert "restored" in resumed.stderr and "transitions of replay" in resumed.stderr
+    _resume_to(run_dir, target)
     final = load_checkpoint(latest_checkpoint(run_dir))
     assert final["env_steps"] == target
     # The learner went on counting: UTD 1 over the whole run (within the UTD error buffer), not
@@ -89,11 +94,7 @@ def test_sigterm_stops_a_serial_run_with_a_final_checkpoint_that_resume_continue
     assert final["env_steps"] == steps  # the final checkpoint is where the run stood
     assert (run_dir / "replay").is_dir()
     target = steps + 100
-    resumed = subprocess.run([sys.executable, "-m", "dclpp_dist", "train", "--serial", "--resume",
-                              str(run_dir), "--env-steps", str(target)], env=child_env(),
-                             capture_output=True, text=True, timeout=300)
-    assert resumed.returncode == 0, resumed.stderr[-3000:]
-    assert "restored" in resumed.stderr and "transitions of replay" in resumed.stderr
+    _resume_to(run_dir, target)
     assert load_checkpoint(latest_checkpoint(run_dir))["env_steps"] == target
 
 
