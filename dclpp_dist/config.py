@@ -137,6 +137,10 @@ class SACConfig:
     """torch.compile the SAC update (first updates are slow while it compiles)."""
     cudagraphs: bool = False
     """On CUDA, capture the SAC update in a CUDA graph (`graph_capture.GraphedUpdate`)."""
+    critic_max_grad_norm: float = 0.0
+    """Clip the critic's gradient to this total L2 norm before its Adam step (0: off, the paper's
+    rule). A candidate cure for faithful B0's collapse (results/README.md); healthy runs here see
+    norms of 200-500."""
 
 
 @dataclass(frozen=True)
@@ -275,6 +279,7 @@ class Config:
         check(sac.entropy_coef >= 0, "sac.entropy_coef must be >= 0")
         check(0 < sac.tau <= 1, "sac.tau must be in (0, 1]")
         check(sac.utd_ratio > 0, "sac.utd_ratio must be > 0")
+        check(sac.critic_max_grad_norm >= 0, "sac.critic_max_grad_norm must be >= 0 (0: off)")
         check(sac.threads >= 0, "sac.threads must be >= 0 (0: automatic)")
         check(sac.device == "cpu" or sac.device.startswith("cuda") or sac.device == "mps",
               f"sac.device must be cpu, cuda[:N] or mps (got {sac.device!r})")

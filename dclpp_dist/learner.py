@@ -267,8 +267,15 @@ class Learner:
         # The two losses touch disjoint parameters (next actions and the actor loss's critic are
         # detached), so one backward fills both optimisers' gradients.
         (out["loss_actor"] + out["loss_qvalue"]).backward()
+        # Logged before any clipping: the norm the loss asked for.
         grad_norms = {"grad_norm_actor": _grad_norm(self.actor),
                       "grad_norm_critic": _grad_norm(self.critic)}
+        if self.sac_cfg.critic_max_grad_norm > 0:
+            # Scales the whole critic step; its Adam state then never sees the raw 1e16-1e19
+            # gradients that froze faithful B0's alpha.
+            torch.nn.utils.clip_grads_with_norm_(self.critic.parameters(),
+                                                 self.sac_cfg.critic_max_grad_norm,
+                                                 grad_norms["grad_norm_critic"])
         self.critic_optim.step()
         self.actor_optim.step()
         self.target_updater.step()

@@ -41,8 +41,10 @@ VARIANT_LABELS = {"e3": "Range (E3)", "b0": "Clearance (B0)",
 RESULTS_COLUMNS = ("variant", "run_seed", "run_dir", "checkpoint", "env_steps", "n_tasks",
                    "success_rate", "collision_rate", "left_world_rate", "timeout_rate", "is_final",
                    "arm", "collapsed")
-DELIBERATE_OPTIONS = {("model", "reciprocal_floor_m"): ("floor", "m")}
-"""Config fields that make a run an arm of its own when they differ from the paper's default."""
+DELIBERATE_OPTIONS = {("model", "reciprocal_floor_m"): ("floor", "floor", " m"),
+                      ("sac", "critic_max_grad_norm"): ("gradclip", "critic grad-norm clip", "")}
+"""Config fields that make a run an arm of its own when they differ from the paper's default:
+(key in the arm's name, words in its label, unit)."""
 BASELINE_LABELS = {"pid_expert": "PID expert (no obstacle avoidance)",
                    "random_actions": "Uniformly random actions", "standing_still": "Standing still"}
 _HEALTH_NAME = re.compile(r"^step_(\d{9})\.health\.json$")
@@ -57,11 +59,11 @@ def run_arm(run_dir: Path, variant: str) -> tuple[str, str]:
         stored = {}
     default = Config().to_dict()
     key, label = variant, VARIANT_LABELS.get(variant, variant)
-    for (section, name), (short, unit) in DELIBERATE_OPTIONS.items():
+    for (section, name), (short, words, unit) in DELIBERATE_OPTIONS.items():
         value = stored.get(section, {}).get(name)
         if value is not None and value != default[section][name]:
             key += f"+{short}={value:g}"
-            label += f", {short} {value:g} {unit}"
+            label += f", {words} {value:g}{unit}"
     return key, label
 
 

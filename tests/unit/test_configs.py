@@ -21,3 +21,13 @@ def test_one_file_per_variant(variant):
 
 def test_scenario_file_is_the_papers_scenario():
     assert load_config([CONFIGS / "scenario.yaml"]).scenario == Config().scenario
+
+
+def test_each_b0_cure_changes_only_its_own_option():
+    faithful = load_config([CONFIGS / "b0.yaml"])
+    floor = load_config([CONFIGS / "b0_floor.yaml"])
+    clip = load_config([CONFIGS / "b0_gradclip.yaml"])
+    assert faithful.model.reciprocal_floor_m == 1e-8 and faithful.sac.critic_max_grad_norm == 0
+    assert floor.model.reciprocal_floor_m == 0.01 and floor.sac == faithful.sac
+    assert clip.sac.critic_max_grad_norm == 1000.0 and clip.model == faithful.model
+    assert clip.observation == floor.observation == faithful.observation

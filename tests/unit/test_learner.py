@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from dclpp_dist.benchmarks.learner import synthetic_transitions
-from dclpp_dist.config import ModelConfig, SACConfig
+from dclpp_dist.config import ModelConfig, SACConfig, load_config
 from dclpp_dist.learner import DCLPSACLoss, Learner, PolicyWeights, make_naive_loss, motion_lambda_at
 from dclpp_dist.models import Actor, Critic, QNetwork, mixture_mode
 from dclpp_dist.policy import Policy
@@ -571,3 +571,35 @@ def test_nonfinite_problem_sees_a_nan_loss():
     batch.set(("next", "reward"), reward)
     learner.update(batch)
     assert "non-finite" in learner.nonfinite_problem()
+
+
+def test_critic_gradient_clip_bounds_the_step_but_logs_the_raw_norm():
+    """sac.critic_max_grad_norm scales the critic's gradient to that norm before its Adam step,
+    so the 1e-8 clip of eq. (5) cannot fill Adam's state with ~1e16 gradients; off by default."""
+    batch = _batch_with_return_inside_footprint()
+    sq = {}
+    for max_norm in (0.0, 10.0):
+        torch.manual_seed(0)
+        learner = Learner(MODEL, dataclasses.replace(SAC, critic_max_grad_norm=max_norm), "b0")
+        m = learner.step(batch)
+        alpha = learner.critic.encoders[0].encoding.alpha
+        sq[max_norm] = learner.critic_optim.state[alpha]["exp_avg_sq"].item()
+        grads = [p.grad for p in learner.critic.parameters() if p.grad is not None]
+        applied = torch.nn.utils.get_total_norm(grads).item()
+        assert m["grad_norm_critic"] > 1e6          # the zero-clearance return's 1e16 slope
+        if max_norm:
+            assert applied == pytest.approx(max_norm, rel=1e-4)
+        else:
+            assert applied == pytest.approx(m["grad_norm_critic"], rel=1e-4)
+        assert m["grad_norm_actor"] == pytest.approx(
+            torch.nn.utils.get_total_norm([p.grad for p in learner.actor.parameters()
+                                           if p.grad is not None]).item(), rel=1e-5)
+    # Adam's second moment after one step is (1 - beta2) g^2: <= 1e-3 * 10^2 with the clip.
+    assert sq[10.0] <= 1e-3 * 10.0 ** 2 * (1 + 1e-4)
+    assert sq[0.0] > 1e6
+
+
+def test_critic_gradient_clip_rejects_a_negative_norm():
+    errors = load_config([], ["sac.critic_max_grad_norm=-1"]).validate()
+    assert any("sac.critic_max_grad_norm must be >= 0" in e for e in errors)
+    assert load_config([], ["sac.critic_max_grad_norm=1000"]).validate() == []

@@ -133,11 +133,26 @@ def test_cli_without_run_dir_is_usage_error():
     assert r.returncode == 2 and r.stderr.strip().count("\n") == 0
 
 
-def _with_config(run_dir, **model):
+def _with_config(run_dir, sac=None, **model):
     cfg = Config().to_dict()
     cfg["model"].update(model)
+    cfg["sac"].update(sac or {})
     (run_dir / "config.json").write_text(json.dumps(cfg))
     return run_dir
+
+
+def test_critic_gradient_clip_is_an_arm_of_its_own(tmp_path):
+    clip = _with_config(write_run(tmp_path / "a", "b0", 1, [10, 40]),
+                        sac={"critic_max_grad_norm": 1000.0})
+    both = _with_config(write_run(tmp_path / "b", "b0", 2, [10, 40]),
+                        sac={"critic_max_grad_norm": 1000.0}, reciprocal_floor_m=0.01)
+    faithful = _with_config(write_run(tmp_path / "c", "b0", 1, [0, 0]))
+    runs = load_runs([clip, both, faithful])
+    assert sorted(r.arm for r in runs) == ["b0", "b0+floor=0.01+gradclip=1000", "b0+gradclip=1000"]
+    rows = {r["arm"]: r for r in table_rows(runs)}
+    assert rows["b0+gradclip=1000"]["label"] == "Clearance (B0), critic grad-norm clip 1000"
+    assert (rows["b0+floor=0.01+gradclip=1000"]["label"]
+            == "Clearance (B0), floor 0.01 m, critic grad-norm clip 1000")
 
 
 def test_deliberate_option_makes_an_arm_of_its_own_and_collapse_is_flagged(tmp_path):
