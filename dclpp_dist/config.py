@@ -139,8 +139,8 @@ class SACConfig:
     """On CUDA, capture the SAC update in a CUDA graph (`graph_capture.GraphedUpdate`)."""
     critic_max_grad_norm: float = 0.0
     """Clip the critic's gradient to this total L2 norm before its Adam step (0: off, the paper's
-    rule). A candidate cure for faithful B0's collapse (results/README.md); healthy runs here see
-    norms of 200-500."""
+    rule). A candidate cure for faithful B0's collapse (results/README.md); healthy critics here
+    show window-largest norms near 200 (median), rarely above 3,000."""
 
 
 @dataclass(frozen=True)
