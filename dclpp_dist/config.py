@@ -140,7 +140,8 @@ class SACConfig:
     critic_max_grad_norm: float = 0.0
     """Clip the critic's gradient to this total L2 norm before its Adam step (0: off, the paper's
     rule). A candidate cure for faithful B0's collapse (results/README.md); healthy critics here
-    show window-largest norms near 200 (median), rarely above 3,000."""
+    show window-largest norms near 200 (median), rarely above 3,000. A gradient whose norm
+    overflows to inf is scaled to zero, as torch's clip_grad_norm_ does."""
 
 
 @dataclass(frozen=True)
