@@ -134,7 +134,8 @@ class SyntheticActor:
             try:
                 pause = decode_control(nxt[1], secret=self.secret).pause
                 if pause != self.paused:
-                    self._status_time = 0.0  # status on every pause and resume, as a real actor
+                    # A status on every pause and resume, as a real actor.
+                    self._status_time = float("-inf")
                 self.paused = pause
             except CodecError as exc:
                 self.control_rejected += 1

@@ -49,7 +49,8 @@ class ActorNode:
         self._expected_shapes = actor.policy.weight_shapes()
         self._status = StatusPublisherState(run_id=run_id, role="actor", id=actor.actor_id)
         self._rate = RateMeter()
-        self._status_time = 0.0
+        # -inf, not 0: monotonic time starts near 0 at boot (0 is not due on a fresh machine).
+        self._status_time = float("-inf")
         self._weights = bus.subscribe(self.keys.weights(), capacity=1, newest_only=True)
         self._control = bus.subscribe(self.keys.control(), capacity=4, newest_only=True)
         self._learner = bus.watch_alive(self.keys.alive("learner", 0))
@@ -79,7 +80,7 @@ class ActorNode:
                 control = decode_control(nxt[1], secret=self.secret)
                 if control.pause != self.paused:
                     # Observers see every pause and resume, even one shorter than a status period.
-                    self._status_time = 0.0
+                    self._status_time = float("-inf")
                 self.paused = control.pause
                 self.run_finished = self.run_finished or control.run_finished
             except CodecError as exc:

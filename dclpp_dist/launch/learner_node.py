@@ -121,7 +121,8 @@ class LearnerNode:
         self._gap_lost = int(c.get("transitions_lost", 0))
         """Lost in gaps of sequence numbers (and every loss of earlier sessions)."""
         self.ledger = SentLedger(grace_s=TAIL_GRACE_S)
-        self._ledger_time = 0.0
+        # Periodic jobs start due: -inf, not 0 (monotonic time starts near 0 at boot).
+        self._ledger_time = float("-inf")
         self.messages_rejected = int(c.get("messages_rejected", 0))
         self.rejected_by_reason: collections.Counter = collections.Counter(
             c.get("rejected_by_reason", {}))
@@ -151,10 +152,10 @@ class LearnerNode:
         self._latest_weights_frame: bytes | None = None
         self.policy_version = 0
         self._weights_updates = -1
-        self._weights_time = 0.0
-        self._control_time = 0.0
-        self._status_time = 0.0
-        self._scalars_time = -RUN_SCALARS_EVERY_S
+        self._weights_time = float("-inf")
+        self._control_time = float("-inf")
+        self._status_time = float("-inf")
+        self._scalars_time = float("-inf")
         self._update_rate = RateMeter()
         self._insert_rate = RateMeter()
         self._status = StatusPublisherState(run_id=cfg.run.run_id, role="learner", id=0)

@@ -3,9 +3,13 @@ sequence, adopts a new lineage (sending the cut chunk), notices the end of the r
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import numpy as np
+import pytest
 
 from dclpp_dist.actor import Actor
+from dclpp_dist.launch import actor_node
 from dclpp_dist.launch.actor_node import ActorNode
 from dclpp_dist.transport.keys import Keys
 from dclpp_dist.transport.local_bus import LocalBus
@@ -88,7 +92,12 @@ def test_a_new_lineage_is_adopted_at_once_and_the_cut_chunk_is_sent():
         bus.close()
 
 
-def test_every_pause_and_resume_is_published_at_once_not_at_the_next_status_period():
+@pytest.mark.parametrize("uptime_s", [10.0, None], ids=["fresh-boot", "this-machine"])
+def test_every_pause_and_resume_is_published_at_once_not_at_the_next_status_period(
+        monkeypatch, uptime_s):
+    if uptime_s is not None:
+        # A machine booted 10 s ago: monotonic time is below the status period (was a bug).
+        monkeypatch.setattr(actor_node, "time", SimpleNamespace(monotonic=lambda: uptime_s))
     bus, node, _ = make()
     node.status_every_s = 3600.0
     statuses = bus.subscribe(KEYS.status("actor", 4), capacity=100)
