@@ -168,21 +168,45 @@ def load_run(run_dir: str | Path) -> RunResults:
 
 
 def _load_unevaluated(d: Path, log: list[dict[str, Any]]) -> RunResults:
-    """A run without evaluations: reported only when it has no checkpoint to evaluate and its
-    run log shows that it started (it stopped, or was stopped, before its first checkpoint)."""
-    checkpoints = d / "checkpoints"
-    if (checkpoints.is_dir() and any(checkpoints.glob("step_*.pt"))) or not log:
-        raise UserError(f"{d}: no evaluation results; run `dclpp-dist evaluate {d}` first")
+    """A run without evaluations: reported only when its run log shows that it started and it
+    has no checkpoint of the evaluation grid (`run.checkpoint_every_env_steps`) to evaluate: it
+    stopped, or was stopped, before its first one. A final checkpoint that a stop wrote off the
+    grid is not a point of the curve, so it does not count."""
     try:
         stored = json.loads((d / "config.json").read_text())
+    except (OSError, ValueError):
+        stored = None
+    every = _checkpoint_every(stored)
+    if not log or any(step % every == 0 for step in _checkpoint_steps(d)):
+        raise UserError(f"{d}: no evaluation results; run `dclpp-dist evaluate {d}` first")
+    try:
         variant, seed = str(stored["observation"]["variant"]), int(stored["run"]["seed"])
-    except (OSError, ValueError, KeyError, TypeError):
+    except (KeyError, TypeError, ValueError):
         raise UserError(f"{d}: no evaluation results and no readable config.json to say which "
                         f"variant and seed it ran") from None
     arm, label = run_arm(d, variant)
     return RunResults(run_dir=d, variant=variant, run_seed=seed, evals=[], arm=arm, label=label,
                       target_env_steps=run_target_env_steps(d), health=read_health(d),
                       non_finite_stop=non_finite_stop(log), logged_env_steps=logged_env_steps(log))
+
+
+_CHECKPOINT_NAME = re.compile(r"^step_(\d+)\.pt$")
+
+
+def _checkpoint_steps(run_dir: Path) -> list[int]:
+    directory = run_dir / "checkpoints"
+    if not directory.is_dir():
+        return []
+    return [int(m.group(1)) for p in directory.iterdir() if (m := _CHECKPOINT_NAME.match(p.name))]
+
+
+def _checkpoint_every(stored: Any) -> int:
+    """The run's checkpoint grid [env steps], from its stored config (else the default)."""
+    try:
+        every = int(stored["run"]["checkpoint_every_env_steps"])
+    except (KeyError, TypeError, ValueError):
+        every = Config().run.checkpoint_every_env_steps
+    return max(every, 1)
 
 
 def load_runs(run_dirs: list[str | Path]) -> list[RunResults]:

@@ -235,6 +235,25 @@ def test_a_run_stopped_before_its_first_checkpoint_is_reported_but_in_no_mean(tm
         load_runs([died])
 
 
+def test_a_run_stopped_with_only_an_off_grid_final_checkpoint_is_reported(tmp_path, runs):
+    # SIGTERM at 6,902 env steps writes a final checkpoint there, off the 10k grid: there is
+    # nothing to evaluate, and the run is still reported (every seed started is).
+    stopped = tmp_path / "stopped"
+    (stopped / "checkpoints").mkdir(parents=True)
+    cfg = Config().to_dict()
+    cfg["observation"]["variant"], cfg["run"]["seed"] = "b0", 2
+    (stopped / "config.json").write_text(json.dumps(cfg))
+    _log(stopped, {"event": "start", "env_steps": 0}, {"event": "stop", "env_steps": 6902})
+    (stopped / "checkpoints" / "step_000006902.pt").write_bytes(b"")
+    run = [r for r in load_runs([*runs, stopped]) if r.run_dir == stopped][0]
+    assert run.status == "stopped at 6,902 of 200,000 env steps, before its first checkpoint"
+    assert not run.verdict.collapsed
+    # A checkpoint of the grid is there to be evaluated: the hint to evaluate it.
+    (stopped / "checkpoints" / "step_000010000.pt").write_bytes(b"")
+    with pytest.raises(UserError, match="dclpp-dist evaluate"):
+        load_runs([stopped])
+
+
 def test_a_non_finite_stop_after_evaluated_checkpoints_is_flagged(tmp_path):
     stopped = _log(_with_config(write_run(tmp_path / "a", "b0", 1, [40, 45])),
                    {"event": "start", "env_steps": 0},
