@@ -271,8 +271,8 @@ class Learner:
         grad_norms = {"grad_norm_actor": _grad_norm(self.actor),
                       "grad_norm_critic": _grad_norm(self.critic)}
         if self.sac_cfg.critic_max_grad_norm > 0:
-            # Scales the whole critic step; its Adam state then never sees the raw 1e16-1e19
-            # gradients that froze faithful B0's alpha.
+            # Scales the critic gradient as a whole; its Adam state then never sees the raw
+            # 1e16-1e19 gradients that froze faithful B0's alpha.
             torch.nn.utils.clip_grads_with_norm_(self.critic.parameters(),
                                                  self.sac_cfg.critic_max_grad_norm,
                                                  grad_norms["grad_norm_critic"])
