@@ -28,6 +28,11 @@ def checkpoint_name(env_steps: int) -> str:
     return f"step_{env_steps:09d}.pt"
 
 
+def checkpoint_steps(path: Path) -> int:
+    """`step_000010000.pt` -> 10000."""
+    return int(path.stem.split("_", 1)[1])
+
+
 def save_checkpoint(run_dir: str | Path, env_steps: int, payload: dict[str, Any]) -> Path:
     """Write `payload` as `<run_dir>/checkpoints/step_<env_steps>.pt` atomically; returns the path."""
     directory = Path(run_dir) / CHECKPOINT_DIR

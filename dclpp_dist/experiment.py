@@ -24,7 +24,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from dclpp_dist.checkpoint import list_checkpoints
+from dclpp_dist.checkpoint import checkpoint_steps, list_checkpoints
 
 log = logging.getLogger("dclpp.experiment")
 
@@ -73,11 +73,6 @@ class Action:
 def run_name(variant: str, seed: int) -> str:
     """`b0_prec`, 3 -> `b0_prec_seed3` (the run directory name and Zenoh run id)."""
     return f"{variant}_seed{seed}"
-
-
-def checkpoint_steps(path: Path) -> int:
-    """`step_000010000.pt` -> 10000."""
-    return int(path.stem.split("_", 1)[1])
 
 
 def training_state(run_dir: Path, env_steps: int) -> tuple[str, str]:

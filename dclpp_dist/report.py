@@ -176,8 +176,11 @@ def _load_unevaluated(d: Path, log: list[dict[str, Any]]) -> RunResults:
         stored = json.loads((d / "config.json").read_text())
     except (OSError, ValueError):
         stored = None
+    # Imported here: checkpoint.py brings torch, which the rest of the report never needs.
+    from dclpp_dist.checkpoint import checkpoint_steps, list_checkpoints
+
     every = _checkpoint_every(stored)
-    if not log or any(step % every == 0 for step in _checkpoint_steps(d)):
+    if not log or any(checkpoint_steps(p) % every == 0 for p in list_checkpoints(d)):
         raise UserError(f"{d}: no evaluation results; run `dclpp-dist evaluate {d}` first")
     try:
         variant, seed = str(stored["observation"]["variant"]), int(stored["run"]["seed"])
@@ -188,16 +191,6 @@ def _load_unevaluated(d: Path, log: list[dict[str, Any]]) -> RunResults:
     return RunResults(run_dir=d, variant=variant, run_seed=seed, evals=[], arm=arm, label=label,
                       target_env_steps=run_target_env_steps(d), health=read_health(d),
                       non_finite_stop=non_finite_stop(log), logged_env_steps=logged_env_steps(log))
-
-
-_CHECKPOINT_NAME = re.compile(r"^step_(\d+)\.pt$")
-
-
-def _checkpoint_steps(run_dir: Path) -> list[int]:
-    directory = run_dir / "checkpoints"
-    if not directory.is_dir():
-        return []
-    return [int(m.group(1)) for p in directory.iterdir() if (m := _CHECKPOINT_NAME.match(p.name))]
 
 
 def _checkpoint_every(stored: Any) -> int:
