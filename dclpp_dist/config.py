@@ -178,8 +178,16 @@ class TransportConfig:
     """Publish weights after this many updates..."""
     weights_every_s: float = 2.0
     """...or after this many seconds, whichever comes first."""
-    wait_before_close_ms: int = 600_000
-    """How long a blocked publisher waits for a stalled reader before Zenoh closes the link [ms]."""
+    wait_before_close_ms: int = 20_000
+    """How long a reliable put waits for room in a stalled link before Zenoh closes it [ms].
+
+    Longer than Zenoh's lease (10 s), so a partition shorter than the lease loses nothing. It is
+    also how long an actor stays frozen after one that outlived the lease: Zenoh cannot close a
+    link, nor the actor reconnect, while a put waits on it (600 s froze actors for 10 min).
+    Stalls of a busy learner do not need it: actors wait after `learner_silent_s` of silence."""
+    learner_silent_s: float = 2.0
+    """An actor stops collecting while no control message came for this long [s]; the learner
+    sends one every 0.5 s from its loop, so a checkpoint or a partition silences it."""
     status_every_s: float = 1.0
     """Status message period [s]."""
     ingest_thread: bool = False
@@ -290,6 +298,8 @@ class Config:
         check(t.weights_every_updates >= 1, "transport.weights_every_updates must be >= 1")
         check(t.weights_every_s > 0, "transport.weights_every_s must be > 0")
         check(t.wait_before_close_ms >= 1000, "transport.wait_before_close_ms must be >= 1000")
+        check(t.learner_silent_s >= 1.0, "transport.learner_silent_s must be >= 1.0 (the "
+              "learner sends control every 0.5 s; less would pause actors between two)")
         check(t.status_every_s > 0 and t.status_every_s <= 1.0,
               "transport.status_every_s must be in (0, 1]")
         check(t.zenoh_config == "" or Path(t.zenoh_config).is_file(),

@@ -3,6 +3,12 @@
 The actor waits while no learner is alive (so nothing is sent into the void), fetches
 `weights/latest` whenever a learner (re)appears, obeys the learner's pause signal, and sends
 every chunk reliably with a per-incarnation sequence number.
+
+It also waits while the learner is silent: no control message (the learner sends one every
+0.5 s) for `learner_silent_s`. A learner busy elsewhere (a checkpoint) or cut off by a
+partition reads nothing, and a reliable put into a full link blocks; Zenoh cannot close a link
+while a put waits on it, so after a partition that outlived the lease the actor would stay
+frozen until `wait_before_close`. Waiting first keeps what is queued small.
 """
 
 from __future__ import annotations
@@ -25,13 +31,15 @@ log = logging.getLogger("dclpp.actor")
 
 IDLE_SLEEP_S = 0.005
 WEIGHTS_QUERY_TIMEOUT_S = 2.0
+LEARNER_SILENT_S = 2.0
+"""No control message for this long [s] (4 of the learner's 0.5 s periods): collection waits."""
 
 
 class ActorNode:
     """One actor's side of a run over any `Bus`."""
 
     def __init__(self, run_id: str, bus, actor: Actor, *, status_every_s: float = 1.0,
-                 secret: bytes | None = None):
+                 secret: bytes | None = None, learner_silent_s: float | None = LEARNER_SILENT_S):
         self.bus = bus
         self.actor = actor
         self.keys = Keys(run_id)
@@ -44,6 +52,11 @@ class ActorNode:
         self.run_finished = False
         """The learner said the run reached its target: the actor's process may exit."""
         self.learner_alive = False
+        self.learner_silent_s = learner_silent_s
+        """None: never wait for a silent learner (serial mode: one loop, no network)."""
+        self._control_heard: float | None = None
+        """Monotonic time of the last valid control message; None before the first."""
+        self.learner_silent = False
         self.weights_rejected = 0
         self.control_rejected = 0
         self._expected_shapes = actor.policy.weight_shapes()
@@ -78,6 +91,7 @@ class ActorNode:
         while (nxt := self._control.try_recv()) is not None:
             try:
                 control = decode_control(nxt[1], secret=self.secret)
+                self._control_heard = time.monotonic()
                 if control.pause != self.paused:
                     # Observers see every pause and resume, even one shorter than a status period.
                     self._status_time = float("-inf")
@@ -91,10 +105,29 @@ class ActorNode:
         alive = bool(self._learner.alive())
         if alive and not self.learner_alive:
             self.learner_alive = True  # a chunk cut by a new lineage goes to this learner
+            self._control_heard = None  # a new link: silence is measured from its first control
             log.info("actor %d: learner is up, fetching weights", self.actor.actor_id)
             self._on_weights_frame(self.bus.query(self.keys.weights_latest(),
                                                   WEIGHTS_QUERY_TIMEOUT_S))
         self.learner_alive = alive
+
+    def _check_silence(self) -> None:
+        """`learner_silent`: the learner is alive and has sent no control for `learner_silent_s`.
+        Before its first control message nothing is known, so no wait; with no learner alive the
+        actor waits for one anyway (`_check_learner`)."""
+        if not self.learner_alive:
+            self.learner_silent = False
+            return
+        silent = (self.learner_silent_s is not None and self._control_heard is not None
+                  and time.monotonic() - self._control_heard > self.learner_silent_s)
+        if silent != self.learner_silent:
+            if silent:
+                log.info("actor %d: no control from the learner for %.1f s; collection waits",
+                         self.actor.actor_id, self.learner_silent_s)
+            else:
+                log.info("actor %d: the learner is heard again; collection goes on",
+                         self.actor.actor_id)
+        self.learner_silent = silent
 
     def send(self, chunk) -> None:
         frame = encode_transitions(TransitionChunk.from_arrays(
@@ -118,6 +151,7 @@ class ActorNode:
             mode=self.actor.mode,
             paused=self.paused,
             learner_alive=self.learner_alive,
+            learner_silent=self.learner_silent,
             weights_rejected=self.weights_rejected,
             control_rejected=self.control_rejected,
         )
@@ -132,8 +166,9 @@ class ActorNode:
         """One round: receive, then one env step unless waiting; returns whether it stepped."""
         self._check_learner()
         self._receive()
+        self._check_silence()
         stepped = False
-        if self.learner_alive and not self.paused:
+        if self.learner_alive and not self.paused and not self.learner_silent:
             chunk = self.actor.step()
             stepped = True
             if chunk is not None:

@@ -169,7 +169,7 @@ def actor_main(cfg_dict: dict, actor_id: int | None, endpoints: Endpoints, *,
         return EXIT_ID_TAKEN
     actor = wiring.make_actor(cfg, actor_id, task_stream=new_task_stream())
     node = ActorNode(cfg.run.run_id, bus, actor, status_every_s=cfg.transport.status_every_s,
-                     secret=secret)
+                     secret=secret, learner_silent_s=cfg.transport.learner_silent_s)
     log.info("actor %d connected to %s", actor_id, ",".join(endpoints.connect))
     try:
         while not stop() and not node.run_finished:

@@ -51,7 +51,10 @@ def run_serial(cfg: Config, run_dir: str | Path, *, resume: bool = False,
                        scalar_logger=wiring.make_scalar_logger(cfg, run_dir))
     actor = ActorNode(cfg.run.run_id, bus,
                       wiring.make_actor(cfg, actor_id=0, first_episode=node.episodes),
-                      status_every_s=cfg.transport.status_every_s)
+                      status_every_s=cfg.transport.status_every_s,
+                      # One loop, no network: a long learner poll (a checkpoint) is not silence,
+                      # and waiting on the clock would make the run depend on the machine's speed.
+                      learner_silent_s=None)
     wiring.append_run_log(run_dir, "start", mode="serial", resume=resume,
                           env_steps=node.env_steps, updates=learner.updates)
     started = last_progress = time.monotonic()

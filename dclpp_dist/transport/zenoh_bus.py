@@ -2,13 +2,17 @@
 
 The learner opens a `peer` listening on an endpoint; actors (and `status`) open `client`s that
 connect to it and retry forever, so actors may start first. Clients reach each other through
-the peer. Defaults are made safe: explicit endpoints, no multicast scouting, a long
-`wait_before_close` for BLOCK, no shared memory (which would flatter same-host benchmarks).
+the peer. Defaults are made safe: explicit endpoints, no multicast scouting, a
+`wait_before_close` for BLOCK (20 s) longer than the lease, no shared memory (which would
+flatter same-host benchmarks).
 
 Pitfalls (see shared/notes/zenoh.md): never fork after a session was opened (use the spawn
 start method and open the session in the child); DROP loses data silently at saturation (only
 `put_latest` uses it); a stalled FIFO reader holds back publishers until `wait_before_close`,
-then Zenoh closes the link and later puts are lost: sequence numbers count that loss.
+then Zenoh closes the link and later puts are lost: sequence numbers count that loss. A put
+waiting for room holds its priority queue's lock, and closing the link (a lease that expired in a
+partition) takes that lock: the link, and the client's reconnection, wait until the put's
+`wait_before_close` runs out (seen: 600 s froze an actor for 10 min after a 10 s partition).
 
 Example:
     >>> learner = ZenohBus.open("peer", listen=["tcp/127.0.0.1:7447"])
@@ -66,7 +70,7 @@ def _set_unless_file_set(config: zenoh.Config, pristine: zenoh.Config, key: str,
 
 
 def make_config(mode: str, listen: Sequence[str] = (), connect: Sequence[str] = (),
-                config_file: str | None = None, wait_before_close_ms: int = 600_000,
+                config_file: str | None = None, wait_before_close_ms: int = 20_000,
                 shared_memory: bool = False, connect_timeout_ms: int = -1) -> zenoh.Config:
     """The session config: `config_file` (JSON5) if any, our safety keys on top where unset."""
     if mode not in MODES:
@@ -274,7 +278,7 @@ class ZenohBus:
 
     @classmethod
     def open(cls, mode: str, listen: Iterable[str] = (), connect: Iterable[str] = (),
-             config_file: str | None = None, wait_before_close_ms: int = 600_000,
+             config_file: str | None = None, wait_before_close_ms: int = 20_000,
              shared_memory: bool = False, connect_timeout_ms: int = -1) -> "ZenohBus":
         """A session; a client waits until it reaches `connect` (forever by default)."""
         listen, connect = list(listen), list(connect)

@@ -65,7 +65,7 @@ def test_config_is_safe_and_a_file_passes_through(tmp_path):
     assert get("listen/endpoints") == ["tcp/127.0.0.1:7000"]
     assert get("scouting/multicast/enabled") is False
     assert get("transport/shared_memory/enabled") is False
-    assert get("transport/link/tx/queue/congestion_control/block/wait_before_close") == 600_000_000
+    assert get("transport/link/tx/queue/congestion_control/block/wait_before_close") == 20_000_000
     assert json.loads(make_config("peer").get_json("listen/endpoints")) == []
     client = make_config("client", connect=["tcp/127.0.0.1:7000"])
     assert json.loads(client.get_json("connect/timeout_ms")) == -1

@@ -118,3 +118,90 @@ def test_every_pause_and_resume_is_published_at_once_not_at_the_next_status_peri
     finally:
         node.close()
         bus.close()
+
+
+class Clock:
+    """A monotonic clock the test moves by hand."""
+
+    def __init__(self, now_s: float = 1000.0):
+        self.now_s = now_s
+
+    def monotonic(self) -> float:
+        return self.now_s
+
+
+def test_collection_waits_while_the_learner_is_silent_and_goes_on_when_heard(monkeypatch):
+    # A learner that stops sending control (a checkpoint, a partition) must stop the actor
+    # before a reliable put fills the link: Zenoh cannot close a link a put waits on.
+    clock = Clock()
+    monkeypatch.setattr(actor_node, "time", clock)
+    bus, node, chunks = make()
+    node.learner_silent_s = 2.0
+    statuses = bus.subscribe(KEYS.status("actor", 4), capacity=100)
+    try:
+        token = bus.declare_alive(KEYS.alive("learner", 0))
+        assert node.poll()  # no control heard yet: nothing is known, so no wait
+        bus.put_latest(KEYS.control(), encode_control(Control(False, 0, 0)))
+        assert node.poll()  # heard now
+        clock.now_s += 1.9
+        assert node.poll() and not node.learner_silent
+        clock.now_s += 0.2  # 2.1 s after the last control
+        steps = node.actor.env_steps
+        assert not any(node.poll() for _ in range(5))
+        assert node.learner_silent and not node.paused and node.actor.env_steps == steps
+        clock.now_s += 1.0  # a status period: observers see why the actor stands still
+        node.poll()
+        last = None
+        while (item := statuses.try_recv()) is not None:
+            last = decode_status(item[1])
+        assert last["learner_silent"] is True and last["env_steps"] == steps
+        bus.put_latest(KEYS.control(), encode_control(Control(False, 0, 0)))
+        assert node.poll() and not node.learner_silent
+        assert node.actor.env_steps == steps + 1
+        # The learner goes (a lease ran out) and comes back: its new link is judged afresh.
+        clock.now_s += 5.0
+        token.close()
+        assert not node.poll() and not node.learner_alive and not node.learner_silent
+        token = bus.declare_alive(KEYS.alive("learner", 0))
+        assert node.poll() and node.learner_alive and not node.learner_silent
+        token.close()
+    finally:
+        node.close()
+        bus.close()
+
+
+def test_a_silent_learner_never_stops_a_node_built_without_the_rule(monkeypatch):
+    # Serial mode: learner and actor share one loop, so a long learner poll is not silence.
+    clock = Clock()
+    monkeypatch.setattr(actor_node, "time", clock)
+    bus, node, _ = make()
+    node.learner_silent_s = None
+    try:
+        token = bus.declare_alive(KEYS.alive("learner", 0))
+        bus.put_latest(KEYS.control(), encode_control(Control(False, 0, 0)))
+        assert node.poll()
+        clock.now_s += 3600.0
+        assert all(node.poll() for _ in range(3)) and not node.learner_silent
+        token.close()
+    finally:
+        node.close()
+        bus.close()
+
+
+def test_the_serial_loop_builds_its_actor_without_the_silence_rule(monkeypatch, tmp_path):
+    from dclpp_dist.config import load_config
+    from dclpp_dist.launch import serial
+
+    built = []
+
+    class Spy(ActorNode):
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
+            built.append(self.learner_silent_s)
+
+    monkeypatch.setattr(serial, "ActorNode", Spy)
+    cfg = load_config(overrides=["scenario.n_obstacles=2", "replay.capacity=1000",
+                                 "sac.batch_size=8"])
+    serial.run_serial(cfg, tmp_path / "run", out=open(tmp_path / "log", "w"),
+                      should_stop=lambda: True)
+    assert built == [None]

@@ -60,3 +60,21 @@ def test_a_stored_config_with_the_retired_utd_tolerance_still_loads():
     stored["replay"]["utd_tolerance"] = 0.2  # written by runs before the absolute buffer
     cfg = config_from_dict(stored)
     assert cfg.replay.utd_error_buffer_updates == Config().replay.utd_error_buffer_updates
+
+
+def test_transport_waits_default_above_the_lease_and_the_control_period():
+    t = Config().transport
+    # Above Zenoh's 10 s lease (a shorter partition loses nothing), far below the 600 s that
+    # froze actors for 10 min after a partition that outlived the lease.
+    assert 10_000 < t.wait_before_close_ms <= 30_000
+    assert t.learner_silent_s == 2.0
+    errors = load_config([], ["transport.learner_silent_s=0.5"]).validate()
+    assert errors == ["transport.learner_silent_s must be >= 1.0 (the learner sends control "
+                      "every 0.5 s; less would pause actors between two)"]
+
+
+def test_the_transport_config_file_carries_the_defaults():
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2]
+    assert load_config([root / "configs" / "transport.yaml"]).transport == Config().transport
