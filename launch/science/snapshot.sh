@@ -11,7 +11,7 @@ echo "$sha" > "$SCIENCE_DIR/code-$short/.commit"
 echo "$short" > "$SCIENCE_DIR/CODE_SHA"
 if [ ! -x "$SCIENCE_DIR/venv/bin/python" ]; then
   python3 -m venv "$SCIENCE_DIR/venv"
-  "$SCIENCE_DIR/venv/bin/pip" install -q --retries 1 torch==2.13.0 --index-url https://download.pytorch.org/whl/cpu
+  "$SCIENCE_DIR/venv/bin/pip" install -q torch==2.13.0
   "$SCIENCE_DIR/venv/bin/pip" install -q "$SCIENCE_DIR/code-$short"
 fi
 echo "science code is now $short ($SCIENCE_DIR/code-$short)"
