@@ -1,6 +1,6 @@
-# Variant b0 with a physical floor of 1 cm on d + alpha in eq. (5) (the paper's epsilon is 1e-8).
-# A deliberate, named change, off by default: it bounds phi at 100 and its derivative at 1e4, which
-# keeps the critic from blowing up on returns inside the footprint (see results/README.md).
+# Variant b0 with eq. (5)'s floor at 1 cm: since session 12 this is the default for every variant
+# (`--variant b0` gives the same run). Kept so that the commands of the runs in results/ that
+# used it (b0floor_*) still work as written.
 observation:
   variant: b0
 model:

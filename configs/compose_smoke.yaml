@@ -17,8 +17,3 @@ transport:
   weights_every_s: 1.0
 sac:
   batch_size: 32
-model:
-  # Eq. 5's floor at 1 cm (configs/b0_floor.yaml): with the paper's 1e-8 a b0 run can collapse
-  # (non-finite critic state) in its first few hundred updates and stop; a smoke run checks the
-  # install, not that.
-  reciprocal_floor_m: 0.01

@@ -7,7 +7,7 @@ import json
 import sys
 from typing import Any
 
-from dclpp_dist.config import VARIANTS, Config, load_config
+from dclpp_dist.config import PROFILES, VARIANTS, Config, load_config
 from dclpp_dist.errors import UserError
 
 
@@ -50,8 +50,23 @@ def variant_name(text: str) -> str:
     return text
 
 
+class _ProfileAction(argparse.Action):
+    """`--profile NAME`: the profile's settings go in front of every `--set`, so that an explicit
+    `--set` wins wherever it stands on the command line."""
+
+    def __call__(self, parser, namespace, value, option_string=None):
+        namespace.profile = value
+        namespace.overrides = list(PROFILES[value]) + list(getattr(namespace, "overrides", []))
+
+
 def add_config_flags(parser: argparse.ArgumentParser) -> None:
-    """`--config FILE` (repeatable) and `--set section.key=value` (repeatable)."""
+    """`--profile NAME`, `--config FILE` (repeatable) and `--set section.key=value` (repeatable)."""
+    parser.add_argument("--profile", action=_ProfileAction, choices=sorted(PROFILES),
+                        default="default",
+                        help="named settings: 'default' floors eq. 5 at 1 cm (d + alpha >= 0.01 m) "
+                             "and trains stably; 'paper-exact' is the paper's epsilon = 1e-8, "
+                             "which can stop a B0 run non-finite in its warm start "
+                             "(same as --config configs/paper_exact.yaml)")
     parser.add_argument("--config", action="append", default=[], metavar="FILE",
                         help="YAML config file (repeatable; later files win)")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",

@@ -106,9 +106,11 @@ class ModelConfig:
     """Lower clamp of each mixture component's log standard deviation (pre-tanh units)."""
     log_std_max: float = 2.0
     """Upper clamp of each mixture component's log standard deviation (pre-tanh units)."""
-    reciprocal_floor_m: float = 1e-8
-    """Epsilon of eq. (5), the floor of d + alpha [m]: the paper's 1e-8 by default; 0.01 is the
-    stabilising option of `configs/b0_floor.yaml` (a deliberate change, reported separately)."""
+    reciprocal_floor_m: float = 0.01
+    """Epsilon of eq. (5), the floor of d + alpha [m]. 0.01 by default, for every variant: with
+    the paper's 1e-8 a return inside the footprint gives dphi/dalpha = -1e16 and the critic's
+    Adam state for alpha overflows within a few hundred updates (results/README.md). The
+    paper's value is the `paper-exact` profile (`--profile paper-exact`)."""
 
 
 @dataclass(frozen=True)
@@ -435,6 +437,16 @@ def load_config(
     for text in overrides:
         config = apply_dict(config, parse_override(text), f"--set {text}")
     return config
+
+
+PROFILES: dict[str, tuple[str, ...]] = {
+    "default": (),
+    "paper-exact": ("model.reciprocal_floor_m=1e-8",),
+}
+"""Named settings a run starts from (`--profile NAME`), as `--set` overrides applied before the
+user's own. `default` trains stably (eq. 5 floored at 1 cm); `paper-exact` is the paper's
+eq. 5 with epsilon = 1e-8, which can stop a B0 run non-finite in its PID warm start (add
+`--set run.stop_on_nonfinite=false` to watch it go on). `configs/paper_exact.yaml` holds the same."""
 
 
 RETIRED_KEYS = {"replay": ("utd_tolerance",)}

@@ -19,8 +19,8 @@ from dclpp_dist.config import STATE_DIM, VARIANT_CHANNELS, ModelConfig
 
 ACTION_DIM = 2
 EPS = 1e-8
-"""Lower clip epsilon of the reciprocal encoding, eq. (5): the paper's value, the default of
-`ModelConfig.reciprocal_floor_m`."""
+"""Lower clip epsilon of the reciprocal encoding, eq. (5): the paper's value (the `paper-exact`
+profile). Runs take theirs from `ModelConfig.reciprocal_floor_m`, 0.01 m by default."""
 
 
 def reciprocal_clip(d: Tensor, alpha: Tensor, eps: float = EPS) -> Tensor:
@@ -34,9 +34,9 @@ def reciprocal_clip(d: Tensor, alpha: Tensor, eps: float = EPS) -> Tensor:
 class ReciprocalEncoding(nn.Module):
     """Eq. (5) with a learnable scalar offset alpha (initialised to 0) [m].
 
-    `floor_m` is eq. (5)'s epsilon: the paper's 1e-8 by default. A floor of 1e-8 lets a single
+    `floor_m` is eq. (5)'s epsilon: the paper's 1e-8 here. A floor of 1e-8 lets a single
     return inside the footprint (d + alpha <= 0) give phi = 1e8 and d phi / d alpha = -1e16; a
-    physical floor such as 0.01 m bounds both (the `b0_floor` option, off by default).
+    physical floor such as 0.01 m (the config default) bounds both.
     """
 
     def __init__(self, floor_m: float = EPS) -> None:

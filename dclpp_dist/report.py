@@ -43,8 +43,11 @@ RESULTS_COLUMNS = ("variant", "run_seed", "run_dir", "checkpoint", "env_steps", 
                    "arm", "collapsed")
 DELIBERATE_OPTIONS = {("model", "reciprocal_floor_m"): ("floor", "floor", " m"),
                       ("sac", "critic_max_grad_norm"): ("gradclip", "critic grad-norm clip", "")}
-"""Config fields that make a run an arm of its own when they differ from the paper's default:
+"""Config fields that make a run an arm of its own when they differ from the default:
 (key in the arm's name, words in its label, unit)."""
+PROFILE_VALUES = {("model", "reciprocal_floor_m", 1e-8): ("paper-exact", "paper-exact ε = 1e-8")}
+"""Values of a deliberate option that are a named profile (`config.PROFILES`): the arm is named
+after the profile (key, label) instead of the bare value."""
 BASELINE_LABELS = {"pid_expert": "PID expert (no obstacle avoidance)",
                    "random_actions": "Uniformly random actions", "standing_still": "Standing still"}
 _HEALTH_NAME = re.compile(r"^step_(\d{9})\.health\.json$")
@@ -62,8 +65,13 @@ def run_arm(run_dir: Path, variant: str) -> tuple[str, str]:
     for (section, name), (short, words, unit) in DELIBERATE_OPTIONS.items():
         value = stored.get(section, {}).get(name)
         if value is not None and value != default[section][name]:
-            key += f"+{short}={value:g}"
-            label += f", {words} {value:g}{unit}"
+            profile = PROFILE_VALUES.get((section, name, value))
+            if profile is not None:
+                key += f"+{profile[0]}"
+                label += f", {profile[1]}"
+            else:
+                key += f"+{short}={value:g}"
+                label += f", {words} {value:g}{unit}"
     return key, label
 
 

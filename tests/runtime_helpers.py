@@ -19,14 +19,9 @@ TINY = [
     "--set", "scenario.max_steps=40", "--set", "run.warmup_episodes=2",
     "--set", "replay.capacity=20000", "--set", "transport.chunk_transitions=10",
     "--set", "transport.weights_every_updates=10", "--set", "transport.weights_every_s=1",
-    "--set", "model.reciprocal_floor_m=0.01",
 ]
-"""A small scenario and fast cadence: warm start over in seconds, weights every second.
-
-The floor on eq. 5's reciprocal (configs/b0_floor.yaml): with the paper's 1e-8 the default b0
-variant can collapse (non-finite critic state) within a few hundred updates, as the paper's
-unreported seeds did, and `run.stop_on_nonfinite` then ends the run; the CI failure "kill 7:
-actor 1 not back" was that stop, seen by a test of the runtime, not of the math."""
+"""A small scenario and fast cadence: warm start over in seconds, weights every second. Eq. 5
+keeps the default 1 cm floor: these runs test the runtime on what a user runs."""
 
 SMALL_MODEL = ["--set", "model.encoder_channels=[16]", "--set", "model.hidden_width=32",
                "--set", "model.n_hidden_layers=1", "--set", "sac.batch_size=32"]

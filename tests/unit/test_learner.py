@@ -15,6 +15,8 @@ from dclpp_dist.models import Actor, Critic, QNetwork, mixture_mode
 from dclpp_dist.policy import Policy
 
 MODEL = ModelConfig(motion_warmup_updates=4)
+PAPER = dataclasses.replace(MODEL, reciprocal_floor_m=1e-8)
+"""The paper-exact profile's eq. 5 (epsilon = 1e-8), whose blow-up the diagnostics must see."""
 SAC = SACConfig()
 
 
@@ -522,7 +524,7 @@ def _batch_with_return_inside_footprint(n=100, seed=0):
 
 def test_metrics_report_largest_phi_clip_fraction_and_gradient_norms_per_window():
     torch.manual_seed(0)
-    learner = Learner(MODEL, SAC, "b0")
+    learner = Learner(PAPER, SAC, "b0")
     learner.update(_batch_with_return_inside_footprint())
     learner.update(_clear_batch(seed=1))  # no clipped input in the second update
     m = learner.last_metrics()
@@ -540,11 +542,35 @@ def test_metrics_report_largest_phi_clip_fraction_and_gradient_norms_per_window(
     assert m2["critic_phi_max"] < 1.0 / 0.04
 
 
-def test_floor_option_bounds_phi_in_the_metrics():
+def test_default_floor_bounds_phi_in_the_metrics():
     torch.manual_seed(0)
-    learner = Learner(dataclasses.replace(MODEL, reciprocal_floor_m=0.01), SAC, "b0")
+    learner = Learner(MODEL, SAC, "b0")
     m = learner.step(_batch_with_return_inside_footprint())
     assert m["critic_phi_max"] == pytest.approx(100.0, rel=1e-4)
+
+
+def test_default_config_keeps_a_return_inside_the_footprint_finite_and_bounded():
+    """The default eq. 5 (1 cm floor): one return with delta = 0 under a critic alpha of -0.03
+    (d + alpha < 0, as faithful B0 reached in its warm start) leaves the losses, gradients and
+    Adam state finite and small. With the paper's 1e-8 the same batch gives a critic gradient of
+    ~2e16 and an Adam second moment for alpha of ~5e29, which real runs pushed past float32."""
+    batch = _batch_with_return_inside_footprint()
+    torch.manual_seed(0)
+    learner = Learner(ModelConfig(), SACConfig(), "b0")  # every default, as `train` builds it
+    with torch.no_grad():
+        for encoder in learner.critic.encoders:
+            encoder.encoding.alpha.fill_(-0.03)
+    for _ in range(3):
+        m = learner.step(batch)
+        assert learner.nonfinite_problem() is None
+        assert math.isfinite(m["loss_qvalue"]) and math.isfinite(m["loss_actor"])
+        assert m["loss_qvalue"] < 1e3 and m["grad_norm_critic"] < 1e4
+        grads = [p.grad for p in learner.critic.parameters() if p.grad is not None]
+        assert all(torch.isfinite(g).all() for g in grads)
+    for state in learner.critic_optim.state.values():
+        assert all(torch.isfinite(v).all() for v in state.values() if torch.is_tensor(v))
+    alpha = learner.critic.encoders[0].encoding.alpha
+    assert learner.critic_optim.state[alpha]["exp_avg_sq"].item() < 1.0
 
 
 def test_nonfinite_problem_names_the_optimiser_state_that_froze():
@@ -580,7 +606,7 @@ def test_critic_gradient_clip_bounds_the_step_but_logs_the_raw_norm():
     sq = {}
     for max_norm in (0.0, 10.0):
         torch.manual_seed(0)
-        learner = Learner(MODEL, dataclasses.replace(SAC, critic_max_grad_norm=max_norm), "b0")
+        learner = Learner(PAPER, dataclasses.replace(SAC, critic_max_grad_norm=max_norm), "b0")
         m = learner.step(batch)
         alpha = learner.critic.encoders[0].encoding.alpha
         sq[max_norm] = learner.critic_optim.state[alpha]["exp_avg_sq"].item()

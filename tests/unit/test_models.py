@@ -47,7 +47,7 @@ def test_reciprocal_values_and_straight_through_gradient():
 
 
 def test_reciprocal_floor_bounds_phi_and_its_gradient():
-    # model.reciprocal_floor_m = 0.01 (configs/b0_floor.yaml): a return inside the footprint
+    # model.reciprocal_floor_m = 0.01 (the default): a return inside the footprint
     # gives phi = 100 and d phi / d alpha = -1e4 instead of 1e8 and -1e16.
     enc = ReciprocalEncoding(floor_m=0.01)
     d = torch.tensor([-0.3, 0.0, 0.005, 0.5])
@@ -65,7 +65,8 @@ def test_model_config_floor_reaches_every_encoder():
     actor, critic = Actor(cfg, "b0"), Critic(cfg, "e3")
     assert actor.encoder.encoding.floor_m == 0.01
     assert critic.encoders[0].encoding.floor_m == 0.01
-    assert Actor(CFG, "b0").encoder.encoding.floor_m == 1e-8  # the paper's epsilon by default
+    paper = dataclasses.replace(CFG, reciprocal_floor_m=1e-8)
+    assert Actor(paper, "b0").encoder.encoding.floor_m == 1e-8
 
 
 def test_reciprocal_offset_starts_at_zero_and_is_separate_per_network():

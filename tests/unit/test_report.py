@@ -143,37 +143,39 @@ def _with_config(run_dir, sac=None, **model):
 
 def test_critic_gradient_clip_is_an_arm_of_its_own(tmp_path):
     clip = _with_config(write_run(tmp_path / "a", "b0", 1, [10, 40]),
-                        sac={"critic_max_grad_norm": 1000.0})
+                        sac={"critic_max_grad_norm": 1000.0}, reciprocal_floor_m=1e-8)
     both = _with_config(write_run(tmp_path / "b", "b0", 2, [10, 40]),
-                        sac={"critic_max_grad_norm": 1000.0}, reciprocal_floor_m=0.01)
-    faithful = _with_config(write_run(tmp_path / "c", "b0", 1, [0, 0]))
-    runs = load_runs([clip, both, faithful])
-    assert sorted(r.arm for r in runs) == ["b0", "b0+floor=0.01+gradclip=1000", "b0+gradclip=1000"]
+                        sac={"critic_max_grad_norm": 1000.0}, reciprocal_floor_m=0.05)
+    default = _with_config(write_run(tmp_path / "c", "b0", 1, [0, 0]))
+    runs = load_runs([clip, both, default])
+    assert sorted(r.arm for r in runs) == ["b0", "b0+floor=0.05+gradclip=1000",
+                                           "b0+paper-exact+gradclip=1000"]
     rows = {r["arm"]: r for r in table_rows(runs)}
-    assert rows["b0+gradclip=1000"]["label"] == "Clearance (B0), critic grad-norm clip 1000"
-    assert (rows["b0+floor=0.01+gradclip=1000"]["label"]
-            == "Clearance (B0), floor 0.01 m, critic grad-norm clip 1000")
+    assert (rows["b0+paper-exact+gradclip=1000"]["label"]
+            == "Clearance (B0), paper-exact ε = 1e-8, critic grad-norm clip 1000")
+    assert (rows["b0+floor=0.05+gradclip=1000"]["label"]
+            == "Clearance (B0), floor 0.05 m, critic grad-norm clip 1000")
 
 
 def test_deliberate_option_makes_an_arm_of_its_own_and_collapse_is_flagged(tmp_path):
-    faithful = _with_config(write_run(tmp_path / "a", "b0", 1, [48, 5, 0]))
-    floor = _with_config(write_run(tmp_path / "b", "b0", 1, [48, 55, 64]), reciprocal_floor_m=0.01)
+    faithful = _with_config(write_run(tmp_path / "a", "b0", 1, [48, 5, 0]), reciprocal_floor_m=1e-8)
+    floor = _with_config(write_run(tmp_path / "b", "b0", 1, [48, 55, 64]))
     e3 = write_run(tmp_path / "c", "e3", 1, [40, 50, 59])
     health = faithful / "checkpoints" / "step_000010000.health.json"
     health.write_text(json.dumps({"critic_optim_nonfinite": 1.0}))
     runs = load_runs([faithful, floor, e3])
-    assert [r.arm for r in runs] == ["e3", "b0", "b0+floor=0.01"]
+    assert [r.arm for r in runs] == ["e3", "b0", "b0+paper-exact"]
     rows = {r["arm"]: r for r in table_rows(runs)}
-    assert rows["b0"]["collapsed_seeds"] == [1] and rows["b0+floor=0.01"]["collapsed_seeds"] == []
-    assert rows["b0+floor=0.01"]["label"] == "Clearance (B0), floor 0.01 m"
-    faithful_run = [r for r in runs if r.arm == "b0"][0]
+    assert rows["b0+paper-exact"]["collapsed_seeds"] == [1] and rows["b0"]["collapsed_seeds"] == []
+    assert rows["b0+paper-exact"]["label"] == "Clearance (B0), paper-exact ε = 1e-8"
+    faithful_run = [r for r in runs if r.arm == "b0+paper-exact"][0]
     assert faithful_run.verdict.collapsed_at_env_steps == 20_000
     assert faithful_run.verdict.critic_frozen_at_env_steps == 10_000
     assert faithful_run.status == "stopped at 30,000 of 200,000 env steps"
     out = make_report([faithful, floor, e3], tmp_path / "out")
     md = out["markdown"].read_text()
     assert "0.0 †" in md and "## Collapsed runs" in md and "frozen" in md
-    assert "| 20,000 | 50.0 (1) | 5.0 (1) | 55.0 (1) |" in md
+    assert "| 20,000 | 50.0 (1) | 55.0 (1) | 5.0 (1) |" in md
 
 
 def test_baselines_and_density_enter_the_report(tmp_path, runs):
