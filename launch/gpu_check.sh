@@ -184,17 +184,17 @@ elif [ "$DEVICE" = cpu ]; then
 else
     HAVE_CUDA=$("$PYTHON" -c 'import torch; print(int(torch.cuda.is_available()))' 2>/dev/null || echo 0)
 fi
-"$PYTHON" -c 'import dclpp_dist.learner, zenoh, irsim' 2>/dev/null \
-    && record imports PASS "dclpp_dist.learner, zenoh, irsim" \
-    || record imports FAIL "python -c 'import dclpp_dist.learner, zenoh, irsim' failed"
+"$PYTHON" -c 'import dclpp_dist.learning.learner, zenoh, irsim' 2>/dev/null \
+    && record imports PASS "dclpp_dist.learning.learner, zenoh, irsim" \
+    || record imports FAIL "python -c 'import dclpp_dist.learning.learner, zenoh, irsim' failed"
 
 # ---- 1. tests --------------------------------------------------------------------------------
 phase 75
 if [ "$HAVE_CUDA" = 1 ] && ! "$PYTHON" -c 'import pytest' 2>/dev/null; then
     record tests FAIL "pytest is not installed: carry its wheels (see this script's header)"
 elif run_step tests 75 "$PYTHON" -m pytest -q -p no:cacheprovider -rs \
-    tests/unit/test_learner.py tests/unit/test_graph_capture.py tests/unit/test_static_batch.py \
-    tests/unit/test_replay_device.py; then
+    tests/unit/test_learner.py tests/unit/learning/test_graph_capture.py tests/unit/learning/test_static_batch.py \
+    tests/unit/learning/test_replay_device.py; then
     record tests PASS "$(grep -Eo '[0-9]+ passed[^=]*' "$OUT/tests.out" | tail -n 1)"
 fi
 

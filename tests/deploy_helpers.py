@@ -2,7 +2,7 @@
 
 import torch
 
-from dclpp_dist.checkpoint import save_checkpoint
+from dclpp_dist.learning.checkpoint import save_checkpoint
 from dclpp_dist.config import load_config
 
 TINY_SCENARIO = ["scenario.n_obstacles=3", "scenario.n_obstacles_consider_robot=1",
@@ -21,7 +21,7 @@ def write_policy_checkpoint(run_dir, variant, cfg=None, env_steps=1000, seed=0, 
     """A checkpoint of a randomly initialised learner whose actor weights are scaled up (so
     that actions spread over [-1, 1] and the robot turns), with learned encodings away from
     their initial values and, for F1/G2, a motion factor strictly inside (0, 1)."""
-    from dclpp_dist.learner import Learner
+    from dclpp_dist.learning.learner import Learner
 
     cfg = cfg or deploy_config(variant)
     torch.manual_seed(seed)

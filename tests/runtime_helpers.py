@@ -10,7 +10,7 @@ import time
 from pathlib import Path
 from typing import Callable
 
-from dclpp_dist.status import decode_status
+from dclpp_dist.runtime.status import decode_status
 from dclpp_dist.transport.keys import Keys
 from dclpp_dist.transport.zenoh_bus import ZenohBus
 

@@ -51,9 +51,9 @@ def untrained_checkpoint(directory: Path, variant: str) -> Path:
     """A checkpoint of a freshly initialised learner (default config, `variant`)."""
     import torch
 
-    from dclpp_dist.checkpoint import save_checkpoint
+    from dclpp_dist.learning.checkpoint import save_checkpoint
     from dclpp_dist.config import load_config
-    from dclpp_dist.learner import Learner
+    from dclpp_dist.learning.learner import Learner
 
     cfg = load_config([], [f"observation.variant={variant}"]).checked()
     learner = Learner(cfg.model, cfg.sac, variant)
@@ -66,8 +66,8 @@ def untrained_checkpoint(directory: Path, variant: str) -> Path:
 
 
 def _lockstep(bus, keys, robot, checkpoint: Path, n_tasks: int, drive) -> dict:
-    from dclpp_dist.evaluate import evaluate_checkpoint, select_tasks
-    from dclpp_dist.launch.closed_loop import play_lockstep
+    from dclpp_dist.evaluation.evaluate import evaluate_checkpoint, select_tasks
+    from dclpp_dist.deploy.closed_loop import play_lockstep
 
     tasks = select_tasks(n_tasks)
     got = play_lockstep(bus, keys, robot, tasks, drive=drive)
@@ -87,12 +87,12 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"--rate-hz must be in (0, 1000], got {args.rate_hz}")
     if not 0 <= args.lockstep <= 100:
         raise UserError(f"--lockstep must be in 0..100, got {args.lockstep}")
-    from dclpp_dist.env import NavEnv, validation_tasks
-    from dclpp_dist.evaluate import load_for_evaluation
-    from dclpp_dist.export import export_checkpoint
-    from dclpp_dist.launch.closed_loop import (play_realtime, spawn_drive, stop_drive,
+    from dclpp_dist.sim.env import NavEnv, validation_tasks
+    from dclpp_dist.evaluation.evaluate import load_for_evaluation
+    from dclpp_dist.deploy.export import export_checkpoint
+    from dclpp_dist.deploy.closed_loop import (play_realtime, spawn_drive, stop_drive,
                                                wait_for_drive)
-    from dclpp_dist.sim_robot import SimRobot
+    from dclpp_dist.deploy.sim_robot import SimRobot
     from dclpp_dist.transport.keys import DriveKeys
     from dclpp_dist.transport.zenoh_bus import ZenohBus
 

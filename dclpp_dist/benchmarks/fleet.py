@@ -109,7 +109,7 @@ class AloneLearner:
 
     def __init__(self, cfg, tmp: Path):
         from dclpp_dist.benchmarks.learner import synthetic_transitions
-        from dclpp_dist.launch import wiring
+        from dclpp_dist.runtime import wiring
 
         self.learner = wiring.make_learner(cfg)
         self.replay = wiring.make_replay(cfg, tmp / "alone")
@@ -163,9 +163,9 @@ def run(args: argparse.Namespace) -> int:
     from dclpp_dist.benchmarks.fleet_run import FleetRun
     from dclpp_dist.benchmarks.live_run import (exit_on_sigterm, free_endpoint, read_cpu_s,
                                                 read_memory)
-    from dclpp_dist.commands.runflags import run_secret
+    from dclpp_dist.transport.secret import run_secret
     from dclpp_dist.errors import UserError
-    from dclpp_dist.launch.supervisor import check_listen_endpoint
+    from dclpp_dist.runtime.supervisor import check_listen_endpoint
     from dclpp_dist.transport.keys import valid_run_id
 
     exit_on_sigterm()
@@ -183,7 +183,7 @@ def run(args: argparse.Namespace) -> int:
     load_start = os.getloadavg()
     with tempfile.TemporaryDirectory(prefix="dclpp-fleet-") as tmp:
         cfg = make_config(args, Path(tmp) / "run")
-        secret = run_secret(cfg)
+        secret = run_secret(cfg.transport.secret_file)
         alone_learner = AloneLearner(cfg, Path(tmp))
         own_cpus = os.sched_getaffinity(0)
         os.sched_setaffinity(0, args.learner_cpus or own_cpus)  # alone: where the learner runs

@@ -104,7 +104,7 @@ class FleetRun:
     # ---- start -------------------------------------------------------------------------------
 
     def start_learner(self) -> None:
-        from dclpp_dist.launch.processes import Endpoints, learner_main
+        from dclpp_dist.runtime.processes import Endpoints, learner_main
         from dclpp_dist.transport.keys import Keys
         from dclpp_dist.transport.zenoh_bus import ZenohBus
 
@@ -169,7 +169,7 @@ class FleetRun:
 
     def pump(self, seconds: float) -> None:
         """Keep the newest status of every process and time new weights for `seconds`."""
-        from dclpp_dist.status import decode_status
+        from dclpp_dist.runtime.status import decode_status
         from dclpp_dist.transport.messages import decode_weights
 
         deadline = time.monotonic() + seconds

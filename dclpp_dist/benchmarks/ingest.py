@@ -67,9 +67,9 @@ class Feeder:
 
 def measure(cfg, mode: str, seconds: float, rate: int, run_dir) -> dict:
     from dclpp_dist.benchmarks.learner import synthetic_transitions
-    from dclpp_dist.launch import wiring
-    from dclpp_dist.launch.learner_node import LearnerNode
-    from dclpp_dist.replay import UTDRateLimiter
+    from dclpp_dist.runtime import wiring
+    from dclpp_dist.runtime.learner_node import LearnerNode
+    from dclpp_dist.learning.replay import UTDRateLimiter
     from dclpp_dist.transport.local_bus import LocalBus
 
     bus = LocalBus()

@@ -85,8 +85,8 @@ def _naive_updater(cfg, variant: str, device):
     import torch
     from torchrl.objectives import SoftUpdate
 
-    from dclpp_dist.learner import make_naive_loss, motion_lambda_at
-    from dclpp_dist.models import Actor, QNetwork
+    from dclpp_dist.learning.learner import make_naive_loss, motion_lambda_at
+    from dclpp_dist.learning.models import Actor, QNetwork
 
     actor = Actor(cfg.model, variant, point_layer="conv1d").to(device)
     loss = make_naive_loss(actor, QNetwork(cfg.model, variant, "conv1d").to(device), cfg.sac)
@@ -136,8 +136,8 @@ def run(args: argparse.Namespace) -> int:
     import torch
 
     from dclpp_dist.errors import UserError
-    from dclpp_dist.learner import Learner
-    from dclpp_dist.replay import drain_prefetch, make_replay
+    from dclpp_dist.learning.learner import Learner
+    from dclpp_dist.learning.replay import drain_prefetch, make_replay
 
     extra = []
     if args.compile:

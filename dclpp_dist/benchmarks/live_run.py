@@ -69,8 +69,8 @@ class LiveRun:
         self.stop()
 
     def start(self) -> None:
-        from dclpp_dist.launch.processes import Endpoints, learner_main
-        from dclpp_dist.launch.supervisor import ActorPool
+        from dclpp_dist.runtime.processes import Endpoints, learner_main
+        from dclpp_dist.runtime.supervisor import ActorPool
         from dclpp_dist.transport.keys import Keys
         from dclpp_dist.transport.zenoh_bus import ZenohBus
 
@@ -101,7 +101,7 @@ class LiveRun:
 
     def pump(self, seconds: float) -> None:
         """Keep the newest status of every process for `seconds`; fails if a process died."""
-        from dclpp_dist.status import decode_status
+        from dclpp_dist.runtime.status import decode_status
 
         deadline = time.monotonic() + seconds
         while True:

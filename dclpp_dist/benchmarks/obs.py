@@ -53,7 +53,7 @@ def make_scans(seed: int, n_scans: int = N_DISTINCT_SCANS, n_beams: int = N_BEAM
 
 def time_variant(variant: str, scans, n_timed: int, rule: str) -> float:
     """Mean wall time of one `observe` call [µs], after warm-up."""
-    from dclpp_dist.observation import observe
+    from dclpp_dist.sim.observation import observe
 
     n = len(scans)
     for i in range(WARMUP_CALLS):

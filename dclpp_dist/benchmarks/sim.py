@@ -53,8 +53,8 @@ def run(args) -> int:
     import numpy as np
     import torch
 
-    from dclpp_dist import env as navenv
-    from dclpp_dist.reward import inside_world
+    from dclpp_dist.sim import env as navenv
+    from dclpp_dist.sim.reward import inside_world
 
     torch.set_num_threads(1)
     extra = [f"observation.variant={args.variant}"] if args.variant else []

@@ -159,7 +159,7 @@ def run(args: argparse.Namespace) -> int:
     from dclpp_dist.benchmarks.live_run import (START_TIMEOUT_S, LiveRun, exit_on_sigterm,
                                                 transition_bytes)
     from dclpp_dist.errors import UserError
-    from dclpp_dist.replay import STORAGE_SUBDIR
+    from dclpp_dist.learning.replay import STORAGE_SUBDIR
 
     exit_on_sigterm()
     total_s = args.minutes * 60.0

@@ -1,6 +1,6 @@
 """Synthetic actors for `bench fleet`: an ActorNode on the wire, replaying pre-made transitions.
 
-A `SyntheticActor` does what `launch.actor_node.ActorNode` does over its own bus session —
+A `SyntheticActor` does what `runtime.actor_node.ActorNode` does over its own bus session —
 liveliness token, learner watch, `weights/latest` query when the learner appears, newest-only
 weight and control subscriptions, reliable transition chunks with per-incarnation sequence
 numbers, status once a second, HMAC on every frame when a secret is set — but instead of
@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from dclpp_dist.status import RateMeter, StatusPublisherState, encode_status
+from dclpp_dist.runtime.status import RateMeter, StatusPublisherState, encode_status
 from dclpp_dist.transport.codec import CodecError
 from dclpp_dist.transport.keys import Keys
 from dclpp_dist.transport.messages import (TransitionChunk, TransitionSpec, decode_control,
@@ -221,7 +221,7 @@ def fleet_process_main(cfg_dict: dict, index: int, actor_ids: list[int], connect
     result (sent counts, adoption times) to `result_path`.
     """
     from dclpp_dist.config import STATE_DIM, VARIANT_CHANNELS, config_from_dict
-    from dclpp_dist.launch import wiring
+    from dclpp_dist.runtime import wiring
     from dclpp_dist.transport.zenoh_bus import ZenohBus
 
     wiring.set_actor_threads()

@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 from dclpp_dist.cli_util import positive_int
-from dclpp_dist.commands.runflags import add_run_flags, config_from_run_flags, run_secret
+from dclpp_dist.commands.runflags import add_run_flags, config_from_run_flags
+from dclpp_dist.transport.secret import run_secret
 
 
 def register(subparsers) -> None:
@@ -36,14 +37,14 @@ def run(args) -> int:
     if args.actor_id_base is not None and args.actor_id_base < 0:
         raise UserError("--actor-id-base must be >= 0")
     cfg = config_from_run_flags(args)
-    from dclpp_dist.launch.processes import Endpoints
-    from dclpp_dist.launch.supervisor import run_actors
+    from dclpp_dist.runtime.processes import Endpoints
+    from dclpp_dist.runtime.supervisor import run_actors
 
     connect = args.connect if args.connect is not None else [cfg.transport.connect]
     endpoints = Endpoints(connect=tuple(connect), zenoh_config=cfg.transport.zenoh_config)
     base = args.actor_id_base
     ids = ([None] * args.actors if base is None else list(range(base, base + args.actors)))
-    from dclpp_dist.launch import wiring
+    from dclpp_dist.runtime import wiring
 
     wiring.setup_logging()
-    return run_actors(cfg, endpoints, ids, secret=run_secret(cfg))
+    return run_actors(cfg, endpoints, ids, secret=run_secret(cfg.transport.secret_file))

@@ -22,7 +22,7 @@ def register(subparsers) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from dclpp_dist.errors import UserError
-    from dclpp_dist.results_bundle import collect_run
+    from dclpp_dist.evaluation.results_bundle import collect_run
 
     out = Path(args.out)
     if out.exists() and not out.is_dir():

@@ -1,5 +1,5 @@
 """`dclpp-dist drive --policy policy.onnx --connect ENDPOINT [--prefix KEY]`: an exported policy
-driving a robot over Zenoh (`dclpp_dist.drive`, `dclpp_dist.launch.drive_node`)."""
+driving a robot over Zenoh (`dclpp_dist.deploy.drive`, `dclpp_dist.deploy.drive_node`)."""
 
 from __future__ import annotations
 
@@ -52,7 +52,7 @@ def _check_endpoint(endpoint: str) -> None:
 def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from dclpp_dist.drive import DriveSettings
+    from dclpp_dist.deploy.drive import DriveSettings
     from dclpp_dist.transport.keys import valid_prefix
 
     for endpoint in args.connect:
@@ -62,10 +62,10 @@ def run(args: argparse.Namespace) -> int:
                         "'-' or '_' (no wildcards)")
     if args.zenoh_config and not Path(args.zenoh_config).is_file():
         raise UserError(f"--zenoh-config: file not found: {args.zenoh_config}")
-    from dclpp_dist.onnx_policy import OnnxPolicy
+    from dclpp_dist.deploy.onnx_policy import OnnxPolicy
 
     OnnxPolicy.load(args.policy)  # a bad policy or sidecar is a UserError before Zenoh starts
-    from dclpp_dist.launch.drive_node import drive_main
+    from dclpp_dist.deploy.drive_node import drive_main
 
     settings = DriveSettings(scan_timeout_s=args.scan_timeout_s,
                              odometry_timeout_s=args.odometry_timeout_s,

@@ -1,5 +1,5 @@
 """`dclpp-dist evaluate PATH | --expert | --baseline NAME`: deterministic success, collision, timeout rates on the
-validation tasks, saved beside each checkpoint (`dclpp_dist.evaluate`)."""
+validation tasks, saved beside each checkpoint (`dclpp_dist.evaluation.evaluate`)."""
 
 from __future__ import annotations
 
@@ -110,7 +110,7 @@ def _summary_lines(name: str, doc: dict[str, Any]) -> list[str]:
 
 
 def _result_entry(path: Path, doc: dict[str, Any]) -> dict[str, Any]:
-    from dclpp_dist.eval_results import eval_json_path
+    from dclpp_dist.evaluation.eval_results import eval_json_path
 
     return {"checkpoint": str(path), "env_steps": doc["env_steps"], "variant": doc["variant"],
             "run_seed": doc["run_seed"], "n_tasks": doc["n_tasks"], "metrics": doc["metrics"],
@@ -118,8 +118,8 @@ def _result_entry(path: Path, doc: dict[str, Any]) -> dict[str, Any]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from dclpp_dist import evaluate as ev
-    from dclpp_dist.checkpoint import list_checkpoints
+    from dclpp_dist.evaluation import evaluate as ev
+    from dclpp_dist.learning.checkpoint import list_checkpoints
 
     _check_args(args)
     progress = ProgressBar()

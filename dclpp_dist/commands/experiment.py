@@ -63,7 +63,7 @@ def register(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from dclpp_dist.experiment import Grid, plan, run_grid, train_command
+    from dclpp_dist.evaluation.experiment import Grid, plan, run_grid, train_command
 
     if args.tasks > 100:
         raise UserError(f"--tasks must be in 1..100 (got {args.tasks})")

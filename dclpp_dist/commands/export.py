@@ -1,5 +1,5 @@
 """`dclpp-dist export CHECKPOINT --out policy.onnx`: the deterministic policy as ONNX plus its
-sidecar JSON (`dclpp_dist.export`)."""
+sidecar JSON (`dclpp_dist.deploy.export`)."""
 
 from __future__ import annotations
 
@@ -25,7 +25,7 @@ def register(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from dclpp_dist.export import export_checkpoint, sidecar_path
+    from dclpp_dist.deploy.export import export_checkpoint, sidecar_path
 
     sidecar = export_checkpoint(args.checkpoint, args.out)
     sys.stderr.write(f"wrote {args.out} and {sidecar_path(args.out)} (variant "

@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 from dclpp_dist.commands.runflags import (add_run_flags, config_from_run_flags,
-                                          resolve_auto_resume, run_secret)
+                                          resolve_auto_resume)
+from dclpp_dist.transport.secret import run_secret
 
 
 def register(subparsers) -> None:
@@ -21,9 +22,9 @@ def run(args) -> int:
     cfg = config_from_run_flags(args)
     from pathlib import Path
 
-    from dclpp_dist.launch.processes import Endpoints, learner_main
-    from dclpp_dist.launch.resume import check_fresh_run_dir
-    from dclpp_dist.launch.supervisor import check_listen_endpoint
+    from dclpp_dist.runtime.processes import Endpoints, learner_main
+    from dclpp_dist.runtime.resume import check_fresh_run_dir
+    from dclpp_dist.runtime.supervisor import check_listen_endpoint
 
     listen = args.listen if args.listen is not None else [cfg.transport.listen]
     for endpoint in listen:
@@ -33,4 +34,4 @@ def run(args) -> int:
     endpoints = Endpoints(listen=tuple(listen), connect=tuple(args.connect),
                           zenoh_config=cfg.transport.zenoh_config)
     return learner_main(cfg.to_dict(), cfg.run.run_dir, endpoints, resume=bool(args.resume),
-                        secret=run_secret(cfg))
+                        secret=run_secret(cfg.transport.secret_file))

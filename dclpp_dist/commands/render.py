@@ -39,8 +39,8 @@ def _checkpoint_path(path: Path) -> Path:
     if path.is_file():
         return path
     if path.is_dir():
-        from dclpp_dist.checkpoint import latest_checkpoint
-        from dclpp_dist.evaluate import resolve_run_dir
+        from dclpp_dist.learning.checkpoint import latest_checkpoint
+        from dclpp_dist.evaluation.evaluate import resolve_run_dir
 
         found = latest_checkpoint(resolve_run_dir(path))
         if found is None:
@@ -58,10 +58,10 @@ def run(args: argparse.Namespace) -> int:
     os.environ.setdefault("MPLBACKEND", "Agg")
     from dataclasses import replace
 
-    from dclpp_dist import evaluate as ev
+    from dclpp_dist.evaluation import evaluate as ev
 
     if args.expert:
-        from dclpp_dist.expert import PIDExpert
+        from dclpp_dist.sim.expert import PIDExpert
 
         cfg = config_from_args(args)
         agent = PIDExpert(dt_s=cfg.scenario.step_time_s)
@@ -73,8 +73,8 @@ def run(args: argparse.Namespace) -> int:
         label = f"{loaded.meta['variant']} {loaded.path.name}"
     if args.max_steps:
         cfg = replace(cfg, scenario=replace(cfg.scenario, max_steps=args.max_steps))
-    from dclpp_dist.env import NavEnv
-    from dclpp_dist.render import render_episode
+    from dclpp_dist.sim.env import NavEnv
+    from dclpp_dist.evaluation.render import render_episode
 
     env = NavEnv(cfg.scenario, cfg.observation, run_seed=cfg.run.seed)
     result = render_episode(env, agent, args.task, args.out, fps=args.fps, every=args.every,
@@ -84,7 +84,7 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print_json({"path": str(result["path"]), "frames": result["frames"], "summary": s})
     else:
-        from dclpp_dist.metrics import outcome
+        from dclpp_dist.evaluation.metrics import outcome
 
         print(f"task {s['task_seed']}: {outcome(s)} after {s['steps']} steps "
               f"({s['time_s']:.1f} s, path {s['path_length_m']:.1f} m)")

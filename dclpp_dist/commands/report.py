@@ -26,7 +26,7 @@ def register(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from dclpp_dist.report import make_report
+    from dclpp_dist.evaluation.report import make_report
 
     density = None
     if args.density:
@@ -43,7 +43,7 @@ def _scenario_density(run_dir: str) -> dict:
     from pathlib import Path
 
     from dclpp_dist.config import Config, config_from_dict
-    from dclpp_dist.density import scenario_density
+    from dclpp_dist.sim.density import scenario_density
 
     try:
         cfg = config_from_dict(json.loads((Path(run_dir) / "config.json").read_text()))

@@ -23,8 +23,8 @@ def register(subparsers) -> None:
 
 def run(args) -> int:
     from dclpp_dist.errors import UserError
-    from dclpp_dist.launch.processes import StopFlag
-    from dclpp_dist.launch.supervisor import check_listen_endpoint
+    from dclpp_dist.runtime.processes import StopFlag
+    from dclpp_dist.runtime.supervisor import check_listen_endpoint
     from dclpp_dist.transport.bus import BusError
     from dclpp_dist.transport.zenoh_bus import ZenohBus
 

@@ -35,7 +35,7 @@ def config_from_run_flags(args: argparse.Namespace, extra: dict | None = None) -
     """Defaults < stored config (--resume) < --config files < --set < explicit flags."""
     base = None
     if getattr(args, "resume", None):
-        from dclpp_dist.launch.resume import resume_config
+        from dclpp_dist.runtime.resume import resume_config
 
         base = apply_dict(Config(), resume_config(Path(args.resume)), f"{args.resume} (stored)")
     cfg = load_config(args.config, args.overrides, base=base)
@@ -80,7 +80,7 @@ def resolve_auto_resume(args: argparse.Namespace) -> None:
         raise UserError("--auto-resume and --resume exclude each other: use one")
     import sys
 
-    from dclpp_dist.checkpoint import latest_checkpoint
+    from dclpp_dist.learning.checkpoint import latest_checkpoint
 
     run_dir = Path(config_from_run_flags(args).run.run_dir)
     newest = latest_checkpoint(run_dir)
@@ -93,14 +93,3 @@ def resolve_auto_resume(args: argparse.Namespace) -> None:
     print(f"dclpp-dist: --auto-resume: continuing the run in {run_dir} from {newest.name}",
           file=sys.stderr, flush=True)
 
-
-def run_secret(cfg: Config) -> bytes | None:
-    """The run's HMAC secret (DCLPP_SECRET or transport.secret_file), or None with one warning."""
-    import logging
-
-    from dclpp_dist.transport.secret import load_secret, warn_unauthenticated_once
-
-    secret = load_secret(cfg.transport.secret_file or None)
-    if secret is None:
-        warn_unauthenticated_once(logging.getLogger("dclpp"))
-    return secret

@@ -66,7 +66,7 @@ class StatusBoard:
 
     def add(self, key: str, payload: bytes) -> dict[str, Any] | None:
         """The decoded message if it is a valid status of this run (then kept), else None."""
-        from dclpp_dist.status import decode_status
+        from dclpp_dist.runtime.status import decode_status
         from dclpp_dist.transport.keys import KeyFormatError
 
         try:
@@ -117,7 +117,7 @@ def _header(run_id: str, where: str, board: StatusBoard) -> str:
 
 def _print_view(args: argparse.Namespace, where: str, board: StatusBoard) -> None:
     from dclpp_dist.cli_util import print_json
-    from dclpp_dist.status_summary import format_view
+    from dclpp_dist.runtime.status_summary import format_view
 
     if args.json:
         for message in board.ordered():
@@ -158,7 +158,7 @@ def _once(args, where, subscription, board, deadline: float) -> int:
 
 def _live(args, where, subscription, board) -> int:
     from dclpp_dist.cli_util import print_json
-    from dclpp_dist.status_summary import format_view
+    from dclpp_dist.runtime.status_summary import format_view
 
     if args.json:
         while True:

@@ -7,7 +7,8 @@ from pathlib import Path
 
 from dclpp_dist.cli_util import positive_int
 from dclpp_dist.commands.runflags import (add_run_flags, config_from_run_flags,
-                                          resolve_auto_resume, run_secret)
+                                          resolve_auto_resume)
+from dclpp_dist.transport.secret import run_secret
 
 
 def register(subparsers) -> None:
@@ -31,19 +32,19 @@ def run(args) -> int:
     resolve_auto_resume(args)
     cfg = config_from_run_flags(args, extra)
     run_dir = Path(cfg.run.run_dir)
-    from dclpp_dist.launch import wiring
-    from dclpp_dist.launch.resume import check_fresh_run_dir
+    from dclpp_dist.runtime import wiring
+    from dclpp_dist.runtime.resume import check_fresh_run_dir
 
     if not args.resume:
         check_fresh_run_dir(run_dir)
     if not args.serial:
-        from dclpp_dist.launch.supervisor import check_listen_endpoint
+        from dclpp_dist.runtime.supervisor import check_listen_endpoint
 
         check_listen_endpoint(cfg.transport.listen)
     wiring.setup_logging()
     if args.serial:
-        from dclpp_dist.launch.processes import StopFlag
-        from dclpp_dist.launch.serial import run_serial
+        from dclpp_dist.runtime.processes import StopFlag
+        from dclpp_dist.runtime.serial import run_serial
 
         stop = StopFlag().install()
         node = run_serial(cfg, run_dir, resume=bool(args.resume), should_stop=stop)
@@ -54,7 +55,7 @@ def run(args) -> int:
         print(f"serial run {how}: {node.env_steps} env steps, {node.learner.updates} updates; "
               f"checkpoints in {run_dir / 'checkpoints'}")
         return 0
-    from dclpp_dist.launch.supervisor import run_training
+    from dclpp_dist.runtime.supervisor import run_training
 
     eval_watcher = None
     if args.eval_every:
@@ -62,7 +63,7 @@ def run(args) -> int:
     try:
         return run_training(cfg, run_dir, cfg.transport.listen,
                             zenoh_config=cfg.transport.zenoh_config, resume=bool(args.resume),
-                            secret=run_secret(cfg))
+                            secret=run_secret(cfg.transport.secret_file))
     finally:
         if eval_watcher is not None:
             eval_watcher.terminate()
@@ -73,7 +74,7 @@ def start_eval_watcher(run_dir: Path, every_env_steps: int, tasks: int = 100):
     """A spawned process that evaluates new checkpoints of `run_dir` as they appear."""
     import multiprocessing as mp
 
-    from dclpp_dist.launch.eval_watcher import watcher_main
+    from dclpp_dist.evaluation.eval_watcher import watcher_main
 
     p = mp.get_context("spawn").Process(target=watcher_main, args=(str(run_dir), tasks),
                                         kwargs={"every_env_steps": every_env_steps},

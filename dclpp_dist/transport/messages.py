@@ -6,7 +6,7 @@ state: the newest wins, ordered by (`epoch`, `version`), the epoch naming the le
 incarnation. Every transition carries the policy version
 that produced it (-1: the warm-start expert). Decoding validates; a bad message raises
 `MessageError(reason)`, a CodecError, so one `except CodecError as e: rejected[e.reason] += 1`
-covers both layers. Status payloads belong to `dclpp_dist.status`.
+covers both layers. Status payloads belong to `dclpp_dist.runtime.status`.
 
 Example:
     >>> spec = TransitionSpec(n_bins=90, channels=3)

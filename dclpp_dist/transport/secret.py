@@ -96,3 +96,12 @@ def warn_unauthenticated_once(logger: logging.Logger) -> bool:
                    "authenticated, so anyone who can reach the endpoint can inject transitions "
                    "or weights", ENV_VAR)
     return True
+
+
+def run_secret(secret_file: str = "") -> bytes | None:
+    """The run's HMAC secret (`transport.secret_file`, else $DCLPP_SECRET), or None with one
+    warning that messages go unauthenticated."""
+    secret = load_secret(secret_file or None)
+    if secret is None:
+        warn_unauthenticated_once(logging.getLogger("dclpp"))
+    return secret

@@ -12,7 +12,7 @@ import time
 import torch
 
 from dclpp_dist.benchmarks.synthetic_actor import make_transition_pool
-from dclpp_dist.launch.learner_node import chunk_to_tensordict
+from dclpp_dist.runtime.learner_node import chunk_to_tensordict
 from dclpp_dist.transport.messages import (TransitionChunk, TransitionSpec, decode_transitions,
                                            encode_transitions)
 

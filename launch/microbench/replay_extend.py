@@ -14,7 +14,7 @@ import torch
 
 from dclpp_dist.benchmarks.learner import synthetic_transitions
 from dclpp_dist.config import load_config
-from dclpp_dist.launch import wiring
+from dclpp_dist.runtime import wiring
 
 CHUNKS, ROWS, ROUNDS = 64, 50, 20
 

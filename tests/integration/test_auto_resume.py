@@ -7,7 +7,7 @@ import signal
 
 import pytest
 
-from dclpp_dist.checkpoint import latest_checkpoint, load_checkpoint
+from dclpp_dist.learning.checkpoint import latest_checkpoint, load_checkpoint
 from tests.runtime_helpers import TINY, StatusWatcher, kill_group, spawn_cli
 
 pytestmark = pytest.mark.slow

@@ -6,12 +6,12 @@ import time
 import numpy as np
 import pytest
 
-from dclpp_dist.env import NavEnv, validation_tasks
-from dclpp_dist.evaluate import PolicyAgent, load_for_evaluation, make_policy, run_episode
-from dclpp_dist.export import export_checkpoint
-from dclpp_dist.launch.closed_loop import (_publish_step, play_lockstep, play_realtime,
+from dclpp_dist.sim.env import NavEnv, validation_tasks
+from dclpp_dist.evaluation.evaluate import PolicyAgent, load_for_evaluation, make_policy, run_episode
+from dclpp_dist.deploy.export import export_checkpoint
+from dclpp_dist.deploy.closed_loop import (publish_step, play_lockstep, play_realtime,
                                            spawn_drive, stop_drive, wait_for_drive)
-from dclpp_dist.sim_robot import SimRobot
+from dclpp_dist.deploy.sim_robot import SimRobot
 from dclpp_dist.transport.drive_messages import decode_command, decode_drive_status, encode_goal
 from dclpp_dist.transport.keys import DriveKeys
 from tests.deploy_helpers import write_policy_checkpoint
@@ -110,7 +110,7 @@ def _check_safety(bus, keys, robot):
     robot.start(TASKS[1])
     bus.put(keys.goal, b"DCLP")                                   # truncated: ignored
     bus.put(keys.goal, encode_goal(robot.goal()))
-    _publish_step(bus, keys, robot, 10_000, time.monotonic())
+    publish_step(bus, keys, robot, 10_000, time.monotonic())
     driving = _wait(commands, lambda c: c.scan_seq == 10_000)
     assert not driving.stop
     stop = _wait(commands, lambda c: c.scan_seq == -1)          # nothing more: scan timeout

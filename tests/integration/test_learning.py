@@ -28,13 +28,13 @@ import numpy as np
 import pytest
 import torch
 
-from dclpp_dist.checkpoint import list_checkpoints
+from dclpp_dist.learning.checkpoint import list_checkpoints
 from dclpp_dist.config import load_config
-from dclpp_dist.env import NavEnv, TaskSpec
-from dclpp_dist.evaluate import evaluate_checkpoint, play_tasks, run_episode, select_tasks
-from dclpp_dist.expert import PIDExpert
-from dclpp_dist.launch.serial import run_serial
-from dclpp_dist.metrics import OUTCOMES, outcome
+from dclpp_dist.sim.env import NavEnv, TaskSpec
+from dclpp_dist.evaluation.evaluate import evaluate_checkpoint, play_tasks, run_episode, select_tasks
+from dclpp_dist.sim.expert import PIDExpert
+from dclpp_dist.runtime.serial import run_serial
+from dclpp_dist.evaluation.metrics import OUTCOMES, outcome
 
 pytestmark = pytest.mark.slow
 

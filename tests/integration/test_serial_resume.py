@@ -14,10 +14,10 @@ import time
 
 import pytest
 
-from dclpp_dist.checkpoint import latest_checkpoint, list_checkpoints, load_checkpoint
+from dclpp_dist.learning.checkpoint import latest_checkpoint, list_checkpoints, load_checkpoint
 from dclpp_dist.config import load_config
-from dclpp_dist.env import training_task_seed
-from dclpp_dist.launch import wiring
+from dclpp_dist.sim.env import training_task_seed
+from dclpp_dist.runtime import wiring
 from tests.runtime_helpers import SMALL_MODEL, TINY, child_env, spawn_cli
 
 pytestmark = pytest.mark.slow

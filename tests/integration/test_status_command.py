@@ -9,7 +9,7 @@ import time
 import pytest
 
 from dclpp_dist.commands.status import StatusBoard
-from dclpp_dist.status import (ACTOR_FIELDS, LEARNER_FIELDS, StatusPublisherState,
+from dclpp_dist.runtime.status import (ACTOR_FIELDS, LEARNER_FIELDS, StatusPublisherState,
                                encode_status)
 from dclpp_dist.transport.keys import Keys
 from dclpp_dist.transport.zenoh_bus import ZenohBus

@@ -17,7 +17,7 @@ import time
 
 import pytest
 
-from dclpp_dist.status import StatusPublisherState, encode_status
+from dclpp_dist.runtime.status import StatusPublisherState, encode_status
 from dclpp_dist.transport.bus import BusError
 from dclpp_dist.transport.keys import Keys
 from dclpp_dist.transport.zenoh_bus import ZenohBus

@@ -7,7 +7,7 @@ import signal
 
 import pytest
 
-from dclpp_dist.status import ACTOR_FIELDS, COMMON_FIELDS, LEARNER_FIELDS
+from dclpp_dist.runtime.status import ACTOR_FIELDS, COMMON_FIELDS, LEARNER_FIELDS
 from tests.runtime_helpers import TINY, StatusWatcher, kill_group, spawn_cli
 
 pytestmark = pytest.mark.slow

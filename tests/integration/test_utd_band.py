@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import pytest
 
-from dclpp_dist.checkpoint import list_checkpoints, load_checkpoint
+from dclpp_dist.learning.checkpoint import list_checkpoints, load_checkpoint
 from tests.runtime_helpers import SMALL_MODEL, TINY, StatusWatcher, kill_group, spawn_cli
 
 pytestmark = pytest.mark.slow

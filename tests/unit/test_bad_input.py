@@ -6,7 +6,7 @@ import sys
 import pytest
 import torch
 
-from dclpp_dist.checkpoint import save_checkpoint
+from dclpp_dist.learning.checkpoint import save_checkpoint
 from dclpp_dist.config import Config
 
 CASES = [

@@ -1,0 +1,142 @@
+"""Evaluation result files: `<checkpoint>.eval.json` and `.eval.csv` beside each checkpoint.
+
+`checkpoints/step_000010000.pt` is evaluated into `checkpoints/step_000010000.eval.json`:
+
+    {"schema": 1, "checkpoint": "step_000010000.pt", "env_steps": 10000, "variant": "b0",
+     "run_seed": 1, "n_tasks": 100, "metrics": summarize_episodes(episodes),
+     "episodes": [{task_seed, speed_limit_mps, steps, time_s, path_length_m, arrived, collided,
+                   left_world, truncated}, ...]}
+
+plus any extra `meta` keys the evaluator adds (e.g. "device"), which readers ignore. The CSV holds
+one row per episode (`CSV_COLUMNS`). Both are written atomically, the CSV first: a JSON file
+present means the evaluation of that checkpoint finished.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import re
+from pathlib import Path
+from typing import Any
+
+from dclpp_dist.atomic import write_atomic
+from dclpp_dist.learning.checkpoint import CHECKPOINT_DIR
+from dclpp_dist.errors import UserError
+from dclpp_dist.evaluation.metrics import EPISODE_FIELDS, outcome, summarize_episodes
+
+EVAL_SCHEMA = 1
+REQUIRED_META = ("env_steps", "variant", "run_seed")
+REQUIRED_KEYS = ("schema", "checkpoint", "env_steps", "variant", "run_seed", "n_tasks", "metrics",
+                 "episodes")
+CSV_COLUMNS = ("checkpoint", "env_steps", "variant", "run_seed", "task_seed", "speed_limit_mps",
+               "outcome", "steps", "time_s", "path_length_m", "arrived", "collided", "left_world",
+               "truncated")
+_EVAL_NAME = re.compile(r"^step_(\d{9})\.eval\.json$")
+_INT_FIELDS = ("task_seed", "steps")
+_FLOAT_FIELDS = ("speed_limit_mps", "time_s", "path_length_m")
+_BOOL_FIELDS = ("arrived", "collided", "left_world", "truncated")
+
+
+def eval_json_path(checkpoint_path: str | Path) -> Path:
+    """`.../step_000010000.pt` -> `.../step_000010000.eval.json`."""
+    return Path(checkpoint_path).with_suffix(".eval.json")
+
+
+def eval_csv_path(checkpoint_path: str | Path) -> Path:
+    """`.../step_000010000.pt` -> `.../step_000010000.eval.csv`."""
+    return Path(checkpoint_path).with_suffix(".eval.csv")
+
+
+def list_eval_results(run_dir: str | Path) -> list[Path]:
+    """The run's evaluation JSON files, oldest checkpoint first."""
+    directory = Path(run_dir) / CHECKPOINT_DIR
+    if not directory.is_dir():
+        return []
+    return sorted(p for p in directory.iterdir() if _EVAL_NAME.match(p.name))
+
+
+def _plain_episode(summary: dict[str, Any]) -> dict[str, Any]:
+    """The summary with the known fields as plain int/float/bool (env values may be numpy)."""
+    missing = [k for k in EPISODE_FIELDS if k not in summary]
+    if missing:
+        raise ValueError(f"episode summary lacks {', '.join(missing)}")
+    plain = dict(summary)
+    plain.update({k: int(summary[k]) for k in _INT_FIELDS})
+    plain.update({k: float(summary[k]) for k in _FLOAT_FIELDS})
+    plain.update({k: bool(summary[k]) for k in _BOOL_FIELDS})
+    return plain
+
+
+def _json_default(obj: Any) -> Any:
+    if hasattr(obj, "item"):  # numpy and torch scalars among extra fields
+        return obj.item()
+    raise TypeError(f"{type(obj).__name__} is not JSON serializable")
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    write_atomic(path, lambda f: f.write(text), binary=False)
+
+
+def write_eval_results(checkpoint_path: str | Path, meta: dict[str, Any],
+                       summaries: list[dict[str, Any]]) -> tuple[Path, Path]:
+    """Write the evaluation of one checkpoint; returns (json_path, csv_path).
+
+    `meta` needs env_steps, variant and run_seed; its other keys are stored as they are.
+    """
+    checkpoint_path = Path(checkpoint_path)
+    missing = [k for k in REQUIRED_META if k not in meta]
+    if missing:
+        raise ValueError(f"evaluation meta lacks {', '.join(missing)}")
+    episodes = [_plain_episode(s) for s in summaries]
+    doc = {**meta, "schema": EVAL_SCHEMA, "checkpoint": checkpoint_path.name,
+           "env_steps": int(meta["env_steps"]), "variant": str(meta["variant"]),
+           "run_seed": int(meta["run_seed"]), "n_tasks": len(episodes),
+           "metrics": summarize_episodes(episodes), "episodes": episodes}
+
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=CSV_COLUMNS, extrasaction="ignore", lineterminator="\n")
+    writer.writeheader()
+    for episode in episodes:
+        writer.writerow({**episode, "checkpoint": doc["checkpoint"], "env_steps": doc["env_steps"],
+                         "variant": doc["variant"], "run_seed": doc["run_seed"],
+                         "outcome": outcome(episode)})
+    json_path, csv_path = eval_json_path(checkpoint_path), eval_csv_path(checkpoint_path)
+    _write_atomic(csv_path, buf.getvalue())
+    _write_atomic(json_path, json.dumps(doc, indent=1, default=_json_default) + "\n")
+    return json_path, csv_path
+
+
+def read_eval_results(path: str | Path) -> dict[str, Any]:
+    """The evaluation document at `path`, or a UserError for a missing, corrupt or foreign file."""
+    p = Path(path)
+    if not p.is_file():
+        raise UserError(f"evaluation result not found: {p}")
+    try:
+        doc = json.loads(p.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise UserError(f"{p}: not a readable evaluation result ({type(exc).__name__}: "
+                        f"{str(exc).splitlines()[0][:100]})") from None
+    if not isinstance(doc, dict):
+        raise UserError(f"{p}: not a dclpp-dist evaluation result (not a JSON object)")
+    missing = [k for k in REQUIRED_KEYS if k not in doc]
+    if missing:
+        raise UserError(f"{p}: not a dclpp-dist evaluation result (missing {', '.join(missing)})")
+    if doc["schema"] != EVAL_SCHEMA:
+        raise UserError(f"{p}: evaluation schema {doc['schema']!r} is not supported "
+                        f"(this version reads {EVAL_SCHEMA})")
+    problems = []
+    for key, kind in (("env_steps", int), ("run_seed", int), ("n_tasks", int), ("variant", str),
+                      ("checkpoint", str), ("metrics", dict), ("episodes", list)):
+        if not isinstance(doc[key], kind) or isinstance(doc[key], bool):
+            problems.append(f"{key} is not {kind.__name__}")
+    if not problems:
+        if doc["n_tasks"] != len(doc["episodes"]):
+            problems.append(f"n_tasks {doc['n_tasks']} != {len(doc['episodes'])} episodes")
+        rates = doc["metrics"].get("rates")
+        if not isinstance(rates, dict) or not isinstance(rates.get("success"), (int, float)):
+            problems.append("metrics.rates.success is missing")
+    if problems:
+        raise UserError(f"{p}: corrupt evaluation result ({'; '.join(problems)})")
+    return doc

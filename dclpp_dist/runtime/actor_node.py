@@ -1,0 +1,197 @@
+"""Actor node: runs an `Actor` against a bus — weights and control in, transition chunks out.
+
+The actor waits while no learner is alive (so nothing is sent into the void), fetches
+`weights/latest` whenever a learner (re)appears, obeys the learner's pause signal, and sends
+every chunk reliably with a per-incarnation sequence number.
+
+It also waits while the learner is silent: no control message (the learner sends one every
+0.5 s) for `learner_silent_s`. A learner busy elsewhere (a checkpoint) or cut off by a
+partition reads nothing, and a reliable put into a full link blocks; Zenoh cannot close a link
+while a put waits on it, so after a partition that outlived the lease the actor would stay
+frozen until `wait_before_close`. Waiting first keeps what is queued small.
+"""
+
+from __future__ import annotations
+
+import logging
+import secrets as pysecrets
+import time
+from typing import Any
+
+import numpy as np
+
+from dclpp_dist.runtime.actor import Actor
+from dclpp_dist.runtime.status import RateMeter, StatusPublisherState, encode_status
+from dclpp_dist.transport.codec import CodecError
+from dclpp_dist.transport.keys import Keys
+from dclpp_dist.transport.messages import (TransitionChunk, decode_control, decode_weights,
+                                           encode_transitions)
+
+log = logging.getLogger("dclpp.actor")
+
+IDLE_SLEEP_S = 0.005
+WEIGHTS_QUERY_TIMEOUT_S = 2.0
+LEARNER_SILENT_S = 2.0
+"""No control message for this long [s] (4 of the learner's 0.5 s periods): collection waits."""
+
+
+class ActorNode:
+    """One actor's side of a run over any `Bus`."""
+
+    def __init__(self, run_id: str, bus, actor: Actor, *, status_every_s: float = 1.0,
+                 secret: bytes | None = None, learner_silent_s: float | None = LEARNER_SILENT_S):
+        self.bus = bus
+        self.actor = actor
+        self.keys = Keys(run_id)
+        self.secret = secret
+        self.status_every_s = status_every_s
+        self.incarnation = pysecrets.randbits(63)
+        self.seq = 0
+        self.transitions_sent = 0
+        self.paused = False
+        self.run_finished = False
+        """The learner said the run reached its target: the actor's process may exit."""
+        self.learner_alive = False
+        self.learner_silent_s = learner_silent_s
+        """None: never wait for a silent learner (serial mode: one loop, no network)."""
+        self._control_heard: float | None = None
+        """Monotonic time of the last valid control message; None before the first."""
+        self.learner_silent = False
+        self.weights_rejected = 0
+        self.control_rejected = 0
+        self._expected_shapes = actor.policy.weight_shapes()
+        self._status = StatusPublisherState(run_id=run_id, role="actor", id=actor.actor_id)
+        self._rate = RateMeter()
+        # -inf, not 0: monotonic time starts near 0 at boot (0 is not due on a fresh machine).
+        self._status_time = float("-inf")
+        self._weights = bus.subscribe(self.keys.weights(), capacity=1, newest_only=True)
+        self._control = bus.subscribe(self.keys.control(), capacity=4, newest_only=True)
+        self._learner = bus.watch_alive(self.keys.alive("learner", 0))
+        self._token = bus.declare_alive(self.keys.alive("actor", actor.actor_id))
+
+    def _on_weights_frame(self, payload: bytes | None) -> None:
+        if payload is None:
+            return
+        try:
+            w = decode_weights(payload, self._expected_shapes, secret=self.secret)
+        except CodecError as exc:
+            self.weights_rejected += 1
+            log.warning("actor %d rejected weights: %s", self.actor.actor_id, exc.reason)
+            return
+        cut = self.actor.on_weights(w, w.warm_start_done)
+        if cut is not None and self.learner_alive:
+            self.send(cut)
+
+    def _receive(self) -> None:
+        item = None
+        while (nxt := self._weights.try_recv()) is not None:
+            item = nxt
+        if item is not None:
+            self._on_weights_frame(item[1])
+        while (nxt := self._control.try_recv()) is not None:
+            try:
+                control = decode_control(nxt[1], secret=self.secret)
+                self._control_heard = time.monotonic()
+                if control.pause != self.paused:
+                    # Observers see every pause and resume, even one shorter than a status period.
+                    self._status_time = float("-inf")
+                self.paused = control.pause
+                self.run_finished = self.run_finished or control.run_finished
+            except CodecError as exc:
+                self.control_rejected += 1
+                log.warning("actor %d rejected control: %s", self.actor.actor_id, exc.reason)
+
+    def _check_learner(self) -> None:
+        alive = bool(self._learner.alive())
+        if alive and not self.learner_alive:
+            self.learner_alive = True  # a chunk cut by a new lineage goes to this learner
+            self._control_heard = None  # a new link: silence is measured from its first control
+            log.info("actor %d: learner is up, fetching weights", self.actor.actor_id)
+            self._on_weights_frame(self.bus.query(self.keys.weights_latest(),
+                                                  WEIGHTS_QUERY_TIMEOUT_S))
+        self.learner_alive = alive
+
+    def _check_silence(self) -> None:
+        """`learner_silent`: the learner is alive and has sent no control for `learner_silent_s`.
+        Before its first control message nothing is known, so no wait; with no learner alive the
+        actor waits for one anyway (`_check_learner`)."""
+        if not self.learner_alive:
+            self.learner_silent = False
+            return
+        silent = (self.learner_silent_s is not None and self._control_heard is not None
+                  and time.monotonic() - self._control_heard > self.learner_silent_s)
+        if silent != self.learner_silent:
+            if silent:
+                log.info("actor %d: no control from the learner for %.1f s; collection waits",
+                         self.actor.actor_id, self.learner_silent_s)
+            else:
+                log.info("actor %d: the learner is heard again; collection goes on",
+                         self.actor.actor_id)
+        self.learner_silent = silent
+
+    def send(self, chunk) -> None:
+        frame = encode_transitions(TransitionChunk.from_arrays(
+            self.actor.actor_id, self.incarnation, self.seq, chunk.first_transition_index,
+            chunk.arrays, episodes=[_jsonable(e) for e in chunk.episodes],
+            policy_epoch=chunk.policy_epoch), secret=self.secret)
+        self.bus.put(self.keys.transitions(self.actor.actor_id), frame)
+        self.seq += 1
+        self.transitions_sent += chunk.length
+
+    def status_fields(self) -> dict[str, Any]:
+        return dict(
+            env_steps=self.actor.env_steps,
+            env_steps_per_s=self._rate.update(self.actor.env_steps),
+            episodes=self.actor.episodes,
+            policy_version=self.actor.policy_version,
+            policy_epoch=self.actor.policy_epoch,
+            task_seed=getattr(getattr(self.actor.env, "_task", None), "seed", None),
+            transitions_sent=self.transitions_sent,
+            incarnation=self.incarnation,
+            mode=self.actor.mode,
+            paused=self.paused,
+            learner_alive=self.learner_alive,
+            learner_silent=self.learner_silent,
+            weights_rejected=self.weights_rejected,
+            control_rejected=self.control_rejected,
+        )
+
+    def publish_status(self, reliable: bool = False) -> None:
+        self._status_time = time.monotonic()
+        put = self.bus.put if reliable else self.bus.put_latest
+        put(self.keys.status("actor", self.actor.actor_id),
+            encode_status(self._status.message(**self.status_fields())))
+
+    def poll(self) -> bool:
+        """One round: receive, then one env step unless waiting; returns whether it stepped."""
+        self._check_learner()
+        self._receive()
+        self._check_silence()
+        stepped = False
+        if self.learner_alive and not self.paused and not self.learner_silent:
+            chunk = self.actor.step()
+            stepped = True
+            if chunk is not None:
+                self.send(chunk)
+        if time.monotonic() - self._status_time >= self.status_every_s:
+            self.publish_status()
+        return stepped
+
+    def close(self) -> None:
+        """Send what was collected, then withdraw from the bus."""
+        chunk = self.actor.flush()
+        if chunk is not None and self.learner_alive:
+            self.send(chunk)
+        # A last status with the final counters, so observers can account for every transition.
+        self.publish_status(reliable=True)
+        for h in (self._weights, self._control, self._learner, self._token):
+            h.close()
+
+
+def _jsonable(summary: dict[str, Any]) -> dict[str, Any]:
+    out = {}
+    for k, v in summary.items():
+        if isinstance(v, np.generic):
+            v = v.item()
+        out[k] = v
+    return out

@@ -1,0 +1,186 @@
+"""Process entry points: the learner process and an actor process over Zenoh.
+
+Each opens its Zenoh session inside the process (never inherited through fork), installs
+SIGINT/SIGTERM handlers that ask the loop to stop, and closes everything on the way out.
+"""
+
+from __future__ import annotations
+
+import logging
+import signal
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from dclpp_dist.config import Config, config_from_dict
+from dclpp_dist.runtime import wiring
+
+log = logging.getLogger("dclpp.process")
+
+IDLE_SLEEP_S = 0.002
+FLUSH_BEFORE_CLOSE_S = 0.5
+
+
+class StopFlag:
+    """Set by SIGINT/SIGTERM; the loops check it between rounds."""
+
+    def __init__(self) -> None:
+        self.stopped = False
+        self.signal_name = ""
+
+    def install(self) -> "StopFlag":
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, self._on_signal)
+        return self
+
+    def _on_signal(self, signum, _frame) -> None:
+        self.stopped = True
+        self.signal_name = signal.Signals(signum).name
+
+    def __call__(self) -> bool:
+        return self.stopped
+
+    @staticmethod
+    def ignore_from_now() -> None:
+        """Ignore SIGINT/SIGTERM for the rest of the process: it is stopping already, and the
+        interpreter's shutdown restores the default handlers, so a repeated SIGTERM would end it
+        with -15 after a clean stop."""
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, signal.SIG_IGN)
+
+
+@dataclass(frozen=True)
+class Endpoints:
+    """Where the learner listens / connects, and an optional Zenoh config file."""
+
+    listen: tuple[str, ...] = ()
+    connect: tuple[str, ...] = ()
+    zenoh_config: str = ""
+
+
+def open_bus(mode: str, endpoints: Endpoints, cfg: Config):
+    from dclpp_dist.transport.zenoh_bus import ZenohBus
+
+    return ZenohBus.open(mode, listen=endpoints.listen, connect=endpoints.connect,
+                         config_file=endpoints.zenoh_config or None,
+                         wait_before_close_ms=cfg.transport.wait_before_close_ms)
+
+
+def learner_main(cfg_dict: dict, run_dir: str, endpoints: Endpoints, *, resume: bool = False,
+                 secret: bytes | None = None, progress_every_s: float = 10.0,
+                 log_level: str = "INFO", collect_only: bool = False,
+                 local_actors: int = 0) -> int:
+    """Run the learner until the run's env steps are reached or a signal arrives.
+
+    `collect_only` (benchmarks only): insert transitions, never update, never pause actors.
+    `local_actors`: actor processes on this machine, each left a core by the default threads.
+    """
+    stop = StopFlag().install()  # first: a signal during the imports below must not kill us
+    from dclpp_dist.runtime.learner_node import LearnerNode
+    from dclpp_dist.runtime.serial import progress_line
+    from dclpp_dist.runtime.resume import restore_learner
+
+    wiring.setup_logging(log_level)
+    cfg = config_from_dict(cfg_dict)
+    run_dir_p = Path(run_dir)
+    wiring.write_run_config(cfg, run_dir_p)
+    import torch
+
+    threads = wiring.learner_threads(cfg, local_actors)
+    torch.set_num_threads(threads)
+    learner = wiring.make_learner(cfg)
+    replay = wiring.make_replay(cfg, run_dir_p)
+    counters = restore_learner(run_dir_p, cfg, learner, replay) if resume else None
+    bus = open_bus("peer", endpoints, cfg)
+    node = LearnerNode(cfg, bus, learner, replay, wiring.make_limiter(cfg), run_dir_p,
+                       secret=secret, counters=counters,
+                       scalar_logger=wiring.make_scalar_logger(cfg, run_dir_p),
+                       collect_only=collect_only,
+                       ingest_thread=cfg.transport.ingest_thread)
+    log.info("learner listening on %s (run %s, variant %s, device %s, %d torch threads: %s)",
+             ",".join(endpoints.listen) or "-", cfg.run.run_id, cfg.observation.variant,
+             cfg.sac.device, threads,
+             "sac.threads" if cfg.sac.threads else
+             f"{wiring.cpu_count()} CPUs less one per local actor ({local_actors})")
+    wiring.append_run_log(run_dir_p, "start", mode="learner", resume=resume,
+                          env_steps=node.env_steps, updates=learner.updates)
+    started = last = time.monotonic()
+    try:
+        while not node.finished and not stop():
+            if not node.poll():
+                time.sleep(IDLE_SLEEP_S)
+            if time.monotonic() - last >= progress_every_s:
+                last = time.monotonic()
+                print(progress_line(node, started), file=sys.stderr, flush=True)
+    finally:
+        node.drain()
+        path = node.close(final_checkpoint=True)
+        # The last control (run finished?) and status are reliable puts: let them leave.
+        time.sleep(FLUSH_BEFORE_CLOSE_S)
+        bus.close()
+        wiring.append_run_log(run_dir_p, "failed" if node.failed else "stop", mode="learner",
+                              env_steps=node.env_steps, updates=learner.updates,
+                              wall_time_s=round(node.wall_time_s, 1), reason=node.failed)
+    stop.ignore_from_now()
+    print(progress_line(node, started), file=sys.stderr, flush=True)
+    if node.failed is not None:
+        return 1
+    why = f"stopped by {stop.signal_name}" if stop() else "finished"
+    log.info("learner %s; final checkpoint %s", why, path)
+    return 0
+
+
+def actor_entry(*args, **kwargs) -> None:
+    """`actor_main` as a process target: its return value becomes the exit code."""
+    code = actor_main(*args, **kwargs)
+    if code:
+        sys.exit(code)
+
+
+def actor_main(cfg_dict: dict, actor_id: int | None, endpoints: Endpoints, *,
+               secret: bytes | None = None, log_level: str = "INFO") -> int:
+    """Run one actor until a signal arrives or the learner says the run finished (exit 0).
+
+    It waits for, and outlives, any learner that did not finish the run. `actor_id` None: an id
+    drawn collision-free once the run is reachable; an explicit id already alive in the run is
+    refused (one line on stderr, exit 2). Every process plays a task stream of its own.
+    """
+    stop = StopFlag().install()
+    wiring.set_actor_threads()
+    import random
+
+    from dclpp_dist.runtime.actor_node import ActorNode
+    from dclpp_dist.runtime.identity import (EXIT_ID_TAKEN, alive_actor_ids, draw_actor_id,
+                                            new_task_stream)
+    from dclpp_dist.transport.keys import Keys
+
+    wiring.setup_logging(log_level)
+    cfg = config_from_dict(cfg_dict)
+    bus = open_bus("client", endpoints, cfg)
+    taken = alive_actor_ids(bus, Keys(cfg.run.run_id))
+    if actor_id is None:
+        actor_id = draw_actor_id(taken, random.SystemRandom())
+    elif actor_id in taken:
+        print(f"dclpp-dist: actor id {actor_id} is already alive in run {cfg.run.run_id}; "
+              f"give this machine another --actor-id-base, or leave it out", file=sys.stderr,
+              flush=True)
+        bus.close()
+        return EXIT_ID_TAKEN
+    actor = wiring.make_actor(cfg, actor_id, task_stream=new_task_stream())
+    node = ActorNode(cfg.run.run_id, bus, actor, status_every_s=cfg.transport.status_every_s,
+                     secret=secret, learner_silent_s=cfg.transport.learner_silent_s)
+    log.info("actor %d connected to %s", actor_id, ",".join(endpoints.connect))
+    try:
+        while not stop() and not node.run_finished:
+            if not node.poll():
+                time.sleep(IDLE_SLEEP_S)
+    finally:
+        node.close()
+        stop.ignore_from_now()
+        if node.run_finished:
+            log.info("actor %d: the run finished; exiting", actor_id)
+        # Closing the session at once can discard the last chunk and status still queued.
+        time.sleep(FLUSH_BEFORE_CLOSE_S)
+        bus.close()
+    return 0

@@ -1,0 +1,77 @@
+"""Serial mode: the learner node and one actor node in one process over `LocalBus`.
+
+The same components as the distributed runtime, interleaved by one loop: the debugging path and
+the fast end-to-end test.
+"""
+
+from __future__ import annotations
+
+import logging
+import sys
+import time
+from pathlib import Path
+
+from dclpp_dist.config import Config
+from dclpp_dist.runtime import wiring
+from dclpp_dist.runtime.actor_node import ActorNode
+from dclpp_dist.runtime.learner_node import LearnerNode
+from dclpp_dist.transport.local_bus import LocalBus
+
+log = logging.getLogger("dclpp.serial")
+
+
+def progress_line(node: LearnerNode, started: float) -> str:
+    from dclpp_dist.runtime import progress
+
+    return progress.progress_line(node.status_fields(), node.cfg.run.env_steps,
+                                  node.cfg.sac.utd_ratio, time.monotonic() - started,
+                                  node.start_counts,
+                                  "policy" if node.warm_start_done else "pid warm-start")
+
+
+def run_serial(cfg: Config, run_dir: str | Path, *, resume: bool = False,
+               progress_every_s: float = 10.0, out=sys.stderr,
+               should_stop=lambda: False) -> LearnerNode:
+    """Train to `cfg.run.env_steps` in this process; returns the closed learner node.
+
+    `resume`: continue from the run directory's newest checkpoint and replay snapshot (weights,
+    optimisers, counters, lambda, warm-start progress); the actor's task stream continues after
+    the episodes already counted, so no task is played twice.
+    """
+    from dclpp_dist.runtime.resume import restore_learner
+
+    run_dir = Path(run_dir)
+    wiring.write_run_config(cfg, run_dir)
+    bus = LocalBus()
+    learner = wiring.make_learner(cfg)
+    replay = wiring.make_replay(cfg, run_dir)
+    counters = restore_learner(run_dir, cfg, learner, replay) if resume else None
+    node = LearnerNode(cfg, bus, learner, replay, wiring.make_limiter(cfg), run_dir,
+                       counters=counters,
+                       scalar_logger=wiring.make_scalar_logger(cfg, run_dir))
+    actor = ActorNode(cfg.run.run_id, bus,
+                      wiring.make_actor(cfg, actor_id=0, first_episode=node.episodes),
+                      status_every_s=cfg.transport.status_every_s,
+                      # One loop, no network: a long learner poll (a checkpoint) is not silence,
+                      # and waiting on the clock would make the run depend on the machine's speed.
+                      learner_silent_s=None)
+    wiring.append_run_log(run_dir, "start", mode="serial", resume=resume,
+                          env_steps=node.env_steps, updates=learner.updates)
+    started = last_progress = time.monotonic()
+    try:
+        while not node.finished and not should_stop():
+            actor.poll()
+            node.poll()
+            if time.monotonic() - last_progress >= progress_every_s:
+                last_progress = time.monotonic()
+                print(progress_line(node, started), file=out, flush=True)
+    finally:
+        actor.close()
+        node.drain()
+        node.close()
+        bus.close()
+        wiring.append_run_log(run_dir, "failed" if node.failed else "stop", mode="serial",
+                              env_steps=node.env_steps, updates=learner.updates,
+                              wall_time_s=round(node.wall_time_s, 1), reason=node.failed)
+    print(progress_line(node, started), file=out, flush=True)
+    return node

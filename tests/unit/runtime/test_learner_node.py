@@ -1,0 +1,307 @@
+"""Learner node: updates without a host sync, metrics read only when they are logged."""
+
+import math
+
+import pytest
+import torch
+
+from dclpp_dist.benchmarks.learner import synthetic_transitions
+from dclpp_dist.config import load_config
+from dclpp_dist.runtime import wiring
+from dclpp_dist.runtime.learner_node import LOG_EVERY_UPDATES, LearnerNode
+from dclpp_dist.learning.learner import Learner
+from dclpp_dist.transport.local_bus import LocalBus
+
+TINY = ["model.encoder_channels=[8]", "model.hidden_width=16", "model.n_hidden_layers=1",
+        "sac.batch_size=16", "replay.capacity=1000", "run.checkpoint_every_env_steps=1000000",
+        "run.env_steps=1000000"]
+
+
+class CountingLearner(Learner):
+    """A real learner that counts how often its metrics are read (a host sync on CUDA)."""
+
+    metric_reads = 0
+
+    def last_metrics(self):
+        self.metric_reads += 1
+        return super().last_metrics()
+
+
+class ScalarRecorder:
+    def __init__(self) -> None:
+        self.logged: list[tuple[str, float, int]] = []
+
+    def log_scalar(self, name, value, step):
+        self.logged.append((name, value, step))
+
+
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
+
+
+def test_poll_updates_without_reading_metrics_between_logs(tmp_path):
+    cfg = load_config([], TINY).checked()
+    torch.manual_seed(0)
+    learner = CountingLearner(cfg.model, cfg.sac, cfg.observation.variant)
+    bus = LocalBus()
+    recorder = ScalarRecorder()
+    node = LearnerNode(cfg, bus, learner, wiring.make_replay(cfg, tmp_path), wiring.make_limiter(cfg),
+                       tmp_path, scalar_logger=recorder)
+    try:
+        node.replay.extend(synthetic_transitions(250, cfg.observation.variant))
+        node.env_steps = 250  # as if the transitions had arrived from actors
+        while learner.updates < 2 * LOG_EVERY_UPDATES + 5:
+            assert node.poll()
+        # One read per logging round, none per update.
+        assert learner.metric_reads == 2
+        losses = [entry for entry in recorder.logged if not entry[0].startswith("run/")]
+        steps = sorted({step for _, _, step in losses})
+        assert steps == [LOG_EVERY_UPDATES, 2 * LOG_EVERY_UPDATES]
+        names = {name for name, _, _ in losses}
+        assert {"loss_actor", "loss_qvalue", "q1_mean", "updates"} <= names
+        assert all(math.isfinite(v) for _, v, _ in losses)
+        latest = node.last_metrics  # read on demand: the latest update's, not the last logged
+        assert latest["updates"] == learner.updates
+    finally:
+        node.close(final_checkpoint=False)
+        bus.close()
+
+
+def _node_with_data(tmp_path, overrides=()):
+    cfg = load_config([], [*TINY, *overrides]).checked()
+    torch.manual_seed(0)
+    learner = Learner(cfg.model, cfg.sac, cfg.observation.variant)
+    bus = LocalBus()
+    node = LearnerNode(cfg, bus, learner, wiring.make_replay(cfg, tmp_path),
+                       wiring.make_limiter(cfg), tmp_path, scalar_logger=ScalarRecorder())
+    node.replay.extend(synthetic_transitions(250, cfg.observation.variant))
+    node.env_steps = 250
+    return node, bus
+
+
+def _poison(learner):
+    alpha = learner.critic.encoders[0].encoding.alpha
+    learner.critic_optim.state[alpha]["exp_avg_sq"].fill_(float("inf"))
+
+
+def test_nonfinite_optimiser_state_stops_the_run_and_keeps_the_last_good_checkpoint(tmp_path):
+    from dclpp_dist.learning.checkpoint import list_checkpoints
+
+    node, bus = _node_with_data(tmp_path)
+    try:
+        while node.learner.updates < 5:
+            node.poll()
+        good = node.checkpoint()  # catches up to the UTD buffer first
+        poisoned_at = node.learner.updates
+        _poison(node.learner)
+        for _ in range(2 * LOG_EVERY_UPDATES):
+            node.poll()
+            if node.finished:
+                break
+        assert node.finished and node.failed is not None
+        assert "non-finite critic optimiser state exp_avg_sq" in node.failed
+        assert str(good) in node.failed
+        assert node.learner.updates <= poisoned_at + LOG_EVERY_UPDATES  # at the next window
+    finally:
+        assert node.close(final_checkpoint=True) is None  # no checkpoint of the broken state
+        bus.close()
+    assert list_checkpoints(tmp_path) == [good]
+    assert (tmp_path / "checkpoints" / "step_000000000.health.json").is_file()
+
+
+def test_stop_on_nonfinite_false_lets_the_run_go_on(tmp_path):
+    node, bus = _node_with_data(tmp_path, ["run.stop_on_nonfinite=false"])
+    try:
+        node.poll()
+        _poison(node.learner)
+        for _ in range(LOG_EVERY_UPDATES + 10):
+            node.poll()
+        assert not node.finished and node.failed is None
+        assert node.learner.updates > LOG_EVERY_UPDATES
+        assert node.nonfinite_seen is not None
+    finally:
+        node.close(final_checkpoint=False)
+        bus.close()
+
+
+def test_status_figures_go_to_the_scalar_logger(tmp_path):
+    cfg = load_config([], TINY).checked()
+    bus = LocalBus()
+    recorder = ScalarRecorder()
+    node = LearnerNode(cfg, bus, wiring.make_learner(cfg), wiring.make_replay(cfg, tmp_path),
+                       wiring.make_limiter(cfg), tmp_path, scalar_logger=recorder)
+    try:
+        node.env_steps = 120
+        node.publish_status()
+        node.publish_status()  # within RUN_SCALARS_EVERY_S: not logged again
+        names = [name for name, _, _ in recorder.logged]
+        assert names.count("run/transitions_per_s") == 1
+        assert {"run/success_rate_recent", "run/utd_ratio", "run/policy_lag_mean",
+                "run/transitions_lost", "run/messages_rejected", "run/actors_alive"} <= set(names)
+        assert {step for _, _, step in recorder.logged} == {120}
+    finally:
+        node.close(final_checkpoint=False)
+        bus.close()
+
+
+def test_membership_is_kept_from_liveliness_events(tmp_path):
+    cfg = load_config([], TINY).checked()
+    bus = LocalBus()
+    node = LearnerNode(cfg, bus, wiring.make_learner(cfg), wiring.make_replay(cfg, tmp_path),
+                       wiring.make_limiter(cfg), tmp_path)
+    reads = []
+    real_alive = node._alive.alive
+    node._alive.alive = lambda: reads.append(1) or real_alive()
+    try:
+        token = bus.declare_alive(node.keys.alive("actor", 4))
+        assert node.update_membership() == {4}
+        for _ in range(50):
+            node.poll()
+        assert len(reads) == 1  # nothing changed: no re-read on any poll
+        token.close()
+        assert node.update_membership() == set() and len(reads) == 2
+        bus.declare_alive(node.keys.alive("actor", 4))
+        assert node.update_membership() == {4} and node.actor_restarts == 1
+    finally:
+        node.close(final_checkpoint=False)
+        bus.close()
+
+
+def _node_for_fake_actors(tmp_path, ingest_thread=False):
+    """A node of run `utd` on a LocalBus, for `FakeActors` (chunks of 10 transitions)."""
+    cfg = load_config([], [*TINY, "run.run_id=utd", "transport.chunk_transitions=10"]).checked()
+    bus = LocalBus(block_timeout_s=10)
+    node = LearnerNode(cfg, bus, wiring.make_learner(cfg), wiring.make_replay(cfg, tmp_path),
+                       wiring.make_limiter(cfg), tmp_path, ingest_thread=ingest_thread)
+    return node, bus
+
+
+def test_ingest_thread_decodes_off_the_training_thread(tmp_path):
+    import threading
+    import time
+
+    from tests.unit.runtime.test_utd_protocol import FakeActors
+
+    node, bus = _node_for_fake_actors(tmp_path, ingest_thread=True)
+    threads = set()
+    real_decode = node._ingest._decode
+    node._ingest._decode = lambda *a: threads.add(threading.get_ident()) or real_decode(*a)
+    actors = FakeActors(bus, [0])
+    try:
+        actors.send(3)
+        bus.put(node.keys.transitions(0), b"not a frame")
+        deadline = time.monotonic() + 30
+        while (node.env_steps < 30 or node.messages_rejected < 1) and time.monotonic() < deadline:
+            node.poll()
+        assert node.env_steps == 30 and node.messages_rejected == 1
+        assert threads and threading.get_ident() not in threads
+    finally:
+        actors.close()
+        node.close(final_checkpoint=False)
+        bus.close()
+
+
+def test_a_non_finite_value_met_during_the_checkpoint_catch_up_saves_nothing(tmp_path):
+    from dclpp_dist.learning.checkpoint import list_checkpoints
+
+    node, bus = _node_with_data(tmp_path)  # 250 env steps, 0 updates: the catch-up must train
+    try:
+        node.poll()
+        _poison(node.learner)
+        assert node.checkpoint() is None
+        assert node.failed is not None and node.finished
+        assert list_checkpoints(tmp_path) == []
+    finally:
+        assert node.close(final_checkpoint=True) is None
+        bus.close()
+
+
+def test_a_frame_that_fails_to_decode_is_counted_while_inserts_are_held(tmp_path):
+    node, bus = _node_with_data(tmp_path, ["replay.utd_error_buffer_updates=40"])
+    try:
+        assert node.inserts_held()  # 250 env steps, no update yet
+        for _ in range(3):
+            bus.put(node.keys.transitions(0), b"not a frame")
+        assert node.drain() == 0
+        assert node.messages_rejected == 3 and node.env_steps == 250
+    finally:
+        node.close(final_checkpoint=False)
+        bus.close()
+
+
+def test_the_final_checkpoint_catches_up_after_the_run_finished(tmp_path):
+    from dclpp_dist.learning.checkpoint import load_checkpoint
+
+    # As at the end of `train`: the target was reached within the buffer, then the last drain
+    # inserted what the actors had in flight (here 250 steps with no update yet).
+    node, bus = _node_with_data(tmp_path, ["replay.utd_error_buffer_updates=40"])
+    try:
+        node.finished = True
+        assert node.inserts_held()
+        path = node.close(final_checkpoint=True)
+    finally:
+        bus.close()
+    data = load_checkpoint(path)
+    gap = data["learner"]["updates"] - data["counters"]["env_steps"]
+    assert -40 <= gap <= 0, gap
+
+
+def test_one_drain_inserts_its_chunks_in_one_replay_extend(tmp_path):
+    from tests.unit.runtime.test_utd_protocol import FakeActors
+
+    node, bus = _node_for_fake_actors(tmp_path)
+    extends = []
+    real_extend = node.replay.extend
+    node.replay.extend = lambda td: extends.append(td.shape[0]) or real_extend(td)
+    accepted = []
+    real_accept = node._accept
+    node._accept = lambda item: accepted.append(item.td) or real_accept(item)
+    actors = FakeActors(bus, [0, 1])
+    try:
+        actors.send(3)  # 6 chunks of 10 waiting
+        assert node.drain() == 60
+        assert extends == [60] and len(node.replay) == 60 and node.env_steps == 60
+        stored = node.replay.storage[:60]
+        for key in ("points", ("next", "reward"), ("next", "state")):
+            assert torch.equal(stored[key], torch.cat([td[key] for td in accepted])), key
+        assert node.drain() == 0 and extends == [60]
+    finally:
+        actors.close()
+        node.close(final_checkpoint=False)
+        bus.close()
+
+
+def test_what_a_departed_actor_sent_and_never_arrived_counts_as_lost(tmp_path):
+    from dclpp_dist.runtime.status import StatusPublisherState, decode_status, encode_status
+    from tests.unit.runtime.test_utd_protocol import FakeActors
+
+    node, bus = _node_for_fake_actors(tmp_path)
+    node.ledger.grace_s = 0.0
+    actors = FakeActors(bus, [0, 1])
+    statuses = bus.subscribe(node.keys.status("learner", 0), capacity=8, newest_only=True)
+
+    def actor_status(actor_id, sent):
+        fields = dict(env_steps=sent, env_steps_per_s=0.0, episodes=0, policy_version=0,
+                      transitions_sent=sent, mode="pid", incarnation=actors.streams[actor_id][0])
+        bus.put(node.keys.status("actor", actor_id),
+                encode_status(StatusPublisherState("utd", "actor", actor_id).message(**fields)))
+
+    try:
+        actors.send(2)  # 2 chunks of 10 each
+        node.drain()
+        assert node.update_membership() == {0, 1}
+        actor_status(0, 40)  # actor 0 says it sent 4 chunks: the last 2 never came
+        actor_status(1, 20)
+        node.read_ledger()
+        assert node.transitions_lost == 0  # both still members: chunks may be in flight
+        actors.leave(0)
+        actors.leave(1)
+        node.update_membership()
+        assert node.read_ledger() == 20 and node.transitions_lost == 20
+        node.publish_status()
+        learner = decode_status(statuses.try_recv()[1])
+        assert learner["transitions_lost"] == 20
+        assert node.counters()["transitions_lost"] == 20
+    finally:
+        actors.close()
+        node.close(final_checkpoint=False)
+        bus.close()
