@@ -61,16 +61,31 @@ class _ProfileAction(argparse.Action):
 
 def add_config_flags(parser: argparse.ArgumentParser) -> None:
     """`--profile NAME`, `--config FILE` (repeatable) and `--set section.key=value` (repeatable)."""
-    parser.add_argument("--profile", action=_ProfileAction, choices=sorted(PROFILES),
-                        default="default",
-                        help="named settings: 'default' floors eq. 5 at 1 cm (d + alpha >= 0.01 m) "
-                             "and trains stably; 'paper-exact' is the paper's epsilon = 1e-8, "
-                             "which can stop a B0 run non-finite in its warm start "
-                             "(same as --config configs/paper_exact.yaml)")
-    parser.add_argument("--config", action="append", default=[], metavar="FILE",
-                        help="YAML config file (repeatable; later files win)")
-    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                        dest="overrides", help="override one config key, e.g. sac.batch_size=256")
+    parser.add_argument(
+        "--profile",
+        action=_ProfileAction,
+        choices=sorted(PROFILES),
+        default="default",
+        help="named settings: 'default' floors eq. 5 at 1 cm (d + alpha >= 0.01 m) "
+        "and trains stably; 'paper-exact' is the paper's epsilon = 1e-8, "
+        "which can stop a B0 run non-finite in its warm start "
+        "(same as --config configs/paper_exact.yaml)",
+    )
+    parser.add_argument(
+        "--config",
+        action="append",
+        default=[],
+        metavar="FILE",
+        help="YAML config file (repeatable; later files win)",
+    )
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        dest="overrides",
+        help="override one config key, e.g. sac.batch_size=256",
+    )
 
 
 def config_from_args(args: argparse.Namespace, extra: list[str] = ()) -> Config:
@@ -83,5 +98,11 @@ def print_json(obj: dict[str, Any]) -> None:
     sys.stdout.flush()
 
 
-__all__ = ["UserError", "add_config_flags", "config_from_args", "positive_int", "print_json",
-           "variant_name"]
+__all__ = [
+    "UserError",
+    "add_config_flags",
+    "config_from_args",
+    "positive_int",
+    "print_json",
+    "variant_name",
+]

@@ -244,42 +244,71 @@ class Config:
                 errors.append(message)
 
         s, o, m, sac, r, t, run = (
-            self.scenario, self.observation, self.model, self.sac, self.replay, self.transport,
+            self.scenario,
+            self.observation,
+            self.model,
+            self.sac,
+            self.replay,
+            self.transport,
             self.run,
         )
         check(s.world_size_m > 0, "scenario.world_size_m must be > 0")
         check(s.step_time_s > 0, "scenario.step_time_s must be > 0")
         check(s.max_steps >= 1, "scenario.max_steps must be >= 1")
-        check(s.robot_half_length_m > 0 and s.robot_half_width_m > 0,
-              "scenario robot half extents must be > 0")
+        check(
+            s.robot_half_length_m > 0 and s.robot_half_width_m > 0,
+            "scenario robot half extents must be > 0",
+        )
         check(s.v_max_mps > 0 and s.omega_max_radps > 0, "scenario speed limits must be > 0")
-        check(0 < s.accel_v_min_mps2 <= s.accel_v_max_mps2,
-              "scenario.accel_v_min_mps2 must be in (0, accel_v_max_mps2]")
-        check(0 < s.accel_omega_min_radps2 <= s.accel_omega_max_radps2,
-              "scenario.accel_omega_min_radps2 must be in (0, accel_omega_max_radps2]")
+        check(
+            0 < s.accel_v_min_mps2 <= s.accel_v_max_mps2,
+            "scenario.accel_v_min_mps2 must be in (0, accel_v_max_mps2]",
+        )
+        check(
+            0 < s.accel_omega_min_radps2 <= s.accel_omega_max_radps2,
+            "scenario.accel_omega_min_radps2 must be in (0, accel_omega_max_radps2]",
+        )
         check(s.n_obstacles >= 0, "scenario.n_obstacles must be >= 0")
-        check(0 <= s.n_obstacles_consider_robot <= s.n_obstacles,
-              "scenario.n_obstacles_consider_robot must be in [0, n_obstacles]")
-        check(len(s.speed_limits_mps) >= 1 and all(v >= 0 for v in s.speed_limits_mps),
-              "scenario.speed_limits_mps must be a non-empty list of speeds >= 0")
+        check(
+            0 <= s.n_obstacles_consider_robot <= s.n_obstacles,
+            "scenario.n_obstacles_consider_robot must be in [0, n_obstacles]",
+        )
+        check(
+            len(s.speed_limits_mps) >= 1 and all(v >= 0 for v in s.speed_limits_mps),
+            "scenario.speed_limits_mps must be a non-empty list of speeds >= 0",
+        )
         check(s.min_start_goal_distance_m >= 0, "scenario.min_start_goal_distance_m must be >= 0")
-        check(s.max_start_goal_distance_m == 0
-              or s.max_start_goal_distance_m >= s.min_start_goal_distance_m,
-              "scenario.max_start_goal_distance_m must be 0 or >= min_start_goal_distance_m")
+        check(
+            s.max_start_goal_distance_m == 0
+            or s.max_start_goal_distance_m >= s.min_start_goal_distance_m,
+            "scenario.max_start_goal_distance_m must be 0 or >= min_start_goal_distance_m",
+        )
         check(s.goal_threshold_m > 0, "scenario.goal_threshold_m must be > 0")
-        check(s.lidar_beams >= o.n_bins and s.lidar_beams % max(o.n_bins, 1) == 0,
-              "scenario.lidar_beams must be a positive multiple of observation.n_bins")
-        check(0 <= s.lidar_range_min_m < s.lidar_range_max_m,
-              "scenario lidar range must satisfy 0 <= range_min < range_max")
-        check(s.range_noise_uniform_m >= 0 and s.range_noise_relative_std >= 0,
-              "scenario range noise must be >= 0")
-        check(o.variant in VARIANTS,
-              f"observation.variant must be one of {', '.join(VARIANTS)} (got {o.variant!r})")
+        check(
+            s.lidar_beams >= o.n_bins and s.lidar_beams % max(o.n_bins, 1) == 0,
+            "scenario.lidar_beams must be a positive multiple of observation.n_bins",
+        )
+        check(
+            0 <= s.lidar_range_min_m < s.lidar_range_max_m,
+            "scenario lidar range must satisfy 0 <= range_min < range_max",
+        )
+        check(
+            s.range_noise_uniform_m >= 0 and s.range_noise_relative_std >= 0,
+            "scenario range noise must be >= 0",
+        )
+        check(
+            o.variant in VARIANTS,
+            f"observation.variant must be one of {', '.join(VARIANTS)} (got {o.variant!r})",
+        )
         check(o.n_bins >= 1, "observation.n_bins must be >= 1")
-        check(o.pooling_rule in ("range", "clearance"),
-              "observation.pooling_rule must be 'range' or 'clearance'")
-        check(len(m.encoder_channels) >= 1 and all(c >= 1 for c in m.encoder_channels),
-              "model.encoder_channels must be positive widths")
+        check(
+            o.pooling_rule in ("range", "clearance"),
+            "observation.pooling_rule must be 'range' or 'clearance'",
+        )
+        check(
+            len(m.encoder_channels) >= 1 and all(c >= 1 for c in m.encoder_channels),
+            "model.encoder_channels must be positive widths",
+        )
         check(m.hidden_width >= 1 and m.n_hidden_layers >= 1, "model hidden sizes must be >= 1")
         check(m.n_mixture_components >= 1, "model.n_mixture_components must be >= 1")
         check(m.motion_warmup_updates >= 0, "model.motion_warmup_updates must be >= 0")
@@ -292,30 +321,41 @@ class Config:
         check(sac.utd_ratio > 0, "sac.utd_ratio must be > 0")
         check(sac.critic_max_grad_norm >= 0, "sac.critic_max_grad_norm must be >= 0 (0: off)")
         check(sac.threads >= 0, "sac.threads must be >= 0 (0: automatic)")
-        check(sac.device == "cpu" or sac.device.startswith("cuda") or sac.device == "mps",
-              f"sac.device must be cpu, cuda[:N] or mps (got {sac.device!r})")
+        check(
+            sac.device == "cpu" or sac.device.startswith("cuda") or sac.device == "mps",
+            f"sac.device must be cpu, cuda[:N] or mps (got {sac.device!r})",
+        )
         check(r.capacity >= sac.batch_size, "replay.capacity must be >= sac.batch_size")
         check(r.utd_error_buffer_updates >= 1, "replay.utd_error_buffer_updates must be >= 1")
         check(t.chunk_transitions >= 1, "transport.chunk_transitions must be >= 1")
         check(t.weights_every_updates >= 1, "transport.weights_every_updates must be >= 1")
         check(t.weights_every_s > 0, "transport.weights_every_s must be > 0")
         check(t.wait_before_close_ms >= 1000, "transport.wait_before_close_ms must be >= 1000")
-        check(t.learner_silent_s >= 1.0, "transport.learner_silent_s must be >= 1.0 (the "
-              "learner sends control every 0.5 s; less would pause actors between two)")
-        check(t.status_every_s > 0 and t.status_every_s <= 1.0,
-              "transport.status_every_s must be in (0, 1]")
-        check(t.zenoh_config == "" or Path(t.zenoh_config).is_file(),
-              f"transport.zenoh_config: no such file {t.zenoh_config!r}")
+        check(
+            t.learner_silent_s >= 1.0,
+            "transport.learner_silent_s must be >= 1.0 (the "
+            "learner sends control every 0.5 s; less would pause actors between two)",
+        )
+        check(
+            t.status_every_s > 0 and t.status_every_s <= 1.0,
+            "transport.status_every_s must be in (0, 1]",
+        )
+        check(
+            t.zenoh_config == "" or Path(t.zenoh_config).is_file(),
+            f"transport.zenoh_config: no such file {t.zenoh_config!r}",
+        )
         check(run.env_steps >= 1, "run.env_steps must be >= 1")
         check(run.actors >= 1, "run.actors must be >= 1")
         check(run.warmup_episodes >= 0, "run.warmup_episodes must be >= 0")
         check(run.checkpoint_every_env_steps >= 1, "run.checkpoint_every_env_steps must be >= 1")
-        check(bool(run.run_id) and all(ch.isalnum() or ch in "-_" for ch in run.run_id),
-              "run.run_id must be non-empty letters, digits, '-' or '_'")
+        check(
+            bool(run.run_id) and all(ch.isalnum() or ch in "-_" for ch in run.run_id),
+            "run.run_id must be non-empty letters, digits, '-' or '_'",
+        )
         check(run.logger in ("csv", "tensorboard"), "run.logger must be 'csv' or 'tensorboard'")
         return errors
 
-    def checked(self) -> "Config":
+    def checked(self) -> Config:
         """This config, or a UserError listing every problem."""
         errors = self.validate()
         if errors:
@@ -392,8 +432,7 @@ def apply_dict(config: Config, data: dict[str, Any], source: str) -> Config:
         for key, value in section_data.items():
             if key not in field_types:
                 raise UserError(
-                    f"{source}: unknown key {section_name}.{key} "
-                    f"(known: {', '.join(field_types)})"
+                    f"{source}: unknown key {section_name}.{key} (known: {', '.join(field_types)})"
                 )
             updates[key] = _coerce(value, field_types[key], f"{source}: {section_name}.{key}")
         changes[section_name] = replace(section, **updates)
@@ -465,4 +504,3 @@ def without_retired_keys(data: dict[str, Any]) -> dict[str, Any]:
 def config_from_dict(data: dict[str, Any]) -> Config:
     """A Config rebuilt from `Config.to_dict()` output (e.g. stored in a checkpoint)."""
     return apply_dict(Config(), without_retired_keys(data), "stored config")
-

@@ -39,8 +39,8 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
-from typing import Iterator, Sequence
 
 SUBNET = "10.231"
 """First two octets of every address; each run picks a random /30 inside."""
@@ -56,8 +56,9 @@ def _ip(*args: str, check: bool = True) -> subprocess.CompletedProcess:
 
 
 def _tc(ns: str, *args: str, check: bool = True) -> subprocess.CompletedProcess:
-    result = subprocess.run(["tc", "-n", ns, *args], capture_output=True, text=True,
-                            timeout=_IP_TIMEOUT_S)
+    result = subprocess.run(
+        ["tc", "-n", ns, *args], capture_output=True, text=True, timeout=_IP_TIMEOUT_S
+    )
     if check and result.returncode != 0:
         raise RuntimeError(f"tc -n {ns} {' '.join(args)}: {result.stderr.strip()}")
     return result
@@ -79,8 +80,9 @@ def netns_available() -> tuple[bool, str]:
         return False, f"`ip netns add` is refused here: {result.stderr.strip()}"
     try:
         dev = f"dcp{secrets.token_hex(3)}"
-        made = _ip("-n", probe, "link", "add", dev, "type", "veth", "peer", "name", dev + "b",
-                   check=False)
+        made = _ip(
+            "-n", probe, "link", "add", dev, "type", "veth", "peer", "name", dev + "b", check=False
+        )
         if made.returncode != 0:
             return False, f"veth pairs are refused here: {made.stderr.strip()}"
         qdisc = _tc(probe, "qdisc", "add", "dev", dev, "root", "blackhole", check=False)
@@ -143,12 +145,17 @@ class TwoHosts:
 
     def can_connect(self, from_ns: str, ip: str, port: int, timeout_s: float = 1.0) -> bool:
         """Whether a TCP connect from `from_ns` to ip:port succeeds within `timeout_s`."""
-        code = ("import socket, sys\n"
-                f"s = socket.create_connection(({ip!r}, {int(port)}), timeout={timeout_s})\n"
-                "s.close()\n")
+        code = (
+            "import socket, sys\n"
+            f"s = socket.create_connection(({ip!r}, {int(port)}), timeout={timeout_s})\n"
+            "s.close()\n"
+        )
         try:
-            result = subprocess.run(self.exec_argv(from_ns, [sys.executable, "-c", code]),
-                                    capture_output=True, timeout=timeout_s + 10)
+            result = subprocess.run(
+                self.exec_argv(from_ns, [sys.executable, "-c", code]),
+                capture_output=True,
+                timeout=timeout_s + 10,
+            )
         except subprocess.TimeoutExpired:
             return False
         return result.returncode == 0
@@ -181,20 +188,38 @@ def two_hosts() -> Iterator[TwoHosts]:
     token = secrets.token_hex(3)  # device names are at most 15 characters
     tag = f"{os.getpid()}_{_counter}_{token}"  # unique even beside a crashed run's leftovers
     third, block = secrets.randbelow(256), secrets.randbelow(64)
-    hosts = TwoHosts(learner_ns=f"dclpp_{tag}_l", actor_ns=f"dclpp_{tag}_a",
-                     learner_ip=f"{SUBNET}.{third}.{4 * block + 1}",
-                     actor_ip=f"{SUBNET}.{third}.{4 * block + 2}",
-                     learner_dev=f"dcl{token}l", actor_dev=f"dcl{token}a")
+    hosts = TwoHosts(
+        learner_ns=f"dclpp_{tag}_l",
+        actor_ns=f"dclpp_{tag}_a",
+        learner_ip=f"{SUBNET}.{third}.{4 * block + 1}",
+        actor_ip=f"{SUBNET}.{third}.{4 * block + 2}",
+        learner_dev=f"dcl{token}l",
+        actor_dev=f"dcl{token}a",
+    )
     made: list[str] = []
     try:
         for ns in (hosts.learner_ns, hosts.actor_ns):
             _ip("netns", "add", ns)
             made.append(ns)
         # Created inside the learner namespace, so no device ever appears in the host's own.
-        _ip("-n", hosts.learner_ns, "link", "add", hosts.learner_dev, "type", "veth",
-            "peer", "name", hosts.actor_dev, "netns", hosts.actor_ns)
-        for ns, dev, ip in ((hosts.learner_ns, hosts.learner_dev, hosts.learner_ip),
-                            (hosts.actor_ns, hosts.actor_dev, hosts.actor_ip)):
+        _ip(
+            "-n",
+            hosts.learner_ns,
+            "link",
+            "add",
+            hosts.learner_dev,
+            "type",
+            "veth",
+            "peer",
+            "name",
+            hosts.actor_dev,
+            "netns",
+            hosts.actor_ns,
+        )
+        for ns, dev, ip in (
+            (hosts.learner_ns, hosts.learner_dev, hosts.learner_ip),
+            (hosts.actor_ns, hosts.actor_dev, hosts.actor_ip),
+        ):
             _ip("-n", ns, "addr", "add", f"{ip}/30", "dev", dev)
             _ip("-n", ns, "link", "set", dev, "up")
             _ip("-n", ns, "link", "set", "lo", "up")

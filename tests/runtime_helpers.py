@@ -7,24 +7,44 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 from dclpp_dist.runtime.status import decode_status
 from dclpp_dist.transport.keys import Keys
 from dclpp_dist.transport.zenoh_bus import ZenohBus
 
 TINY = [
-    "--set", "scenario.n_obstacles=4", "--set", "scenario.n_obstacles_consider_robot=2",
-    "--set", "scenario.max_steps=40", "--set", "run.warmup_episodes=2",
-    "--set", "replay.capacity=20000", "--set", "transport.chunk_transitions=10",
-    "--set", "transport.weights_every_updates=10", "--set", "transport.weights_every_s=1",
+    "--set",
+    "scenario.n_obstacles=4",
+    "--set",
+    "scenario.n_obstacles_consider_robot=2",
+    "--set",
+    "scenario.max_steps=40",
+    "--set",
+    "run.warmup_episodes=2",
+    "--set",
+    "replay.capacity=20000",
+    "--set",
+    "transport.chunk_transitions=10",
+    "--set",
+    "transport.weights_every_updates=10",
+    "--set",
+    "transport.weights_every_s=1",
 ]
 """A small scenario and fast cadence: warm start over in seconds, weights every second. Eq. 5
 keeps the default 1 cm floor: these runs test the runtime on what a user runs."""
 
-SMALL_MODEL = ["--set", "model.encoder_channels=[16]", "--set", "model.hidden_width=32",
-               "--set", "model.n_hidden_layers=1", "--set", "sac.batch_size=32"]
+SMALL_MODEL = [
+    "--set",
+    "model.encoder_channels=[16]",
+    "--set",
+    "model.hidden_width=32",
+    "--set",
+    "model.n_hidden_layers=1",
+    "--set",
+    "sac.batch_size=32",
+]
 """A small learner: at UTD 1 collection waits for updates, and the paper's networks make ~2
 updates/s on a loaded 2-core box (one actor saw only 2 episodes in 240 s, a soak's learner none
 in 90 s)."""
@@ -38,8 +58,13 @@ def spawn_cli(args: list[str], log_path: Path, prefix: list[str] = ()) -> subpro
     """`python -m dclpp_dist ARGS` in its own process group, output to `log_path`."""
     log = open(log_path, "w")
     try:
-        return subprocess.Popen([*prefix, sys.executable, "-m", "dclpp_dist", *args], stdout=log,
-                                stderr=subprocess.STDOUT, env=child_env(), start_new_session=True)
+        return subprocess.Popen(
+            [*prefix, sys.executable, "-m", "dclpp_dist", *args],
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            env=child_env(),
+            start_new_session=True,
+        )
     finally:
         log.close()
 
@@ -74,7 +99,7 @@ class StatusWatcher:
                 else:
                     self.latest[item[0]] = msg
 
-    def wait_for(self, predicate: Callable[["StatusWatcher"], bool], timeout_s: float) -> bool:
+    def wait_for(self, predicate: Callable[[StatusWatcher], bool], timeout_s: float) -> bool:
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             self.pump(0.2)
@@ -89,9 +114,10 @@ class StatusWatcher:
 
     def actors(self, fresh_s: float = 3.0) -> list[dict]:
         now = time.time()
-        return sorted((m for m in self.latest.values()
-                       if m["role"] == "actor" and now - m["time"] < fresh_s),
-                      key=lambda m: m["id"])
+        return sorted(
+            (m for m in self.latest.values() if m["role"] == "actor" and now - m["time"] < fresh_s),
+            key=lambda m: m["id"],
+        )
 
     def close(self) -> None:
         self.bus.close()

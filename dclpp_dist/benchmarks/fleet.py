@@ -20,8 +20,13 @@ import tempfile
 import time
 from pathlib import Path
 
-from dclpp_dist.cli_util import (add_config_flags, positive_int, positive_number, print_json,
-                                  variant_name)
+from dclpp_dist.cli_util import (
+    add_config_flags,
+    positive_int,
+    positive_number,
+    print_json,
+    variant_name,
+)
 
 positive_seconds = positive_number("seconds in (0, 3600]", 3600)
 positive_rate = positive_number("steps/s in (0, 100000]", 100_000)
@@ -35,37 +40,77 @@ ALONE_SECONDS = 5.0
 JOIN_TIMEOUT_S = 120.0
 
 
-
-
-
-
 def register(subparsers) -> None:
-    p = subparsers.add_parser("fleet", help="one real learner and N synthetic actors "
-                                            "(real wire traffic, no simulator)")
-    p.add_argument("--actors", type=positive_int, required=True, metavar="N",
-                   help="synthetic actors")
-    p.add_argument("--rate", type=positive_rate, default=100.0, metavar="STEPS_PER_S",
-                   help="env steps per second offered by each actor (default 100)")
-    p.add_argument("--seconds", type=positive_seconds, default=20.0, metavar="S",
-                   help="measured window after join and warm-up (default 20)")
-    p.add_argument("--warmup", type=positive_seconds, default=3.0, metavar="S",
-                   help="seconds run, unmeasured, once every actor is alive (default 3)")
-    p.add_argument("--processes", type=positive_int, default=4, metavar="K",
-                   help="processes the synthetic actors are spread over (default 4)")
-    p.add_argument("--collect-only", action="store_true",
-                   help="never pause the fleet (the learner still trains, flat out)")
-    p.add_argument("--listen", default=None, metavar="EP",
-                   help="learner endpoint (default: a free loopback TCP port)")
+    p = subparsers.add_parser(
+        "fleet", help="one real learner and N synthetic actors (real wire traffic, no simulator)"
+    )
+    p.add_argument(
+        "--actors", type=positive_int, required=True, metavar="N", help="synthetic actors"
+    )
+    p.add_argument(
+        "--rate",
+        type=positive_rate,
+        default=100.0,
+        metavar="STEPS_PER_S",
+        help="env steps per second offered by each actor (default 100)",
+    )
+    p.add_argument(
+        "--seconds",
+        type=positive_seconds,
+        default=20.0,
+        metavar="S",
+        help="measured window after join and warm-up (default 20)",
+    )
+    p.add_argument(
+        "--warmup",
+        type=positive_seconds,
+        default=3.0,
+        metavar="S",
+        help="seconds run, unmeasured, once every actor is alive (default 3)",
+    )
+    p.add_argument(
+        "--processes",
+        type=positive_int,
+        default=4,
+        metavar="K",
+        help="processes the synthetic actors are spread over (default 4)",
+    )
+    p.add_argument(
+        "--collect-only",
+        action="store_true",
+        help="never pause the fleet (the learner still trains, flat out)",
+    )
+    p.add_argument(
+        "--listen",
+        default=None,
+        metavar="EP",
+        help="learner endpoint (default: a free loopback TCP port)",
+    )
     p.add_argument("--run-id", default="bench-fleet", metavar="ID", help="run id")
     p.add_argument("--variant", type=variant_name, default="b0", help="observation variant")
-    p.add_argument("--learner-threads", type=positive_int, default=None, metavar="T",
-                   help="torch threads of the learner, alone and in its process "
-                        "(OMP_NUM_THREADS; default: torch's own choice)")
-    p.add_argument("--learner-cpus", type=cpu_list, default=None, metavar="LIST",
-                   help="CPUs for the learner and the alone measurement, e.g. 0 or 0-1 "
-                        "(default: all; with --fleet-cpus, a learner host beside a remote fleet)")
-    p.add_argument("--fleet-cpus", type=cpu_list, default=None, metavar="LIST",
-                   help="CPUs for the synthetic actors and this observer (default: all)")
+    p.add_argument(
+        "--learner-threads",
+        type=positive_int,
+        default=None,
+        metavar="T",
+        help="torch threads of the learner, alone and in its process "
+        "(OMP_NUM_THREADS; default: torch's own choice)",
+    )
+    p.add_argument(
+        "--learner-cpus",
+        type=cpu_list,
+        default=None,
+        metavar="LIST",
+        help="CPUs for the learner and the alone measurement, e.g. 0 or 0-1 "
+        "(default: all; with --fleet-cpus, a learner host beside a remote fleet)",
+    )
+    p.add_argument(
+        "--fleet-cpus",
+        type=cpu_list,
+        default=None,
+        metavar="LIST",
+        help="CPUs for the synthetic actors and this observer (default: all)",
+    )
     add_config_flags(p)
     p.set_defaults(handler=run)
 
@@ -81,12 +126,15 @@ def cpu_list(text: str) -> set[int]:
                 raise ValueError
             cpus.update(range(first, last + 1))
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected CPU ids like 0, 0,2 or 0-3, got {text!r}")
+        raise argparse.ArgumentTypeError(
+            f"expected CPU ids like 0, 0,2 or 0-3, got {text!r}"
+        ) from None
     allowed = os.sched_getaffinity(0)
     if not cpus <= allowed:
         raise argparse.ArgumentTypeError(
             f"CPUs {sorted(cpus - allowed)} are not available here (this process may use "
-            f"{sorted(allowed)})")
+            f"{sorted(allowed)})"
+        )
     return cpus
 
 
@@ -94,9 +142,15 @@ def make_config(args: argparse.Namespace, run_dir: Path):
     from dclpp_dist.config import load_config
 
     defaults = ["run.warmup_episodes=0", f"replay.capacity={DEFAULT_CAPACITY}"]
-    forced = [f"observation.variant={args.variant}", f"run.actors={args.actors}",
-              "run.env_steps=1000000000000", "run.checkpoint_every_env_steps=1000000000000",
-              f"run.run_id={args.run_id}", f"run.run_dir={run_dir}", "sac.device=cpu"]
+    forced = [
+        f"observation.variant={args.variant}",
+        f"run.actors={args.actors}",
+        "run.env_steps=1000000000000",
+        "run.checkpoint_every_env_steps=1000000000000",
+        f"run.run_id={args.run_id}",
+        f"run.run_dir={run_dir}",
+        "sac.device=cpu",
+    ]
     if args.collect_only:
         forced.append(f"replay.utd_error_buffer_updates={UNBOUNDED_BUFFER_UPDATES}")
     if getattr(args, "learner_threads", None) is not None:
@@ -113,8 +167,11 @@ class AloneLearner:
 
         self.learner = wiring.make_learner(cfg)
         self.replay = wiring.make_replay(cfg, tmp / "alone")
-        self.replay.extend(synthetic_transitions(max(4 * cfg.sac.batch_size, 1000),
-                                                 cfg.observation.variant, seed=cfg.run.seed))
+        self.replay.extend(
+            synthetic_transitions(
+                max(4 * cfg.sac.batch_size, 1000), cfg.observation.variant, seed=cfg.run.seed
+            )
+        )
         for _ in range(5):
             self.learner.update(self.replay.sample())
 
@@ -131,8 +188,9 @@ def rate(m0: dict, m1: dict, field: str) -> float:
     return (m1[field] - m0[field]) / max(m1["time"] - m0["time"], 1e-9)
 
 
-def weights_latency(seen: dict[int, float], results: dict, since: float,
-                    until: float) -> tuple[list[float], int]:
+def weights_latency(
+    seen: dict[int, float], results: dict, since: float, until: float
+) -> tuple[list[float], int]:
     """Seconds from a version's first sighting (by the observer or any actor) to its (or a newer
     version's) adoption by each actor, for versions the observer saw in [since, until]; and the
     (actor, version) pairs that never adopted it. The first sighting stands in for the publish
@@ -141,8 +199,9 @@ def weights_latency(seen: dict[int, float], results: dict, since: float,
     for version, t_seen in seen.items():
         if not since <= t_seen <= until:
             continue
-        first = min([t_seen] + [t for a in results.values() for v, t in a["adopted"]
-                                if v == version])
+        first = min(
+            [t_seen] + [t for a in results.values() for v, t in a["adopted"] if v == version]
+        )
         for actor in results.values():
             later = [t for v, t in actor["adopted"] if v >= version and t >= first]
             if later:
@@ -161,12 +220,16 @@ def percentile(values: list[float], q: float) -> float | None:
 
 def run(args: argparse.Namespace) -> int:
     from dclpp_dist.benchmarks.fleet_run import FleetRun
-    from dclpp_dist.benchmarks.live_run import (exit_on_sigterm, free_endpoint, read_cpu_s,
-                                                read_memory)
-    from dclpp_dist.transport.secret import run_secret
+    from dclpp_dist.benchmarks.live_run import (
+        exit_on_sigterm,
+        free_endpoint,
+        read_cpu_s,
+        read_memory,
+    )
     from dclpp_dist.errors import UserError
     from dclpp_dist.runtime.supervisor import check_listen_endpoint
     from dclpp_dist.transport.keys import valid_run_id
+    from dclpp_dist.transport.secret import run_secret
 
     exit_on_sigterm()
     if not valid_run_id(args.run_id):
@@ -190,15 +253,29 @@ def run(args: argparse.Namespace) -> int:
         alone_before = alone_learner.updates_per_s()
         os.sched_setaffinity(0, args.fleet_cpus or own_cpus)  # the observer: with the fleet
         print(f"learner alone: {alone_before:.1f} updates/s", file=sys.stderr, flush=True)
-        with FleetRun(cfg, Path(tmp) / "run", n_actors=n, processes=args.processes,
-                      rate_steps_per_s=args.rate, listen=listen, secret=secret,
-                      learner_cpus=args.learner_cpus, fleet_cpus=args.fleet_cpus) as fleet:
-            print(f"learner up at {listen}, run {args.run_id}; starting {n} synthetic actors "
-                  f"in {len(fleet.groups)} processes", file=sys.stderr, flush=True)
+        with FleetRun(
+            cfg,
+            Path(tmp) / "run",
+            n_actors=n,
+            processes=args.processes,
+            rate_steps_per_s=args.rate,
+            listen=listen,
+            secret=secret,
+            learner_cpus=args.learner_cpus,
+            fleet_cpus=args.fleet_cpus,
+        ) as fleet:
+            print(
+                f"learner up at {listen}, run {args.run_id}; starting {n} synthetic actors "
+                f"in {len(fleet.groups)} processes",
+                file=sys.stderr,
+                flush=True,
+            )
             fleet.start_fleet()
             join_s = fleet.wait_for(
                 lambda f: f.learner["actors_alive"] == n and len(f.actors()) == n,
-                JOIN_TIMEOUT_S, f"{n} actors alive")
+                JOIN_TIMEOUT_S,
+                f"{n} actors alive",
+            )
             joined_wall = time.time()
             print(f"{n} actors alive after {join_s:.1f} s", file=sys.stderr, flush=True)
             fleet.pump(args.warmup)
@@ -218,8 +295,11 @@ def run(args: argparse.Namespace) -> int:
             sent_total = fleet.sent_total()
             drain_start = time.monotonic()
             try:
-                fleet.wait_for(lambda f: f.learner["env_steps"] >= sent_total, DRAIN_TIMEOUT_S,
-                               "the learner to ingest every transition sent")
+                fleet.wait_for(
+                    lambda f: f.learner["env_steps"] >= sent_total,
+                    DRAIN_TIMEOUT_S,
+                    "the learner to ingest every transition sent",
+                )
             except UserError as exc:
                 print(f"dclpp-dist: {exc}", file=sys.stderr)
             drain_s = time.monotonic() - drain_start
@@ -240,46 +320,54 @@ def run(args: argparse.Namespace) -> int:
     latencies, missed = weights_latency(seen, results, joined_wall, wall1)
     ingested_delta = max(l1["env_steps"] - l0["env_steps"], 1)
     p95 = percentile(latencies, 95)
-    print_json({
-        "bench": "fleet", "actors": n, "processes": len(split_groups(n, args.processes)),
-        "rate_steps_per_s": args.rate, "collect_only": bool(args.collect_only),
-        "variant": args.variant, "seconds": args.seconds, "listen": listen,
-        "run_id": args.run_id, "authenticated": secret is not None,
-        "join_s": round(join_s, 2),
-        "actors_alive_min": min(alive) if alive else None,
-        "actors_alive_max": max(alive) if alive else None,
-        "offered_transitions_per_s": round(offered, 1),
-        "ingested_transitions_per_s": round(ingested, 1),
-        "ingest_fraction": round(ingested / offered, 4) if offered else None,
-        "transitions_sent_total": sent_total,
-        "transitions_sent_total_at_exit": sum(r["transitions_sent"] for r in results.values()),
-        "backlog_drain_s": round(drain_s, 2),
-        "transitions_ingested_total": final["env_steps"],
-        "transitions_lost": final["transitions_lost"],
-        "actor_statuses_fresh_at_end": statuses_heard,
-        "messages_rejected": final["messages_rejected"],
-        "paused_collection_end": bool(l1.get("paused_collection")),
-        "updates_per_s": round(rate(l0, l1, "updates"), 2),
-        "updates_per_s_alone": round(alone, 2),
-        "updates_per_s_alone_before_after": [round(alone_before, 2), round(alone_after, 2)],
-        "updates_ratio": round(rate(l0, l1, "updates") / alone, 3) if alone else None,
-        "weights_versions_in_window": len(published),
-        "weights_frame_bytes": frame_bytes,
-        "weights_bytes_per_s": round(len(published) * frame_bytes * n / (wall1 - wall0), 1),
-        "weights_latency_p50_s": _round(percentile(latencies, 50)),
-        "weights_latency_p95_s": _round(p95),
-        "weights_latency_max_s": _round(max(latencies) if latencies else None),
-        "weights_missed": missed,
-        "learner_rss_mb": round(rss_mb, 1),
-        "learner_cpu_fraction": round((cpu1 - cpu0) / (wall1 - wall0), 3),
-        "learner_cpu_s_per_1k_transitions": round((cpu1 - cpu0) / ingested_delta * 1000, 4),
-        "learner_threads": args.learner_threads,
-        "learner_cpus": sorted(args.learner_cpus) if args.learner_cpus else None,
-        "fleet_cpus": sorted(args.fleet_cpus) if args.fleet_cpus else None,
-        "cpu_count": os.cpu_count(),
-        "loadavg_start": [round(x, 2) for x in load_start],
-        "loadavg_end": [round(x, 2) for x in load_end],
-    })
+    print_json(
+        {
+            "bench": "fleet",
+            "actors": n,
+            "processes": len(split_groups(n, args.processes)),
+            "rate_steps_per_s": args.rate,
+            "collect_only": bool(args.collect_only),
+            "variant": args.variant,
+            "seconds": args.seconds,
+            "listen": listen,
+            "run_id": args.run_id,
+            "authenticated": secret is not None,
+            "join_s": round(join_s, 2),
+            "actors_alive_min": min(alive) if alive else None,
+            "actors_alive_max": max(alive) if alive else None,
+            "offered_transitions_per_s": round(offered, 1),
+            "ingested_transitions_per_s": round(ingested, 1),
+            "ingest_fraction": round(ingested / offered, 4) if offered else None,
+            "transitions_sent_total": sent_total,
+            "transitions_sent_total_at_exit": sum(r["transitions_sent"] for r in results.values()),
+            "backlog_drain_s": round(drain_s, 2),
+            "transitions_ingested_total": final["env_steps"],
+            "transitions_lost": final["transitions_lost"],
+            "actor_statuses_fresh_at_end": statuses_heard,
+            "messages_rejected": final["messages_rejected"],
+            "paused_collection_end": bool(l1.get("paused_collection")),
+            "updates_per_s": round(rate(l0, l1, "updates"), 2),
+            "updates_per_s_alone": round(alone, 2),
+            "updates_per_s_alone_before_after": [round(alone_before, 2), round(alone_after, 2)],
+            "updates_ratio": round(rate(l0, l1, "updates") / alone, 3) if alone else None,
+            "weights_versions_in_window": len(published),
+            "weights_frame_bytes": frame_bytes,
+            "weights_bytes_per_s": round(len(published) * frame_bytes * n / (wall1 - wall0), 1),
+            "weights_latency_p50_s": _round(percentile(latencies, 50)),
+            "weights_latency_p95_s": _round(p95),
+            "weights_latency_max_s": _round(max(latencies) if latencies else None),
+            "weights_missed": missed,
+            "learner_rss_mb": round(rss_mb, 1),
+            "learner_cpu_fraction": round((cpu1 - cpu0) / (wall1 - wall0), 3),
+            "learner_cpu_s_per_1k_transitions": round((cpu1 - cpu0) / ingested_delta * 1000, 4),
+            "learner_threads": args.learner_threads,
+            "learner_cpus": sorted(args.learner_cpus) if args.learner_cpus else None,
+            "fleet_cpus": sorted(args.fleet_cpus) if args.fleet_cpus else None,
+            "cpu_count": os.cpu_count(),
+            "loadavg_start": [round(x, 2) for x in load_start],
+            "loadavg_end": [round(x, 2) for x in load_end],
+        }
+    )
     return 0
 
 

@@ -18,8 +18,9 @@ import multiprocessing as mp
 import os
 import signal
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 from dclpp_dist.config import Config
 from dclpp_dist.errors import UserError
@@ -69,9 +70,19 @@ def pin(pid: int, cpus: set[int] | None) -> None:
 class FleetRun:
     """Learner + synthetic fleet + observer; a context manager that leaves nothing behind."""
 
-    def __init__(self, cfg: Config, run_dir: Path, *, n_actors: int, processes: int,
-                 rate_steps_per_s: float, listen: str, secret: bytes | None = None,
-                 learner_cpus: set[int] | None = None, fleet_cpus: set[int] | None = None):
+    def __init__(
+        self,
+        cfg: Config,
+        run_dir: Path,
+        *,
+        n_actors: int,
+        processes: int,
+        rate_steps_per_s: float,
+        listen: str,
+        secret: bytes | None = None,
+        learner_cpus: set[int] | None = None,
+        fleet_cpus: set[int] | None = None,
+    ):
         self.cfg = cfg
         self.learner_cpus, self.fleet_cpus = learner_cpus, fleet_cpus
         self.run_dir = Path(run_dir)
@@ -94,7 +105,7 @@ class FleetRun:
         self.weights_bytes: int = 0
         self.go_time: float | None = None
 
-    def __enter__(self) -> "FleetRun":
+    def __enter__(self) -> FleetRun:
         self.start_learner()
         return self
 
@@ -109,17 +120,20 @@ class FleetRun:
         from dclpp_dist.transport.zenoh_bus import ZenohBus
 
         self.learner_process = self.ctx.Process(
-            target=learner_main, args=(self.cfg.to_dict(), str(self.run_dir),
-                                       Endpoints(listen=(self.listen,))),
+            target=learner_main,
+            args=(self.cfg.to_dict(), str(self.run_dir), Endpoints(listen=(self.listen,))),
             kwargs={"secret": self.secret, "log_level": "WARNING", "progress_every_s": 1e9},
-            name="dclpp-fleet-learner")
+            name="dclpp-fleet-learner",
+        )
         self.learner_process.start()
         pin(self.learner_process.pid, self.learner_cpus)
-        self.bus = ZenohBus.open("client", connect=[self.connect],
-                                 connect_timeout_ms=int(START_TIMEOUT_S * 1000))
+        self.bus = ZenohBus.open(
+            "client", connect=[self.connect], connect_timeout_ms=int(START_TIMEOUT_S * 1000)
+        )
         keys = Keys(self.cfg.run.run_id)
-        self._status = self.bus.subscribe(keys.status_all(), capacity=4 * self.n_actors + 64,
-                                          newest_only=True)
+        self._status = self.bus.subscribe(
+            keys.status_all(), capacity=4 * self.n_actors + 64, newest_only=True
+        )
         self._weights = self.bus.subscribe(keys.weights(), capacity=4, newest_only=True)
         self.wait_for(lambda f: f.learner is not None, START_TIMEOUT_S, "the learner's status")
 
@@ -134,10 +148,22 @@ class FleetRun:
         for i, ids in enumerate(self.groups):
             p = self.ctx.Process(
                 target=fleet_process_main,
-                args=(self.cfg.to_dict(), i, ids, self.connect, self.rate_steps_per_s,
-                      self.secret, self.ready[i], self.go, self.hold, self.holding[i],
-                      self.sent[i],
-                      str(self.result_path(i))), name=f"dclpp-fleet-{i}")
+                args=(
+                    self.cfg.to_dict(),
+                    i,
+                    ids,
+                    self.connect,
+                    self.rate_steps_per_s,
+                    self.secret,
+                    self.ready[i],
+                    self.go,
+                    self.hold,
+                    self.holding[i],
+                    self.sent[i],
+                    str(self.result_path(i)),
+                ),
+                name=f"dclpp-fleet-{i}",
+            )
             p.start()
             pin(p.pid, self.fleet_cpus)
             self.fleet_processes.append(p)
@@ -187,7 +213,8 @@ class FleetRun:
                 msg = decode_status(item[1])
                 if msg is not None:
                     if msg["role"] == "learner" and (
-                            self.learner is None or msg["time"] != self.learner["time"]):
+                        self.learner is None or msg["time"] != self.learner["time"]
+                    ):
                         self.learner_history.append(msg)
                     self.latest[item[0]] = msg
                 item = self._status.try_recv()
@@ -195,8 +222,7 @@ class FleetRun:
             if time.monotonic() >= deadline:
                 break
 
-    def wait_for(self, predicate: Callable[["FleetRun"], bool], timeout_s: float,
-                 what: str) -> float:
+    def wait_for(self, predicate: Callable[[FleetRun], bool], timeout_s: float, what: str) -> float:
         """Seconds waited until `predicate`; UserError after `timeout_s`."""
         start = time.monotonic()
         while not predicate(self):
@@ -225,8 +251,11 @@ class FleetRun:
         once every live process ran a whole round held: `sent_total()` is final then."""
         (self.hold.set if held else self.hold.clear)()
         live = [i for i in range(len(self.groups)) if i not in self.killed]
-        self.wait_for(lambda f: all(f.holding[i].is_set() == held for i in live), timeout_s,
-                      "the fleet to " + ("hold" if held else "resume"))
+        self.wait_for(
+            lambda f: all(f.holding[i].is_set() == held for i in live),
+            timeout_s,
+            "the fleet to " + ("hold" if held else "resume"),
+        )
 
     def kill_group(self, index: int) -> int:
         """SIGKILL fleet process `index`; returns how many actors it held."""
@@ -240,7 +269,7 @@ class FleetRun:
         """SIGTERM the fleet processes; their results merged (killed processes have none)."""
         results: dict[str, Any] = {}
         self.fleet_stopped = True
-        for i, p in enumerate(self.fleet_processes):
+        for p in self.fleet_processes:
             if p.is_alive():
                 os.kill(p.pid, signal.SIGTERM)
         for i, p in enumerate(self.fleet_processes):

@@ -21,7 +21,13 @@ import tempfile
 import time
 from pathlib import Path
 
-from dclpp_dist.cli_util import add_config_flags, config_from_args, positive_int, print_json, variant_name
+from dclpp_dist.cli_util import (
+    add_config_flags,
+    config_from_args,
+    positive_int,
+    print_json,
+    variant_name,
+)
 
 GOAL_UPDATES_PER_S = 1000.0
 """Target of the CUDA learner (issue #14): updates/s with batch 100 on one H100."""
@@ -49,34 +55,56 @@ def synthetic_transitions(n: int, variant: str, seed: int = 0):
 
     terminated = torch.rand(n, 1, generator=g) < 0.02
     truncated = (torch.rand(n, 1, generator=g) < 0.01) & ~terminated
-    return TensorDict({
-        "points": points(), "state": torch.randn(n, STATE_DIM, generator=g),
-        "action": torch.rand(n, 2, generator=g) * 2 - 1,
-        "policy_version": torch.randint(-1, 10, (n,), generator=g),
-        "next": {"points": points(), "state": torch.randn(n, STATE_DIM, generator=g),
-                 "reward": torch.randn(n, 1, generator=g), "terminated": terminated,
-                 "truncated": truncated, "done": terminated | truncated},
-    }, batch_size=[n])
+    return TensorDict(
+        {
+            "points": points(),
+            "state": torch.randn(n, STATE_DIM, generator=g),
+            "action": torch.rand(n, 2, generator=g) * 2 - 1,
+            "policy_version": torch.randint(-1, 10, (n,), generator=g),
+            "next": {
+                "points": points(),
+                "state": torch.randn(n, STATE_DIM, generator=g),
+                "reward": torch.randn(n, 1, generator=g),
+                "terminated": terminated,
+                "truncated": truncated,
+                "done": terminated | truncated,
+            },
+        },
+        batch_size=[n],
+    )
 
 
 def register(subparsers) -> None:
     p = subparsers.add_parser("learner", help="SAC updates/s on a synthetic replay buffer")
     p.add_argument("--updates", type=positive_int, default=50, help="timed updates (default 50)")
-    p.add_argument("--warmup", type=int, default=None,
-                   help=f"untimed updates first (default: {EAGER_WARMUP_UPDATES} after the ones "
-                        "compilation and CUDA graph capture take)")
+    p.add_argument(
+        "--warmup",
+        type=int,
+        default=None,
+        help=f"untimed updates first (default: {EAGER_WARMUP_UPDATES} after the ones "
+        "compilation and CUDA graph capture take)",
+    )
     p.add_argument("--device", default="cpu", help="torch device (default cpu)")
     p.add_argument("--variant", type=variant_name, default="b0", help="observation variant")
     p.add_argument("--threads", type=positive_int, default=1, help="torch intra-op threads")
     p.add_argument("--fill", type=positive_int, default=5000, help="synthetic transitions stored")
-    p.add_argument("--naive", action="store_true",
-                   help="baseline: plain SACLoss, one Conv1d encoder per Q network")
-    p.add_argument("--compare", action="store_true",
-                   help="also time the --naive baseline, interleaved, and report the speedup")
+    p.add_argument(
+        "--naive",
+        action="store_true",
+        help="baseline: plain SACLoss, one Conv1d encoder per Q network",
+    )
+    p.add_argument(
+        "--compare",
+        action="store_true",
+        help="also time the --naive baseline, interleaved, and report the speedup",
+    )
     p.add_argument("--compile", action="store_true", help="torch.compile the update")
     p.add_argument("--cudagraphs", action="store_true", help="capture the update in a CUDA graph")
-    p.add_argument("--sync-metrics", action="store_true",
-                   help="read float metrics after every update (one host sync each)")
+    p.add_argument(
+        "--sync-metrics",
+        action="store_true",
+        help="read float metrics after every update (one host sync each)",
+    )
     add_config_flags(p)
     p.set_defaults(handler=run)
 
@@ -91,9 +119,12 @@ def _naive_updater(cfg, variant: str, device):
     actor = Actor(cfg.model, variant, point_layer="conv1d").to(device)
     loss = make_naive_loss(actor, QNetwork(cfg.model, variant, "conv1d").to(device), cfg.sac)
     updater = SoftUpdate(loss, tau=cfg.sac.tau)
-    actor_optim = torch.optim.Adam(loss.actor_network_params.values(True, True), lr=cfg.sac.actor_lr)
-    critic_optim = torch.optim.Adam(loss.qvalue_network_params.values(True, True),
-                                    lr=cfg.sac.critic_lr)
+    actor_optim = torch.optim.Adam(
+        loss.actor_network_params.values(True, True), lr=cfg.sac.actor_lr
+    )
+    critic_optim = torch.optim.Adam(
+        loss.qvalue_network_params.values(True, True), lr=cfg.sac.critic_lr
+    )
     state = {"updates": 0}
 
     def update(batch):
@@ -205,8 +236,10 @@ def run(args: argparse.Namespace) -> int:
                     batch = rb.sample()
                     sample_s[name] += time.perf_counter() - t0
                     if cuda:
-                        pair = (torch.cuda.Event(enable_timing=True),
-                                torch.cuda.Event(enable_timing=True))
+                        pair = (
+                            torch.cuda.Event(enable_timing=True),
+                            torch.cuda.Event(enable_timing=True),
+                        )
                         pair[0].record()
                         update(batch)
                         pair[1].record()
@@ -217,7 +250,7 @@ def run(args: argparse.Namespace) -> int:
                 seconds[name] += time.perf_counter() - start
                 counts[name] += n
         main = "naive" if args.naive else "ours"
-        kernels = (_cuda_kernels_per_update(updaters[main], rb.sample, device) if cuda else None)
+        kernels = _cuda_kernels_per_update(updaters[main], rb.sample, device) if cuda else None
         if learner is not None and not args.sync_metrics:
             final = learner.last_metrics()
             if not all(math.isfinite(v) for v in final.values()):
@@ -225,25 +258,38 @@ def run(args: argparse.Namespace) -> int:
         drain_prefetch(rb)
 
     rate = counts[main] / seconds[main]
-    gpu_ms = (round(sum(a.elapsed_time(b) for a, b in events[main]) / counts[main], 4)
-              if cuda else None)
+    gpu_ms = (
+        round(sum(a.elapsed_time(b) for a, b in events[main]) / counts[main], 4) if cuda else None
+    )
     result = {
-        "bench": "learner", "updates": counts[main], "seconds": round(seconds[main], 4),
-        "updates_per_s": round(rate, 2), "batch_size": batch_size,
-        "device": str(device), "variant": args.variant, "threads": args.threads,
-        "naive": args.naive, "compile": cfg.sac.compile, "cudagraphs": cfg.sac.cudagraphs,
+        "bench": "learner",
+        "updates": counts[main],
+        "seconds": round(seconds[main], 4),
+        "updates_per_s": round(rate, 2),
+        "batch_size": batch_size,
+        "device": str(device),
+        "variant": args.variant,
+        "threads": args.threads,
+        "naive": args.naive,
+        "compile": cfg.sac.compile,
+        "cudagraphs": cfg.sac.cudagraphs,
         "captured": bool(learner is not None and learner.captured),
         "prefetch_batches": cfg.replay.prefetch_batches,
         "device_storage": cfg.replay.device_storage,
-        "sync_metrics": args.sync_metrics, "fill": args.fill, "torch": torch.__version__,
-        "goal_updates_per_s": GOAL_UPDATES_PER_S, "meets_goal": rate >= GOAL_UPDATES_PER_S,
+        "sync_metrics": args.sync_metrics,
+        "fill": args.fill,
+        "torch": torch.__version__,
+        "goal_updates_per_s": GOAL_UPDATES_PER_S,
+        "meets_goal": rate >= GOAL_UPDATES_PER_S,
         "wall_ms_per_update": round(1000 * seconds[main] / counts[main], 4),
         "gpu_ms_per_update": gpu_ms,
         "sample_ms_per_update": round(1000 * sample_s[main] / counts[main], 4),
         "kernels_per_update": kernels,
-        "warmup_updates": warmup, "warmup_s": round(warmup_s, 3),
-        "peak_memory_mib": (round(torch.cuda.max_memory_allocated(device) / 2**20, 1)
-                            if cuda else None),
+        "warmup_updates": warmup,
+        "warmup_s": round(warmup_s, 3),
+        "peak_memory_mib": (
+            round(torch.cuda.max_memory_allocated(device) / 2**20, 1) if cuda else None
+        ),
     }
     if len(updaters) > 1:
         naive_rate = counts["naive"] / seconds["naive"]

@@ -18,8 +18,9 @@ import os
 import signal
 import socket
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 from dclpp_dist.config import Config
 from dclpp_dist.errors import UserError
@@ -61,7 +62,7 @@ class LiveRun:
         self.pool = None
         self.bus = None
 
-    def __enter__(self) -> "LiveRun":
+    def __enter__(self) -> LiveRun:
         self.start()
         return self
 
@@ -76,28 +77,38 @@ class LiveRun:
 
         ctx = mp.get_context("spawn")  # a Zenoh session must never be inherited through fork
         self.learner_process = ctx.Process(
-            target=learner_main, args=(self.cfg.to_dict(), str(self.run_dir),
-                                       Endpoints(listen=(self.endpoint,))),
-            kwargs={"collect_only": self.collect_only, "log_level": "WARNING",
-                    "progress_every_s": 1e9}, name="dclpp-bench-learner")
+            target=learner_main,
+            args=(self.cfg.to_dict(), str(self.run_dir), Endpoints(listen=(self.endpoint,))),
+            kwargs={
+                "collect_only": self.collect_only,
+                "log_level": "WARNING",
+                "progress_every_s": 1e9,
+            },
+            name="dclpp-bench-learner",
+        )
         self.learner_process.start()
-        self.pool = ActorPool(self.cfg, Endpoints(connect=(self.endpoint,)),
-                              list(range(self.cfg.run.actors)))
+        self.pool = ActorPool(
+            self.cfg, Endpoints(connect=(self.endpoint,)), list(range(self.cfg.run.actors))
+        )
         self.pool.start()
-        self.bus = ZenohBus.open("client", connect=[self.endpoint],
-                                 connect_timeout_ms=int(START_TIMEOUT_S * 1000))
-        self._status = self.bus.subscribe(Keys(self.cfg.run.run_id).status_all(),
-                                          capacity=STATUS_CAPACITY, newest_only=True)
+        self.bus = ZenohBus.open(
+            "client", connect=[self.endpoint], connect_timeout_ms=int(START_TIMEOUT_S * 1000)
+        )
+        self._status = self.bus.subscribe(
+            Keys(self.cfg.run.run_id).status_all(), capacity=STATUS_CAPACITY, newest_only=True
+        )
 
     def check_alive(self) -> None:
         """A UserError when the learner or an actor has exited."""
         p = self.learner_process
         if p is not None and not p.is_alive():
             raise UserError(f"the learner process exited (code {p.exitcode}); see its log above")
-        for slot in (self.pool.slots.values() if self.pool else ()):
+        for slot in self.pool.slots.values() if self.pool else ():
             if slot.process is not None and not slot.process.is_alive():
-                raise UserError(f"actor {slot.actor_id} exited (code {slot.process.exitcode}); "
-                                f"see its log above")
+                raise UserError(
+                    f"actor {slot.actor_id} exited (code {slot.process.exitcode}); "
+                    f"see its log above"
+                )
 
     def pump(self, seconds: float) -> None:
         """Keep the newest status of every process for `seconds`; fails if a process died."""
@@ -115,8 +126,7 @@ class LiveRun:
                     self.latest[item[0]] = msg
             self.check_alive()
 
-    def wait_for(self, predicate: Callable[["LiveRun"], bool], timeout_s: float,
-                 what: str) -> None:
+    def wait_for(self, predicate: Callable[[LiveRun], bool], timeout_s: float, what: str) -> None:
         deadline = time.monotonic() + timeout_s
         while not predicate(self):
             if time.monotonic() > deadline:
@@ -130,16 +140,20 @@ class LiveRun:
 
     def actors(self, fresh_s: float = FRESH_S) -> list[dict[str, Any]]:
         now = time.time()
-        return sorted((m for m in self.latest.values()
-                       if m["role"] == "actor" and now - m["time"] < fresh_s),
-                      key=lambda m: m["id"])
+        return sorted(
+            (m for m in self.latest.values() if m["role"] == "actor" and now - m["time"] < fresh_s),
+            key=lambda m: m["id"],
+        )
 
     def all_up(self) -> bool:
         """The learner and every actor published recently, and every actor has stepped."""
         actors = self.actors()
-        return (self.learner is not None and time.time() - self.learner["time"] < FRESH_S
-                and len(actors) == self.cfg.run.actors
-                and all(a["env_steps"] > 0 for a in actors))
+        return (
+            self.learner is not None
+            and time.time() - self.learner["time"] < FRESH_S
+            and len(actors) == self.cfg.run.actors
+            and all(a["env_steps"] > 0 for a in actors)
+        )
 
     def stop(self) -> None:
         """The learner first (SIGTERM: final checkpoint), then the actors; nothing left behind."""
@@ -169,11 +183,16 @@ def _kb_fields(path: Path, names: tuple[str, ...]) -> dict[str, int]:
 def read_memory(pid: int, mapped_under: Path | None = None) -> dict[str, int]:
     """VmRSS and its parts [kB] from /proc/<pid>/status; with `mapped_under`, also the resident
     kB of the file mappings below that directory (from /proc/<pid>/smaps)."""
-    f = _kb_fields(Path(f"/proc/{pid}/status"), ("VmRSS", "RssAnon", "RssFile", "RssShmem",
-                                                 "VmHWM"))
-    out = {"rss_kb": f.get("VmRSS", 0), "rss_anon_kb": f.get("RssAnon", 0),
-           "rss_file_kb": f.get("RssFile", 0), "rss_shmem_kb": f.get("RssShmem", 0),
-           "peak_rss_kb": f.get("VmHWM", 0)}
+    f = _kb_fields(
+        Path(f"/proc/{pid}/status"), ("VmRSS", "RssAnon", "RssFile", "RssShmem", "VmHWM")
+    )
+    out = {
+        "rss_kb": f.get("VmRSS", 0),
+        "rss_anon_kb": f.get("RssAnon", 0),
+        "rss_file_kb": f.get("RssFile", 0),
+        "rss_shmem_kb": f.get("RssShmem", 0),
+        "peak_rss_kb": f.get("VmHWM", 0),
+    }
     if mapped_under is not None:
         prefix = str(Path(mapped_under).absolute())
         resident = 0
@@ -192,7 +211,7 @@ def read_memory(pid: int, mapped_under: Path | None = None) -> dict[str, int]:
 def read_cpu_s(pid: int) -> float:
     """User + system CPU seconds used so far by process `pid`."""
     text = Path(f"/proc/{pid}/stat").read_text()
-    fields = text[text.rindex(")") + 2:].split()  # the name in parentheses may hold spaces
+    fields = text[text.rindex(")") + 2 :].split()  # the name in parentheses may hold spaces
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 

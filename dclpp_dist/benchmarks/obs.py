@@ -21,10 +21,15 @@ WARMUP_CALLS = 50
 
 def register(subparsers) -> None:
     parser = subparsers.add_parser("obs", help="observation cost per scan for each variant")
-    parser.add_argument("--scans", type=positive_int, default=2000,
-                        help="timed scans per variant (default 2000)")
-    parser.add_argument("--rule", choices=("range", "clearance"), default="range",
-                        help="pooling rule (default: range, the paper's)")
+    parser.add_argument(
+        "--scans", type=positive_int, default=2000, help="timed scans per variant (default 2000)"
+    )
+    parser.add_argument(
+        "--rule",
+        choices=("range", "clearance"),
+        default="range",
+        help="pooling rule (default: range, the paper's)",
+    )
     parser.add_argument("--seed", type=int, default=0, help="seed of the synthetic scans")
     parser.set_defaults(handler=run)
 
@@ -41,12 +46,13 @@ def make_scans(seed: int, n_scans: int = N_DISTINCT_SCANS, n_beams: int = N_BEAM
         ranges = rng.uniform(0.3, 15.0, n_beams)
         valid = rng.random(n_beams) > 0.1
         start = int(rng.integers(0, n_beams - 30))
-        valid[start:start + 30] = False  # a run of misses: several empty bins
+        valid[start : start + 30] = False  # a run of misses: several empty bins
         ranges[~valid] = 15.0
         relative_velocity = rng.normal(0.0, 1.0, (n_beams, 2))
         relative_velocity[~valid] = 0.0
-        radial_velocity = (relative_velocity[:, 0] * np.cos(angles)
-                           + relative_velocity[:, 1] * np.sin(angles))
+        radial_velocity = relative_velocity[:, 0] * np.cos(angles) + relative_velocity[
+            :, 1
+        ] * np.sin(angles)
         scans.append((ranges, angles, valid, radial_velocity, relative_velocity))
     return scans
 
@@ -72,6 +78,14 @@ def run(args: argparse.Namespace) -> int:
     for variant in VARIANTS:
         us_per_scan[variant] = round(time_variant(variant, scans, args.scans, args.rule), 2)
         print(f"{variant:8s} {us_per_scan[variant]:8.2f} us/scan")
-    print_json({"us_per_scan": us_per_scan, "scans": args.scans, "beams": N_BEAMS,
-                "n_bins": 90, "rule": args.rule, "target_us": TARGET_US})
+    print_json(
+        {
+            "us_per_scan": us_per_scan,
+            "scans": args.scans,
+            "beams": N_BEAMS,
+            "n_bins": 90,
+            "rule": args.rule,
+            "target_us": TARGET_US,
+        }
+    )
     return 0

@@ -32,22 +32,36 @@ def actor_counts(text: str) -> list[int]:
     except ValueError:
         counts = []
     if not counts or any(n < 1 for n in counts) or len(set(counts)) != len(counts):
-        raise argparse.ArgumentTypeError(f"expected distinct positive integers like 1,2,4, "
-                                         f"got {text!r}")
+        raise argparse.ArgumentTypeError(
+            f"expected distinct positive integers like 1,2,4, got {text!r}"
+        )
     return counts
 
 
-
-
 def register(subparsers) -> None:
-    p = subparsers.add_parser("scaling", help="aggregate env steps/s with N actor processes "
-                                              "(learner collects only, never trains)")
-    p.add_argument("--actors", type=actor_counts, default=[1, 2], metavar="N,N,...",
-                   help="actor process counts to measure, one fresh run each (default 1,2)")
-    p.add_argument("--seconds", type=positive_seconds, default=20.0,
-                   help="measured window per N, after warm-up (default 20)")
-    p.add_argument("--warmup", type=positive_seconds, default=5.0,
-                   help="seconds run, unmeasured, once every actor is up (default 5)")
+    p = subparsers.add_parser(
+        "scaling",
+        help="aggregate env steps/s with N actor processes (learner collects only, never trains)",
+    )
+    p.add_argument(
+        "--actors",
+        type=actor_counts,
+        default=[1, 2],
+        metavar="N,N,...",
+        help="actor process counts to measure, one fresh run each (default 1,2)",
+    )
+    p.add_argument(
+        "--seconds",
+        type=positive_seconds,
+        default=20.0,
+        help="measured window per N, after warm-up (default 20)",
+    )
+    p.add_argument(
+        "--warmup",
+        type=positive_seconds,
+        default=5.0,
+        help="seconds run, unmeasured, once every actor is up (default 5)",
+    )
     p.add_argument("--variant", type=variant_name, default="b0", help="observation variant")
     add_config_flags(p)
     p.set_defaults(handler=run)
@@ -57,9 +71,14 @@ def make_config(args: argparse.Namespace, n_actors: int, run_dir: Path):
     from dclpp_dist.config import load_config
 
     defaults = ["run.warmup_episodes=0", f"replay.capacity={DEFAULT_CAPACITY}"]
-    forced = [f"observation.variant={args.variant}", f"run.actors={n_actors}",
-              "run.env_steps=1000000000000", "run.checkpoint_every_env_steps=1000000000000",
-              f"run.run_id=bench-scaling-{n_actors}", f"run.run_dir={run_dir}"]
+    forced = [
+        f"observation.variant={args.variant}",
+        f"run.actors={n_actors}",
+        "run.env_steps=1000000000000",
+        "run.checkpoint_every_env_steps=1000000000000",
+        f"run.run_id=bench-scaling-{n_actors}",
+        f"run.run_dir={run_dir}",
+    ]
     return load_config(args.config, defaults + list(args.overrides) + forced).checked()
 
 
@@ -120,26 +139,42 @@ def run(args: argparse.Namespace) -> int:
     for n in args.actors:
         results[n] = measure(args, n)
         load[str(n)] = round(os.getloadavg()[0], 2)
-        print(f"{n} actor(s): {results[n]['env_steps_per_s']:.1f} env steps/s "
-              f"(per actor {results[n]['per_actor_steps_per_s']})", file=sys.stderr, flush=True)
+        print(
+            f"{n} actor(s): {results[n]['env_steps_per_s']:.1f} env steps/s "
+            f"(per actor {results[n]['per_actor_steps_per_s']})",
+            file=sys.stderr,
+            flush=True,
+        )
     base_n = 1 if 1 in results else min(results)
     base = results[base_n]["env_steps_per_s"] / base_n
 
-    print_json({
-        "bench": "scaling", "actors": args.actors, "variant": args.variant,
-        "seconds": args.seconds, "warmup_s": args.warmup,
-        "env_steps_per_s": {str(n): round(r["env_steps_per_s"], 1) for n, r in results.items()},
-        "per_actor_steps_per_s": {str(n): r["per_actor_steps_per_s"] for n, r in results.items()},
-        "efficiency": {str(n): round(r["env_steps_per_s"] / (n * base), 3)
-                       for n, r in results.items() if n != base_n and base > 0},
-        "efficiency_base_actors": base_n,
-        "learner_cpu_fraction": {str(n): r["learner_cpu_fraction"] for n, r in results.items()},
-        "actor_cpu_fraction": {str(n): r["actor_cpu_fraction"] for n, r in results.items()},
-        "actor_modes": {str(n): r["modes"] for n, r in results.items()},
-        "transitions_lost": {str(n): r["transitions_lost"] for n, r in results.items()},
-        "learner_updates": {str(n): r["updates"] for n, r in results.items()},
-        "cpu_count": cpus, "free_cores": free,
-        "within_free_cores": {str(n): n <= free for n in results},
-        "loadavg_1m_after": load, "goal": GOAL,
-    })
+    print_json(
+        {
+            "bench": "scaling",
+            "actors": args.actors,
+            "variant": args.variant,
+            "seconds": args.seconds,
+            "warmup_s": args.warmup,
+            "env_steps_per_s": {str(n): round(r["env_steps_per_s"], 1) for n, r in results.items()},
+            "per_actor_steps_per_s": {
+                str(n): r["per_actor_steps_per_s"] for n, r in results.items()
+            },
+            "efficiency": {
+                str(n): round(r["env_steps_per_s"] / (n * base), 3)
+                for n, r in results.items()
+                if n != base_n and base > 0
+            },
+            "efficiency_base_actors": base_n,
+            "learner_cpu_fraction": {str(n): r["learner_cpu_fraction"] for n, r in results.items()},
+            "actor_cpu_fraction": {str(n): r["actor_cpu_fraction"] for n, r in results.items()},
+            "actor_modes": {str(n): r["modes"] for n, r in results.items()},
+            "transitions_lost": {str(n): r["transitions_lost"] for n, r in results.items()},
+            "learner_updates": {str(n): r["updates"] for n, r in results.items()},
+            "cpu_count": cpus,
+            "free_cores": free,
+            "within_free_cores": {str(n): n <= free for n in results},
+            "loadavg_1m_after": load,
+            "goal": GOAL,
+        }
+    )
     return 0

@@ -17,20 +17,34 @@ import os
 import sys
 import time
 
-from dclpp_dist.cli_util import (add_config_flags, config_from_args, positive_int, print_json,
-                                 variant_name)
+from dclpp_dist.cli_util import (
+    add_config_flags,
+    config_from_args,
+    positive_int,
+    print_json,
+    variant_name,
+)
 
 _THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 
 
 def register(benches) -> None:
     p = benches.add_parser("sim", help="environment steps/s vs bare IR-SIM (random actions)")
-    p.add_argument("--steps", type=positive_int, default=1000,
-                   help="steps per loop (bare stock, bare fast hits, NavEnv); default 1000")
-    p.add_argument("--variant", type=variant_name, default=None,
-                   help="observation variant (default: the config's, b0)")
-    p.add_argument("--blocks", type=positive_int, default=5,
-                   help="alternating measurement blocks (default 5)")
+    p.add_argument(
+        "--steps",
+        type=positive_int,
+        default=1000,
+        help="steps per loop (bare stock, bare fast hits, NavEnv); default 1000",
+    )
+    p.add_argument(
+        "--variant",
+        type=variant_name,
+        default=None,
+        help="observation variant (default: the config's, b0)",
+    )
+    p.add_argument(
+        "--blocks", type=positive_int, default=5, help="alternating measurement blocks (default 5)"
+    )
     add_config_flags(p)
     p.set_defaults(handler=run)
 
@@ -79,18 +93,31 @@ def run(args) -> int:
         world.load(layout)
         steps = episodes = 0
         for _ in range(per_block):
-            v_t, w_t = navenv.velocity_targets(rng.uniform(-1.0, 1.0, 2).astype(np.float32),
-                                               s.v_max_mps, s.omega_max_radps)
+            v_t, w_t = navenv.velocity_targets(
+                rng.uniform(-1.0, 1.0, 2).astype(np.float32), s.v_max_mps, s.omega_max_radps
+            )
             v_now, w_now = world.robot_velocity
-            world.step(navenv.accel_bounded(v_t, v_now, layout.accel_v_mps2, s.step_time_s,
-                                            0.0, s.v_max_mps),
-                       navenv.accel_bounded(w_t, w_now, layout.accel_omega_radps2,
-                                            s.step_time_s, -s.omega_max_radps,
-                                            s.omega_max_radps))
+            world.step(
+                navenv.accel_bounded(
+                    v_t, v_now, layout.accel_v_mps2, s.step_time_s, 0.0, s.v_max_mps
+                ),
+                navenv.accel_bounded(
+                    w_t,
+                    w_now,
+                    layout.accel_omega_radps2,
+                    s.step_time_s,
+                    -s.omega_max_radps,
+                    s.omega_max_radps,
+                ),
+            )
             steps += 1
             x, y, _yaw = world.robot_pose
-            if (world.collided or not inside_world(x, y, s.world_size_m) or steps >= s.max_steps
-                    or np.hypot(layout.goal[0] - x, layout.goal[1] - y) < s.goal_threshold_m):
+            if (
+                world.collided
+                or not inside_world(x, y, s.world_size_m)
+                or steps >= s.max_steps
+                or np.hypot(layout.goal[0] - x, layout.goal[1] - y) < s.goal_threshold_m
+            ):
                 episodes += 1
                 steps = 0
                 layout = navenv.sample_task(s, navenv.task_for_seed(next(tasks)))
@@ -115,14 +142,17 @@ def run(args) -> int:
         return time.perf_counter() - t0, time.process_time() - c0, episodes
 
     env_block(10_000)  # warm-up: imports, caches, first allocations
-    loops = {"stock": lambda b: bare_block(b, False), "fast": lambda b: bare_block(b, True),
-             "env": env_block}
+    loops = {
+        "stock": lambda b: bare_block(b, False),
+        "fast": lambda b: bare_block(b, True),
+        "env": env_block,
+    }
     wall = {k: [] for k in loops}
     cpu = {k: [] for k in loops}
     episodes = dict.fromkeys(loops, 0)
     for b in range(args.blocks):
         names = list(loops)
-        for name in names[b % 3:] + names[:b % 3]:  # rotate the order: no loop always goes first
+        for name in names[b % 3 :] + names[: b % 3]:  # rotate the order: no loop always goes first
             dt, dc, eps = loops[name](b)
             wall[name].append(dt)
             cpu[name].append(dc)
@@ -135,24 +165,30 @@ def run(args) -> int:
     def paired(times, over):  # median over blocks of the per-block speed ratio (same work)
         return round(float(np.median(np.asarray(times[over]) / np.asarray(times["env"]))), 4)
 
-    print_json({
-        "bench": "sim", "variant": cfg.observation.variant, "steps": steps,
-        "blocks": args.blocks, "n_obstacles": s.n_obstacles, "lidar_beams": s.lidar_beams,
-        "env_steps_per_s": rate(wall["env"]),
-        "bare_irsim_steps_per_s": rate(wall["stock"]),
-        "bare_irsim_fast_hits_steps_per_s": rate(wall["fast"]),
-        "ratio": paired(wall, "stock"),
-        "ratio_vs_fast_hits": paired(wall, "fast"),
-        "ratio_of_totals": round(sum(wall["stock"]) / sum(wall["env"]), 4),
-        # Per CPU-second of this process: less sensitive to other processes on a shared host.
-        "env_steps_per_cpu_s": rate(cpu["env"]),
-        "bare_irsim_steps_per_cpu_s": rate(cpu["stock"]),
-        "bare_irsim_fast_hits_steps_per_cpu_s": rate(cpu["fast"]),
-        "ratio_cpu": paired(cpu, "stock"),
-        "ratio_cpu_vs_fast_hits": paired(cpu, "fast"),
-        "episodes": episodes,
-        "same_work": len(set(episodes.values())) == 1,
-        "blas_threads": os.environ.get("OPENBLAS_NUM_THREADS"),
-        "torch_threads": torch.get_num_threads(),
-    })
+    print_json(
+        {
+            "bench": "sim",
+            "variant": cfg.observation.variant,
+            "steps": steps,
+            "blocks": args.blocks,
+            "n_obstacles": s.n_obstacles,
+            "lidar_beams": s.lidar_beams,
+            "env_steps_per_s": rate(wall["env"]),
+            "bare_irsim_steps_per_s": rate(wall["stock"]),
+            "bare_irsim_fast_hits_steps_per_s": rate(wall["fast"]),
+            "ratio": paired(wall, "stock"),
+            "ratio_vs_fast_hits": paired(wall, "fast"),
+            "ratio_of_totals": round(sum(wall["stock"]) / sum(wall["env"]), 4),
+            # Per CPU-second of this process: less sensitive to other processes on a shared host.
+            "env_steps_per_cpu_s": rate(cpu["env"]),
+            "bare_irsim_steps_per_cpu_s": rate(cpu["stock"]),
+            "bare_irsim_fast_hits_steps_per_cpu_s": rate(cpu["fast"]),
+            "ratio_cpu": paired(cpu, "stock"),
+            "ratio_cpu_vs_fast_hits": paired(cpu, "fast"),
+            "episodes": episodes,
+            "same_work": len(set(episodes.values())) == 1,
+            "blas_threads": os.environ.get("OPENBLAS_NUM_THREADS"),
+            "torch_threads": torch.get_num_threads(),
+        }
+    )
     return 0

@@ -31,8 +31,13 @@ import numpy as np
 from dclpp_dist.runtime.status import RateMeter, StatusPublisherState, encode_status
 from dclpp_dist.transport.codec import CodecError
 from dclpp_dist.transport.keys import Keys
-from dclpp_dist.transport.messages import (TransitionChunk, TransitionSpec, decode_control,
-                                           decode_weights, encode_transitions)
+from dclpp_dist.transport.messages import (
+    TransitionChunk,
+    TransitionSpec,
+    decode_control,
+    decode_weights,
+    encode_transitions,
+)
 
 log = logging.getLogger("dclpp.fleet")
 
@@ -46,30 +51,45 @@ IDLE_SLEEP_S = 0.002
 FLUSH_BEFORE_CLOSE_S = 0.5
 
 
-def make_transition_pool(spec: TransitionSpec, n: int = POOL_TRANSITIONS,
-                         seed: int = 0) -> dict[str, np.ndarray]:
+def make_transition_pool(
+    spec: TransitionSpec, n: int = POOL_TRANSITIONS, seed: int = 0
+) -> dict[str, np.ndarray]:
     """`n` valid transitions of `spec`'s shapes (wire dtypes, finite, actions in [-1, 1])."""
     rng = np.random.default_rng(seed)
     points = rng.uniform(0.0, 1.0, (n + 1, spec.n_bins, spec.channels)).astype(np.float32)
     state = rng.uniform(-1.0, 1.0, (n + 1, spec.state_dim)).astype(np.float32)
     truncated = np.zeros(n, np.bool_)
-    truncated[EPISODE_STEPS - 1::EPISODE_STEPS] = True
-    return {"policy_version": np.zeros(n, np.int64), "points": points[:-1],
-            "state": state[:-1],
-            "action": rng.uniform(-1.0, 1.0, (n, spec.action_dim)).astype(np.float32),
-            "next_points": points[1:], "next_state": state[1:],
-            "reward": rng.normal(0.0, 1.0, n).astype(np.float32),
-            "terminated": np.zeros(n, np.bool_), "truncated": truncated}
+    truncated[EPISODE_STEPS - 1 :: EPISODE_STEPS] = True
+    return {
+        "policy_version": np.zeros(n, np.int64),
+        "points": points[:-1],
+        "state": state[:-1],
+        "action": rng.uniform(-1.0, 1.0, (n, spec.action_dim)).astype(np.float32),
+        "next_points": points[1:],
+        "next_state": state[1:],
+        "reward": rng.normal(0.0, 1.0, n).astype(np.float32),
+        "terminated": np.zeros(n, np.bool_),
+        "truncated": truncated,
+    }
 
 
 class SyntheticActor:
     """One synthetic actor over its own `Bus`; `poll(now)` does one round."""
 
-    def __init__(self, run_id: str, bus, actor_id: int, pool: dict[str, np.ndarray], *,
-                 rate_steps_per_s: float, chunk_transitions: int,
-                 expected_shapes: dict[str, tuple[int, ...]] | None,
-                 secret: bytes | None = None, host: str | None = None,
-                 status_every_s: float = 1.0):
+    def __init__(
+        self,
+        run_id: str,
+        bus,
+        actor_id: int,
+        pool: dict[str, np.ndarray],
+        *,
+        rate_steps_per_s: float,
+        chunk_transitions: int,
+        expected_shapes: dict[str, tuple[int, ...]] | None,
+        secret: bytes | None = None,
+        host: str | None = None,
+        status_every_s: float = 1.0,
+    ):
         self.bus = bus
         self.actor_id = actor_id
         self.keys = Keys(run_id)
@@ -144,8 +164,9 @@ class SyntheticActor:
     def _check_learner(self) -> None:
         alive = bool(self._learner.alive())
         if alive and not self.learner_alive:
-            self.on_weights_frame(self.bus.query(self.keys.weights_latest(),
-                                                 WEIGHTS_QUERY_TIMEOUT_S))
+            self.on_weights_frame(
+                self.bus.query(self.keys.weights_latest(), WEIGHTS_QUERY_TIMEOUT_S)
+            )
         self.learner_alive = alive
 
     def next_chunk(self) -> TransitionChunk:
@@ -153,38 +174,62 @@ class SyntheticActor:
         n, t = len(self.pool["reward"]), self.chunk_transitions
         rows = (self._cursor + np.arange(t)) % n
         arrays = {name: a[rows] for name, a in self.pool.items()}
-        arrays["policy_version"] = np.full(t, self.policy_version if self.warm_start_done else -1,
-                                           np.int64)
+        arrays["policy_version"] = np.full(
+            t, self.policy_version if self.warm_start_done else -1, np.int64
+        )
         ended = int(arrays["truncated"].sum() + arrays["terminated"].sum())
-        episodes = [{"steps": EPISODE_STEPS, "arrived": bool((self.episodes + i) % 2),
-                     "collided": False, "left_world": False, "truncated": True,
-                     "mode": self.mode, "policy_version": self.policy_version}
-                    for i in range(ended)]
+        episodes = [
+            {
+                "steps": EPISODE_STEPS,
+                "arrived": bool((self.episodes + i) % 2),
+                "collided": False,
+                "left_world": False,
+                "truncated": True,
+                "mode": self.mode,
+                "policy_version": self.policy_version,
+            }
+            for i in range(ended)
+        ]
         self._cursor = (self._cursor + t) % n
-        return TransitionChunk.from_arrays(self.actor_id, self.incarnation, self.seq,
-                                           self.transitions_sent, arrays, episodes=episodes)
+        return TransitionChunk.from_arrays(
+            self.actor_id,
+            self.incarnation,
+            self.seq,
+            self.transitions_sent,
+            arrays,
+            episodes=episodes,
+        )
 
     def send(self, chunk: TransitionChunk) -> None:
-        self.bus.put(self.keys.transitions(self.actor_id),
-                     encode_transitions(chunk, secret=self.secret))
+        self.bus.put(
+            self.keys.transitions(self.actor_id), encode_transitions(chunk, secret=self.secret)
+        )
         self.seq += 1
         self.transitions_sent += chunk.n_transitions
         self.episodes += len(chunk.episodes)
 
     def status_fields(self) -> dict[str, Any]:
-        return dict(env_steps=self.transitions_sent,
-                    env_steps_per_s=self._rate.update(self.transitions_sent),
-                    episodes=self.episodes, policy_version=self.policy_version,
-                    transitions_sent=self.transitions_sent, incarnation=self.incarnation,
-                    mode=self.mode, paused=self.paused,
-                    learner_alive=self.learner_alive, weights_rejected=self.weights_rejected,
-                    control_rejected=self.control_rejected)
+        return dict(
+            env_steps=self.transitions_sent,
+            env_steps_per_s=self._rate.update(self.transitions_sent),
+            episodes=self.episodes,
+            policy_version=self.policy_version,
+            transitions_sent=self.transitions_sent,
+            incarnation=self.incarnation,
+            mode=self.mode,
+            paused=self.paused,
+            learner_alive=self.learner_alive,
+            weights_rejected=self.weights_rejected,
+            control_rejected=self.control_rejected,
+        )
 
     def publish_status(self, reliable: bool = False, now: float | None = None) -> None:
         self._status_time = time.monotonic() if now is None else now
         put = self.bus.put if reliable else self.bus.put_latest
-        put(self.keys.status("actor", self.actor_id),
-            encode_status(self._status.message(**self.status_fields())))
+        put(
+            self.keys.status("actor", self.actor_id),
+            encode_status(self._status.message(**self.status_fields())),
+        )
 
     def poll(self, now: float) -> int:
         """One round at monotonic time `now`; returns the chunks sent."""
@@ -210,9 +255,20 @@ class SyntheticActor:
             h.close()
 
 
-def fleet_process_main(cfg_dict: dict, index: int, actor_ids: list[int], connect: str,
-                       rate_steps_per_s: float, secret: bytes | None, ready, go, hold,
-                       holding, sent_counts, result_path: str) -> int:
+def fleet_process_main(
+    cfg_dict: dict,
+    index: int,
+    actor_ids: list[int],
+    connect: str,
+    rate_steps_per_s: float,
+    secret: bytes | None,
+    ready,
+    go,
+    hold,
+    holding,
+    sent_counts,
+    result_path: str,
+) -> int:
     """One process of synthetic actors: each its own Zenoh client; runs until SIGTERM.
 
     `ready`/`go`/`hold`/`holding` are multiprocessing Events (imports done / open the sessions /
@@ -230,9 +286,11 @@ def fleet_process_main(cfg_dict: dict, index: int, actor_ids: list[int], connect
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stopped.append(True))
     cfg = config_from_dict(cfg_dict)
-    spec = TransitionSpec(n_bins=cfg.observation.n_bins,
-                          channels=VARIANT_CHANNELS[cfg.observation.variant],
-                          state_dim=STATE_DIM)
+    spec = TransitionSpec(
+        n_bins=cfg.observation.n_bins,
+        channels=VARIANT_CHANNELS[cfg.observation.variant],
+        state_dim=STATE_DIM,
+    )
     pool = make_transition_pool(spec, seed=cfg.run.seed + index)
     shapes = wiring.make_policy(cfg).weight_shapes()
     host = f"{socket.gethostname()}-fleet{index}"
@@ -245,13 +303,24 @@ def fleet_process_main(cfg_dict: dict, index: int, actor_ids: list[int], connect
         for actor_id in actor_ids:
             if stopped:
                 break
-            bus = ZenohBus.open("client", connect=[connect],
-                                wait_before_close_ms=cfg.transport.wait_before_close_ms)
+            bus = ZenohBus.open(
+                "client", connect=[connect], wait_before_close_ms=cfg.transport.wait_before_close_ms
+            )
             buses.append(bus)
-            actors.append(SyntheticActor(
-                cfg.run.run_id, bus, actor_id, pool, rate_steps_per_s=rate_steps_per_s,
-                chunk_transitions=cfg.transport.chunk_transitions, expected_shapes=shapes,
-                secret=secret, host=host, status_every_s=cfg.transport.status_every_s))
+            actors.append(
+                SyntheticActor(
+                    cfg.run.run_id,
+                    bus,
+                    actor_id,
+                    pool,
+                    rate_steps_per_s=rate_steps_per_s,
+                    chunk_transitions=cfg.transport.chunk_transitions,
+                    expected_shapes=shapes,
+                    secret=secret,
+                    host=host,
+                    status_every_s=cfg.transport.status_every_s,
+                )
+            )
         while not stopped:
             held = hold.is_set()
             sent = 0
@@ -271,11 +340,18 @@ def fleet_process_main(cfg_dict: dict, index: int, actor_ids: list[int], connect
         for actor in actors:
             actor.close()
         time.sleep(FLUSH_BEFORE_CLOSE_S)  # the last chunks and statuses still queued
-        result = {"index": index, "pid": os.getpid(),
-                  "actors": {str(a.actor_id): {"transitions_sent": a.transitions_sent,
-                                               "adopted": a.adopted,
-                                               "weights_rejected": a.weights_rejected}
-                             for a in actors}}
+        result = {
+            "index": index,
+            "pid": os.getpid(),
+            "actors": {
+                str(a.actor_id): {
+                    "transitions_sent": a.transitions_sent,
+                    "adopted": a.adopted,
+                    "weights_rejected": a.weights_rejected,
+                }
+                for a in actors
+            },
+        }
         tmp = result_path + ".tmp"
         with open(tmp, "w") as f:
             json.dump(result, f)

@@ -26,10 +26,12 @@ DRAIN_TIMEOUT_S = 5.0
 
 def register(subparsers) -> None:
     parser = subparsers.add_parser("transport", help="transition chunks/s through Zenoh (loopback)")
-    parser.add_argument("--seconds", type=float, default=3.0,
-                        help="how long the publisher sends (default 3)")
-    parser.add_argument("--chunk", type=positive_int, default=50,
-                        help="transitions per chunk (default 50)")
+    parser.add_argument(
+        "--seconds", type=float, default=3.0, help="how long the publisher sends (default 3)"
+    )
+    parser.add_argument(
+        "--chunk", type=positive_int, default=50, help="transitions per chunk (default 50)"
+    )
     parser.set_defaults(handler=run)
 
 
@@ -41,18 +43,22 @@ def make_arrays(n: int, seed: int = 0) -> dict:
     points = rng.uniform(-1.0, 1.0, (n, N_BINS, CHANNELS)).astype(np.float32)
     state = rng.uniform(-1.0, 1.0, (n, STATE_DIM)).astype(np.float32)
     return dict(
-        policy_version=np.zeros(n, np.int64), points=points, state=state,
+        policy_version=np.zeros(n, np.int64),
+        points=points,
+        state=state,
         action=rng.uniform(-1.0, 1.0, (n, 2)).astype(np.float32),
-        next_points=np.roll(points, -1, axis=0), next_state=np.roll(state, -1, axis=0),
-        reward=rng.normal(0.0, 1.0, n).astype(np.float32), terminated=np.zeros(n, bool),
-        truncated=np.zeros(n, bool))
+        next_points=np.roll(points, -1, axis=0),
+        next_state=np.roll(state, -1, axis=0),
+        reward=rng.normal(0.0, 1.0, n).astype(np.float32),
+        terminated=np.zeros(n, bool),
+        truncated=np.zeros(n, bool),
+    )
 
 
 def publish(endpoint: str, chunk_transitions: int, seconds: float, results) -> None:
     """Child process: put chunks for `seconds`, then report what it sent on `results`."""
     from dclpp_dist.transport.keys import Keys
-    from dclpp_dist.transport.messages import (TransitionChunk, encode_transitions,
-                                               new_incarnation)
+    from dclpp_dist.transport.messages import TransitionChunk, encode_transitions, new_incarnation
     from dclpp_dist.transport.zenoh_bus import ZenohBus
 
     bus = ZenohBus.open("client", connect=[endpoint], connect_timeout_ms=CONNECT_TIMEOUT_MS)
@@ -65,8 +71,9 @@ def publish(endpoint: str, chunk_transitions: int, seconds: float, results) -> N
         seq = 0
         start = time.monotonic()
         while time.monotonic() - start < seconds:
-            chunk = TransitionChunk.from_arrays(ACTOR_ID, incarnation, seq,
-                                                seq * chunk_transitions, arrays)
+            chunk = TransitionChunk.from_arrays(
+                ACTOR_ID, incarnation, seq, seq * chunk_transitions, arrays
+            )
             bus.put(key, encode_transitions(chunk))
             seq += 1
         results.put((incarnation, seq, seq * chunk_transitions, time.monotonic() - start))
@@ -98,8 +105,9 @@ def run(args: argparse.Namespace) -> int:
     bus = ZenohBus.open("peer", listen=[endpoint], shared_memory=False)
     ctx = multiprocessing.get_context("spawn")  # never fork a process that opened a session
     results = ctx.Queue()
-    child = ctx.Process(target=publish, args=(endpoint, args.chunk, args.seconds, results),
-                        daemon=True)
+    child = ctx.Process(
+        target=publish, args=(endpoint, args.chunk, args.seconds, results), daemon=True
+    )
     tracker = SequenceTracker()
     chunks = transitions = nbytes = rejected = 0
     first_s = last_s = None
@@ -114,13 +122,19 @@ def run(args: argparse.Namespace) -> int:
             if item is not None:
                 key, payload = item
                 try:
-                    chunk = decode_transitions(payload, spec,
-                                               key_actor_id=keys.parse_transitions(key))
+                    chunk = decode_transitions(
+                        payload, spec, key_actor_id=keys.parse_transitions(key)
+                    )
                 except CodecError:
                     rejected += 1
                     continue
-                verdict = tracker.observe(chunk.actor_id, chunk.incarnation, chunk.seq,
-                                          chunk.first_transition_index, chunk.n_transitions)
+                verdict = tracker.observe(
+                    chunk.actor_id,
+                    chunk.incarnation,
+                    chunk.seq,
+                    chunk.first_transition_index,
+                    chunk.n_transitions,
+                )
                 if verdict.accepted:
                     last_s = time.monotonic()
                     first_s = first_s or last_s
@@ -164,8 +178,9 @@ def run(args: argparse.Namespace) -> int:
         "publisher_chunks_per_s": round(sent_chunks / max(publish_s, 1e-9), 1),
         "shared_memory": False,
     }
-    print(f"{result['chunks_per_s']:.0f} chunks/s, {result['transitions_per_s']:.0f} transitions/s,"
-          f" {result['mb_per_s']:.1f} MB/s, lost {result['lost']} transitions")
+    print(
+        f"{result['chunks_per_s']:.0f} chunks/s, {result['transitions_per_s']:.0f} transitions/s,"
+        f" {result['mb_per_s']:.1f} MB/s, lost {result['lost']} transitions"
+    )
     print_json(result)
     return 0
-

@@ -10,12 +10,22 @@ from dclpp_dist.transport.secret import run_secret
 def register(subparsers) -> None:
     p = subparsers.add_parser("actor", help="run N actor processes that connect to a learner")
     add_run_flags(p, learner=False)
-    p.add_argument("--connect", action="append", default=None, metavar="ENDPOINT",
-                   help="learner (or router) endpoint, e.g. tcp/10.0.0.5:7447 (repeatable)")
+    p.add_argument(
+        "--connect",
+        action="append",
+        default=None,
+        metavar="ENDPOINT",
+        help="learner (or router) endpoint, e.g. tcp/10.0.0.5:7447 (repeatable)",
+    )
     p.add_argument("--actors", type=positive_int, default=1, help="actor processes (default 1)")
-    p.add_argument("--actor-id-base", type=actor_id_base, default=None, metavar="K",
-                   help="explicit ids K..K+N-1, refused (exit 2) if already alive in the run; "
-                        "default (or 'auto'): each actor process draws a unique id")
+    p.add_argument(
+        "--actor-id-base",
+        type=actor_id_base,
+        default=None,
+        metavar="K",
+        help="explicit ids K..K+N-1, refused (exit 2) if already alive in the run; "
+        "default (or 'auto'): each actor process draws a unique id",
+    )
     p.set_defaults(handler=run)
 
 
@@ -43,7 +53,7 @@ def run(args) -> int:
     connect = args.connect if args.connect is not None else [cfg.transport.connect]
     endpoints = Endpoints(connect=tuple(connect), zenoh_config=cfg.transport.zenoh_config)
     base = args.actor_id_base
-    ids = ([None] * args.actors if base is None else list(range(base, base + args.actors)))
+    ids = [None] * args.actors if base is None else list(range(base, base + args.actors))
     from dclpp_dist.runtime import wiring
 
     wiring.setup_logging()

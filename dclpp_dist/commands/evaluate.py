@@ -37,34 +37,60 @@ class ProgressBar:
 
 def register(subparsers) -> None:
     parser = subparsers.add_parser(
-        "evaluate", help="evaluate checkpoints (or the PID expert) on the validation tasks",
+        "evaluate",
+        help="evaluate checkpoints (or the PID expert) on the validation tasks",
         description="Plays the first --tasks of the 100 fixed validation tasks (seeds "
-                    "4000001-4000100) with the deterministic policy in parallel worker processes "
-                    "and writes <checkpoint>.eval.json and .eval.csv beside each checkpoint. PATH "
-                    "is one checkpoint (always evaluated) or a run directory (every checkpoint "
-                    "without an evaluation on --tasks tasks, or all with --force). Results do "
-                    "not depend on --workers.")
+        "4000001-4000100) with the deterministic policy in parallel worker processes "
+        "and writes <checkpoint>.eval.json and .eval.csv beside each checkpoint. PATH "
+        "is one checkpoint (always evaluated) or a run directory (every checkpoint "
+        "without an evaluation on --tasks tasks, or all with --force). Results do "
+        "not depend on --workers.",
+    )
     parser.add_argument("path", nargs="?", metavar="PATH", help="checkpoint file or run directory")
-    parser.add_argument("--expert", action="store_true",
-                        help="evaluate the PID expert instead (same as --baseline pid)")
-    parser.add_argument("--baseline", choices=("pid", "random", "still"), default=None,
-                        help="evaluate a baseline instead: the PID expert, uniformly random "
-                             "actions (seeded per task) or standing still (scenario from "
-                             "--config/--set)")
-    parser.add_argument("--tasks", type=positive_int, default=100, metavar="N",
-                        help="validation tasks to play, the first N of 100 (default 100)")
-    parser.add_argument("--workers", type=positive_int, default=None, metavar="N",
-                        help="worker processes (default min(4, CPU count))")
-    parser.add_argument("--force", action="store_true",
-                        help="re-evaluate checkpoints that already have results")
-    parser.add_argument("--empty-scan", action="store_true",
-                        help="ablation: the policy sees every scan bin empty (no obstacle in "
-                             "range); one checkpoint file only, results are printed, not written")
-    parser.add_argument("--json", action="store_true",
-                        help="print the results as one JSON object last on stdout")
-    parser.add_argument("--out", metavar="FILE",
-                        help="with --expert/--baseline: also write the result document (with "
-                             "episodes) here")
+    parser.add_argument(
+        "--expert",
+        action="store_true",
+        help="evaluate the PID expert instead (same as --baseline pid)",
+    )
+    parser.add_argument(
+        "--baseline",
+        choices=("pid", "random", "still"),
+        default=None,
+        help="evaluate a baseline instead: the PID expert, uniformly random "
+        "actions (seeded per task) or standing still (scenario from "
+        "--config/--set)",
+    )
+    parser.add_argument(
+        "--tasks",
+        type=positive_int,
+        default=100,
+        metavar="N",
+        help="validation tasks to play, the first N of 100 (default 100)",
+    )
+    parser.add_argument(
+        "--workers",
+        type=positive_int,
+        default=None,
+        metavar="N",
+        help="worker processes (default min(4, CPU count))",
+    )
+    parser.add_argument(
+        "--force", action="store_true", help="re-evaluate checkpoints that already have results"
+    )
+    parser.add_argument(
+        "--empty-scan",
+        action="store_true",
+        help="ablation: the policy sees every scan bin empty (no obstacle in "
+        "range); one checkpoint file only, results are printed, not written",
+    )
+    parser.add_argument(
+        "--json", action="store_true", help="print the results as one JSON object last on stdout"
+    )
+    parser.add_argument(
+        "--out",
+        metavar="FILE",
+        help="with --expert/--baseline: also write the result document (with episodes) here",
+    )
     add_config_flags(parser)
     parser.set_defaults(handler=run)
 
@@ -76,22 +102,28 @@ def _check_args(args: argparse.Namespace) -> None:
         args.baseline = "pid"
     args.expert = args.baseline is not None
     if args.expert == bool(args.path):
-        raise UserError("give a checkpoint or run directory PATH, or --expert/--baseline NAME "
-                        "(not both)")
+        raise UserError(
+            "give a checkpoint or run directory PATH, or --expert/--baseline NAME (not both)"
+        )
     if not args.expert:
         if args.out:
-            raise UserError("--out applies to --expert only; checkpoint results go beside the "
-                            "checkpoint")
+            raise UserError(
+                "--out applies to --expert only; checkpoint results go beside the checkpoint"
+            )
         if args.config or args.overrides:
-            raise UserError("--config/--set apply to --expert only; a checkpoint is evaluated "
-                            "with the config stored in it")
+            raise UserError(
+                "--config/--set apply to --expert only; a checkpoint is evaluated "
+                "with the config stored in it"
+            )
     elif args.force:
         raise UserError("--force applies to checkpoints only")
     if args.empty_scan and args.expert:
         raise UserError("--empty-scan applies to a checkpoint's policy; baselines read no scan")
     if args.empty_scan and not Path(args.path).is_file():
-        raise UserError(f"--empty-scan evaluates one checkpoint file, not {args.path} (nothing "
-                        "is written, so a run directory has nothing to skip)")
+        raise UserError(
+            f"--empty-scan evaluates one checkpoint file, not {args.path} (nothing "
+            "is written, so a run directory has nothing to skip)"
+        )
 
 
 def _summary_lines(name: str, doc: dict[str, Any]) -> list[str]:
@@ -99,22 +131,31 @@ def _summary_lines(name: str, doc: dict[str, Any]) -> list[str]:
     rates = "  ".join(f"{k} {100 * v:.0f}%" for k, v in m["rates"].items())
     means = ""
     if m["mean_time_to_goal_s"] is not None:
-        means = (f"  time to goal {m['mean_time_to_goal_s']:.1f} s  path "
-                 f"{m['mean_path_length_m']:.1f} m")
+        means = (
+            f"  time to goal {m['mean_time_to_goal_s']:.1f} s  path {m['mean_path_length_m']:.1f} m"
+        )
     lines = [f"{name}: {rates} ({m['n_tasks']} tasks){means}"]
     for limit, block in m["by_speed_limit"].items():
-        lines.append(f"  L={limit} m/s: success {100 * block['rates']['success']:.0f}%  "
-                     f"collision {100 * block['rates']['collision']:.0f}% "
-                     f"({block['n_tasks']} tasks)")
+        lines.append(
+            f"  L={limit} m/s: success {100 * block['rates']['success']:.0f}%  "
+            f"collision {100 * block['rates']['collision']:.0f}% "
+            f"({block['n_tasks']} tasks)"
+        )
     return lines
 
 
 def _result_entry(path: Path, doc: dict[str, Any]) -> dict[str, Any]:
     from dclpp_dist.evaluation.eval_results import eval_json_path
 
-    return {"checkpoint": str(path), "env_steps": doc["env_steps"], "variant": doc["variant"],
-            "run_seed": doc["run_seed"], "n_tasks": doc["n_tasks"], "metrics": doc["metrics"],
-            "eval_json": str(eval_json_path(path))}
+    return {
+        "checkpoint": str(path),
+        "env_steps": doc["env_steps"],
+        "variant": doc["variant"],
+        "run_seed": doc["run_seed"],
+        "n_tasks": doc["n_tasks"],
+        "metrics": doc["metrics"],
+        "eval_json": str(eval_json_path(path)),
+    }
 
 
 def run(args: argparse.Namespace) -> int:
@@ -135,9 +176,19 @@ def run(args: argparse.Namespace) -> int:
             Path(args.out).write_text(json.dumps(doc, indent=1) + "\n")
             sys.stderr.write(f"wrote {args.out}\n")
         if args.json:
-            print_json({"results": [{"agent": doc["agent"], "checkpoint": None,
-                                     "n_tasks": doc["n_tasks"], "metrics": doc["metrics"]}],
-                        "skipped": []})
+            print_json(
+                {
+                    "results": [
+                        {
+                            "agent": doc["agent"],
+                            "checkpoint": None,
+                            "n_tasks": doc["n_tasks"],
+                            "metrics": doc["metrics"],
+                        }
+                    ],
+                    "skipped": [],
+                }
+            )
         else:
             names = {"pid": "PID expert", "random": "Random actions", "still": "Standing still"}
             out.write("\n".join(_summary_lines(names[args.baseline], doc)) + "\n")
@@ -145,11 +196,18 @@ def run(args: argparse.Namespace) -> int:
 
     path = Path(args.path)
     if args.empty_scan:
-        doc = ev.evaluate_checkpoint(path, args.tasks, workers, progress, write=False,
-                                     empty_scan=True)
+        doc = ev.evaluate_checkpoint(
+            path, args.tasks, workers, progress, write=False, empty_scan=True
+        )
         if args.json:
-            print_json({"results": [{**_result_entry(path, doc), "eval_json": None,
-                                     "empty_scan": True}], "skipped": []})
+            print_json(
+                {
+                    "results": [
+                        {**_result_entry(path, doc), "eval_json": None, "empty_scan": True}
+                    ],
+                    "skipped": [],
+                }
+            )
         else:
             out.write("\n".join(_summary_lines(f"{path.name} (empty scan)", doc)) + "\n")
         return 0
@@ -173,8 +231,10 @@ def run(args: argparse.Namespace) -> int:
             out.write("\n".join(_summary_lines(checkpoint.name, doc)) + "\n")
             out.flush()
     if skipped and not args.json:
-        out.write(f"skipped {len(skipped)} checkpoint(s) already evaluated on {args.tasks} tasks "
-                  "(--force re-evaluates)\n")
+        out.write(
+            f"skipped {len(skipped)} checkpoint(s) already evaluated on {args.tasks} tasks "
+            "(--force re-evaluates)\n"
+        )
     if args.json:
         print_json({"results": results, "skipped": [str(c) for c in skipped]})
     return 0

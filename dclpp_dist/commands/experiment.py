@@ -14,8 +14,9 @@ def _variants(text: str) -> tuple[str, ...]:
     names = tuple(v.strip() for v in text.split(",") if v.strip())
     unknown = [v for v in names if v not in VARIANTS]
     if not names or unknown:
-        raise argparse.ArgumentTypeError(f"unknown variant(s) {', '.join(unknown) or text!r} "
-                                         f"(choose from {', '.join(VARIANTS)})")
+        raise argparse.ArgumentTypeError(
+            f"unknown variant(s) {', '.join(unknown) or text!r} (choose from {', '.join(VARIANTS)})"
+        )
     if len(set(names)) != len(names):
         raise argparse.ArgumentTypeError(f"variant listed twice in {text!r}")
     return names
@@ -25,7 +26,9 @@ def _seeds(text: str) -> tuple[int, ...]:
     try:
         seeds = tuple(int(s) for s in text.split(",") if s.strip())
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}") from None
+        raise argparse.ArgumentTypeError(
+            f"expected comma-separated integers, got {text!r}"
+        ) from None
     if not seeds or min(seeds) < 0 or len(set(seeds)) != len(seeds):
         raise argparse.ArgumentTypeError(f"expected distinct seeds >= 0, got {text!r}")
     return seeds
@@ -33,28 +36,68 @@ def _seeds(text: str) -> tuple[int, ...]:
 
 def register(subparsers) -> None:
     parser = subparsers.add_parser(
-        "experiment", help="train, evaluate and report the variant x seed grid (resumable)",
+        "experiment",
+        help="train, evaluate and report the variant x seed grid (resumable)",
         description="Runs `train` for every variant and seed one after another (or --parallel "
-                    "at once) into ROOT/<variant>_seed<seed>, then `evaluate` on every run and "
-                    "`report` over all of them into ROOT/report. Run it again to continue: "
-                    "finished runs are skipped, interrupted ones resumed, evaluated checkpoints "
-                    "not evaluated again.")
-    parser.add_argument("--variants", type=_variants, default=VARIANTS, metavar="V,V",
-                        help=f"variants (default {','.join(VARIANTS)})")
-    parser.add_argument("--seeds", type=_seeds, default=(1, 2, 3, 4, 5), metavar="S,S",
-                        help="training seeds (default 1,2,3,4,5)")
-    parser.add_argument("--actors", type=positive_int, default=None,
-                        help="actor processes per run (default: the config's run.actors)")
-    parser.add_argument("--env-steps", type=positive_int, default=None, metavar="N",
-                        help="environment steps per run (default: the config's run.env_steps)")
-    parser.add_argument("--root", default="runs/experiment", metavar="DIR",
-                        help="where the run directories and the report go (runs/experiment)")
-    parser.add_argument("--parallel", type=positive_int, default=1, metavar="K",
-                        help="trainings at once (default 1)")
-    parser.add_argument("--tasks", type=positive_int, default=100, metavar="N",
-                        help="validation tasks per evaluated checkpoint (default 100)")
-    parser.add_argument("--workers", type=positive_int, default=None, metavar="N",
-                        help="evaluation worker processes (default min(4, CPU count))")
+        "at once) into ROOT/<variant>_seed<seed>, then `evaluate` on every run and "
+        "`report` over all of them into ROOT/report. Run it again to continue: "
+        "finished runs are skipped, interrupted ones resumed, evaluated checkpoints "
+        "not evaluated again.",
+    )
+    parser.add_argument(
+        "--variants",
+        type=_variants,
+        default=VARIANTS,
+        metavar="V,V",
+        help=f"variants (default {','.join(VARIANTS)})",
+    )
+    parser.add_argument(
+        "--seeds",
+        type=_seeds,
+        default=(1, 2, 3, 4, 5),
+        metavar="S,S",
+        help="training seeds (default 1,2,3,4,5)",
+    )
+    parser.add_argument(
+        "--actors",
+        type=positive_int,
+        default=None,
+        help="actor processes per run (default: the config's run.actors)",
+    )
+    parser.add_argument(
+        "--env-steps",
+        type=positive_int,
+        default=None,
+        metavar="N",
+        help="environment steps per run (default: the config's run.env_steps)",
+    )
+    parser.add_argument(
+        "--root",
+        default="runs/experiment",
+        metavar="DIR",
+        help="where the run directories and the report go (runs/experiment)",
+    )
+    parser.add_argument(
+        "--parallel",
+        type=positive_int,
+        default=1,
+        metavar="K",
+        help="trainings at once (default 1)",
+    )
+    parser.add_argument(
+        "--tasks",
+        type=positive_int,
+        default=100,
+        metavar="N",
+        help="validation tasks per evaluated checkpoint (default 100)",
+    )
+    parser.add_argument(
+        "--workers",
+        type=positive_int,
+        default=None,
+        metavar="N",
+        help="evaluation worker processes (default min(4, CPU count))",
+    )
     parser.add_argument("--device", default=None, help="learner device passed to train")
     parser.add_argument("--dry-run", action="store_true", help="print the plan and stop")
     parser.add_argument("--json", action="store_true", help="print a JSON summary last on stdout")
@@ -68,10 +111,16 @@ def run(args: argparse.Namespace) -> int:
     if args.tasks > 100:
         raise UserError(f"--tasks must be in 1..100 (got {args.tasks})")
     cfg = load_config(args.config, args.overrides).checked()
-    grid = Grid(variants=args.variants, seeds=args.seeds,
-                env_steps=args.env_steps or cfg.run.env_steps, actors=args.actors,
-                tasks=args.tasks, overrides=tuple(args.overrides),
-                config_files=tuple(args.config), device=args.device)
+    grid = Grid(
+        variants=args.variants,
+        seeds=args.seeds,
+        env_steps=args.env_steps or cfg.run.env_steps,
+        actors=args.actors,
+        tasks=args.tasks,
+        overrides=tuple(args.overrides),
+        config_files=tuple(args.config),
+        device=args.device,
+    )
     if args.dry_run:
         actions = plan(grid, args.root)
         for a in actions:
@@ -84,8 +133,20 @@ def run(args: argparse.Namespace) -> int:
             else:
                 print(f"report   {a.run_dir} over {len(a.run_dirs)} runs")
         if args.json:
-            print_json({"plan": [{"kind": a.kind, "run_dir": str(a.run_dir), "variant": a.variant,
-                                  "seed": a.seed, "reason": a.reason} for a in actions]})
+            print_json(
+                {
+                    "plan": [
+                        {
+                            "kind": a.kind,
+                            "run_dir": str(a.run_dir),
+                            "variant": a.variant,
+                            "seed": a.seed,
+                            "reason": a.reason,
+                        }
+                        for a in actions
+                    ]
+                }
+            )
         return 0
 
     def say(line: str) -> None:
@@ -96,7 +157,9 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print_json(summary)
     if summary["failed"]:
-        raise UserError(f"{len(summary['failed'])} training(s) failed: "
-                        f"{', '.join(summary['failed'])} (see their train.log); run the "
-                        "experiment again to resume them")
+        raise UserError(
+            f"{len(summary['failed'])} training(s) failed: "
+            f"{', '.join(summary['failed'])} (see their train.log); run the "
+            "experiment again to resume them"
+        )
     return 0

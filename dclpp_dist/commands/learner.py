@@ -2,18 +2,27 @@
 
 from __future__ import annotations
 
-from dclpp_dist.commands.runflags import (add_run_flags, config_from_run_flags,
-                                          resolve_auto_resume)
+from dclpp_dist.commands.runflags import add_run_flags, config_from_run_flags, resolve_auto_resume
 from dclpp_dist.transport.secret import run_secret
 
 
 def register(subparsers) -> None:
     p = subparsers.add_parser("learner", help="run the learner; actors connect to --listen")
     add_run_flags(p, learner=True)
-    p.add_argument("--listen", action="append", default=None, metavar="ENDPOINT",
-                   help="endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable)")
-    p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
-                   help="also connect to this endpoint (e.g. a Zenoh router)")
+    p.add_argument(
+        "--listen",
+        action="append",
+        default=None,
+        metavar="ENDPOINT",
+        help="endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable)",
+    )
+    p.add_argument(
+        "--connect",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="also connect to this endpoint (e.g. a Zenoh router)",
+    )
     p.set_defaults(handler=run)
 
 
@@ -31,7 +40,13 @@ def run(args) -> int:
         check_listen_endpoint(endpoint)
     if not args.resume:
         check_fresh_run_dir(Path(cfg.run.run_dir))
-    endpoints = Endpoints(listen=tuple(listen), connect=tuple(args.connect),
-                          zenoh_config=cfg.transport.zenoh_config)
-    return learner_main(cfg.to_dict(), cfg.run.run_dir, endpoints, resume=bool(args.resume),
-                        secret=run_secret(cfg.transport.secret_file))
+    endpoints = Endpoints(
+        listen=tuple(listen), connect=tuple(args.connect), zenoh_config=cfg.transport.zenoh_config
+    )
+    return learner_main(
+        cfg.to_dict(),
+        cfg.run.run_dir,
+        endpoints,
+        resume=bool(args.resume),
+        secret=run_secret(cfg.transport.secret_file),
+    )

@@ -8,20 +8,31 @@ import sys
 
 def register(subparsers) -> None:
     parser = subparsers.add_parser(
-        "report", help="success curves (PNG), Table I (Markdown) and a CSV from evaluated runs",
+        "report",
+        help="success curves (PNG), Table I (Markdown) and a CSV from evaluated runs",
         description="Reads each run's checkpoints/*.eval.json (written by `dclpp-dist evaluate`) "
-                    "and writes success_curves.png, results.md and results.csv. Every run given "
-                    "is included; the final result of a run is its evaluated checkpoint with the "
-                    "most env steps. Prints Table I on stdout.")
+        "and writes success_curves.png, results.md and results.csv. Every run given "
+        "is included; the final result of a run is its evaluated checkpoint with the "
+        "most env steps. Prints Table I on stdout.",
+    )
     parser.add_argument("run_dirs", nargs="+", metavar="RUN_DIR", help="run directory (repeatable)")
-    parser.add_argument("--out", default="report", metavar="DIR",
-                        help="output directory (default: ./report)")
-    parser.add_argument("--baselines", nargs="+", default=[], metavar="FILE",
-                        help="baseline result documents (`evaluate --baseline NAME --out FILE`) "
-                             "to tabulate next to the runs")
-    parser.add_argument("--density", action="store_true",
-                        help="state the scenario's obstacle density (area fraction, mean free "
-                             "path) over the validation layouts, from the first run's config")
+    parser.add_argument(
+        "--out", default="report", metavar="DIR", help="output directory (default: ./report)"
+    )
+    parser.add_argument(
+        "--baselines",
+        nargs="+",
+        default=[],
+        metavar="FILE",
+        help="baseline result documents (`evaluate --baseline NAME --out FILE`) "
+        "to tabulate next to the runs",
+    )
+    parser.add_argument(
+        "--density",
+        action="store_true",
+        help="state the scenario's obstacle density (area fraction, mean free "
+        "path) over the validation layouts, from the first run's config",
+    )
     parser.set_defaults(handler=run)
 
 

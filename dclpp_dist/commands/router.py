@@ -12,12 +12,23 @@ POLL_S = 0.2
 
 def register(subparsers) -> None:
     p = subparsers.add_parser("router", help="run a Zenoh router for learner, actors and status")
-    p.add_argument("--listen", action="append", required=True, metavar="ENDPOINT",
-                   help="endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable)")
-    p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
-                   help="also connect to this endpoint (another router)")
-    p.add_argument("--zenoh-config", metavar="FILE",
-                   help="Zenoh JSON5 config passed through (TLS, auth)")
+    p.add_argument(
+        "--listen",
+        action="append",
+        required=True,
+        metavar="ENDPOINT",
+        help="endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable)",
+    )
+    p.add_argument(
+        "--connect",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="also connect to this endpoint (another router)",
+    )
+    p.add_argument(
+        "--zenoh-config", metavar="FILE", help="Zenoh JSON5 config passed through (TLS, auth)"
+    )
     p.set_defaults(handler=run)
 
 
@@ -32,8 +43,9 @@ def run(args) -> int:
         check_listen_endpoint(endpoint)
     stop = StopFlag().install()
     try:
-        bus = ZenohBus.open("router", listen=args.listen, connect=args.connect,
-                            config_file=args.zenoh_config)
+        bus = ZenohBus.open(
+            "router", listen=args.listen, connect=args.connect, config_file=args.zenoh_config
+        )
     except BusError as exc:
         raise UserError(str(exc)) from None
     print(f"dclpp-dist: router listening on {','.join(args.listen)}", file=sys.stderr, flush=True)

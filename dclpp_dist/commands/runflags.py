@@ -13,21 +13,36 @@ from dclpp_dist.errors import UserError
 def add_run_flags(parser: argparse.ArgumentParser, *, learner: bool) -> None:
     parser.add_argument("--variant", type=variant_name, help="e3, b0 (default), b0_prec, f1, g2")
     parser.add_argument("--run-id", help="Zenoh key prefix of the run (default: default)")
-    parser.add_argument("--zenoh-config", metavar="FILE",
-                        help="Zenoh JSON5 config passed through (TLS, auth, routers)")
+    parser.add_argument(
+        "--zenoh-config",
+        metavar="FILE",
+        help="Zenoh JSON5 config passed through (TLS, auth, routers)",
+    )
     if learner:
-        parser.add_argument("--env-steps", type=positive_int,
-                            help="environment steps of the run (default 200000)")
-        parser.add_argument("--run-dir", help="checkpoints, logs and replay (default runs/<run-id>)")
+        parser.add_argument(
+            "--env-steps", type=positive_int, help="environment steps of the run (default 200000)"
+        )
+        parser.add_argument(
+            "--run-dir", help="checkpoints, logs and replay (default runs/<run-id>)"
+        )
         parser.add_argument("--device", help="learner device: cpu (default), cuda, cuda:N")
-        parser.add_argument("--threads", type=positive_int, metavar="N",
-                            help="learner torch threads (default: the CPUs minus one per "
-                                 "local actor)")
-        parser.add_argument("--resume", metavar="RUN_DIR",
-                            help="continue the run in RUN_DIR from its newest checkpoint")
-        parser.add_argument("--auto-resume", action="store_true",
-                            help="continue the run if its run directory holds a checkpoint, "
-                                 "else start it (for restart policies: compose, systemd)")
+        parser.add_argument(
+            "--threads",
+            type=positive_int,
+            metavar="N",
+            help="learner torch threads (default: the CPUs minus one per local actor)",
+        )
+        parser.add_argument(
+            "--resume",
+            metavar="RUN_DIR",
+            help="continue the run in RUN_DIR from its newest checkpoint",
+        )
+        parser.add_argument(
+            "--auto-resume",
+            action="store_true",
+            help="continue the run if its run directory holds a checkpoint, "
+            "else start it (for restart policies: compose, systemd)",
+        )
     add_config_flags(parser)
 
 
@@ -64,8 +79,10 @@ def config_from_run_flags(args: argparse.Namespace, extra: dict | None = None) -
     if getattr(args, "resume", None) and base is not None:
         stored_variant = base.observation.variant
         if cfg.observation.variant != stored_variant:
-            raise UserError(f"--resume {args.resume}: the run is of variant {stored_variant!r}, "
-                            f"not {cfg.observation.variant!r}")
+            raise UserError(
+                f"--resume {args.resume}: the run is of variant {stored_variant!r}, "
+                f"not {cfg.observation.variant!r}"
+            )
     return cfg.checked()
 
 
@@ -85,11 +102,16 @@ def resolve_auto_resume(args: argparse.Namespace) -> None:
     run_dir = Path(config_from_run_flags(args).run.run_dir)
     newest = latest_checkpoint(run_dir)
     if newest is None:
-        print(f"dclpp-dist: --auto-resume: {run_dir} holds no checkpoint, starting a new run",
-              file=sys.stderr, flush=True)
+        print(
+            f"dclpp-dist: --auto-resume: {run_dir} holds no checkpoint, starting a new run",
+            file=sys.stderr,
+            flush=True,
+        )
         return
     args.resume = str(run_dir)
     config_from_run_flags(args)  # --resume's checks (variant, stored config) before the news
-    print(f"dclpp-dist: --auto-resume: continuing the run in {run_dir} from {newest.name}",
-          file=sys.stderr, flush=True)
-
+    print(
+        f"dclpp-dist: --auto-resume: continuing the run in {run_dir} from {newest.name}",
+        file=sys.stderr,
+        flush=True,
+    )

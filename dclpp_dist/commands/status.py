@@ -31,28 +31,49 @@ CAPACITY = 1024
 CLEAR = "\x1b[H\x1b[2J"
 
 
-
-
 def register(subparsers) -> None:
     parser = subparsers.add_parser(
-        "status", help="live table of a run's learner and actors (from their status messages)",
+        "status",
+        help="live table of a run's learner and actors (from their status messages)",
         description="Connects to the learner's Zenoh endpoint as a client and shows one row per "
-                    "process with its rates, plus actor totals, refreshed every second. "
-                    "--once prints the current view and exits (0: learner heard, 2: not heard "
-                    "within --timeout).")
-    parser.add_argument("--connect", default=None, metavar="ENDPOINT",
-                        help=f"the learner's endpoint (default: the --zenoh-config file's "
-                             f"connect endpoints, else {DEFAULT_CONNECT})")
-    parser.add_argument("--run-id", default="default", metavar="ID",
-                        help="run id, the key prefix dclpp/<ID>/ (default: default)")
-    parser.add_argument("--json", action="store_true",
-                        help="print each status object as one JSON line instead of the table")
-    parser.add_argument("--once", action="store_true",
-                        help="wait for the learner's status, print once and exit")
-    parser.add_argument("--timeout", type=positive_seconds, default=10.0, metavar="S",
-                        help="seconds to connect and (with --once) hear the learner (default 10)")
-    parser.add_argument("--zenoh-config", default="", metavar="FILE",
-                        help="Zenoh JSON5 config file (TLS, routers), as for the learner")
+        "process with its rates, plus actor totals, refreshed every second. "
+        "--once prints the current view and exits (0: learner heard, 2: not heard "
+        "within --timeout).",
+    )
+    parser.add_argument(
+        "--connect",
+        default=None,
+        metavar="ENDPOINT",
+        help=f"the learner's endpoint (default: the --zenoh-config file's "
+        f"connect endpoints, else {DEFAULT_CONNECT})",
+    )
+    parser.add_argument(
+        "--run-id",
+        default="default",
+        metavar="ID",
+        help="run id, the key prefix dclpp/<ID>/ (default: default)",
+    )
+    parser.add_argument(
+        "--json",
+        action="store_true",
+        help="print each status object as one JSON line instead of the table",
+    )
+    parser.add_argument(
+        "--once", action="store_true", help="wait for the learner's status, print once and exit"
+    )
+    parser.add_argument(
+        "--timeout",
+        type=positive_seconds,
+        default=10.0,
+        metavar="S",
+        help="seconds to connect and (with --once) hear the learner (default 10)",
+    )
+    parser.add_argument(
+        "--zenoh-config",
+        default="",
+        metavar="FILE",
+        help="Zenoh JSON5 config file (TLS, routers), as for the learner",
+    )
     parser.set_defaults(handler=run)
 
 
@@ -74,8 +95,11 @@ class StatusBoard:
         except KeyFormatError:
             role, ident = None, None
         message = decode_status(payload)
-        if (message is None or (message["role"], message["id"]) != (role, ident)
-                or message["run_id"] != self.keys.run_id):
+        if (
+            message is None
+            or (message["role"], message["id"]) != (role, ident)
+            or message["run_id"] != self.keys.run_id
+        ):
             self.ignored += 1
             return None
         self.messages[key] = message
@@ -111,8 +135,10 @@ def _endpoints(args: argparse.Namespace) -> list[str]:
 
 
 def _header(run_id: str, where: str, board: StatusBoard) -> str:
-    return (f"dclpp-dist status: run {run_id} at {where}  {time.strftime('%H:%M:%S')}  "
-            f"{len(board.messages)} processes")
+    return (
+        f"dclpp-dist status: run {run_id} at {where}  {time.strftime('%H:%M:%S')}  "
+        f"{len(board.messages)} processes"
+    )
 
 
 def _print_view(args: argparse.Namespace, where: str, board: StatusBoard) -> None:
@@ -123,8 +149,9 @@ def _print_view(args: argparse.Namespace, where: str, board: StatusBoard) -> Non
         for message in board.ordered():
             print_json(message)
     else:
-        sys.stdout.write(_header(args.run_id, where, board) + "\n"
-                         + format_view(board.messages) + "\n")
+        sys.stdout.write(
+            _header(args.run_id, where, board) + "\n" + format_view(board.messages) + "\n"
+        )
         sys.stdout.flush()
 
 
@@ -150,8 +177,10 @@ def _once(args, where, subscription, board, deadline: float) -> int:
         raise UserError(f"no status from {what}")
     _print_view(args, where, board)
     if not board.has_learner():
-        sys.stderr.write(f"dclpp-dist: no learner status from {what} "
-                         f"(heard {len(board.messages)} other processes)\n")
+        sys.stderr.write(
+            f"dclpp-dist: no learner status from {what} "
+            f"(heard {len(board.messages)} other processes)\n"
+        )
         return 2
     return 0
 
@@ -194,11 +223,17 @@ def run(args: argparse.Namespace) -> int:
     endpoints = _endpoints(args)
     where = ",".join(endpoints)
     try:
-        bus = ZenohBus.open("client", connect=endpoints, config_file=args.zenoh_config or None,
-                            connect_timeout_ms=max(1, int(args.timeout * 1000)))
+        bus = ZenohBus.open(
+            "client",
+            connect=endpoints,
+            config_file=args.zenoh_config or None,
+            connect_timeout_ms=max(1, int(args.timeout * 1000)),
+        )
     except BusError as exc:
-        raise UserError(f"no status from run {args.run_id} at {where} within {args.timeout:g} s "
-                        f"(cannot connect: {_short(exc)})") from None
+        raise UserError(
+            f"no status from run {args.run_id} at {where} within {args.timeout:g} s "
+            f"(cannot connect: {_short(exc)})"
+        ) from None
     try:
         subscription = bus.subscribe(keys.status_all(), capacity=CAPACITY, newest_only=True)
         board = StatusBoard(keys)

@@ -6,8 +6,7 @@ import sys
 from pathlib import Path
 
 from dclpp_dist.cli_util import positive_int
-from dclpp_dist.commands.runflags import (add_run_flags, config_from_run_flags,
-                                          resolve_auto_resume)
+from dclpp_dist.commands.runflags import add_run_flags, config_from_run_flags, resolve_auto_resume
 from dclpp_dist.transport.secret import run_secret
 
 
@@ -15,13 +14,24 @@ def register(subparsers) -> None:
     p = subparsers.add_parser("train", help="train one run: learner + N local actors over Zenoh")
     add_run_flags(p, learner=True)
     p.add_argument("--actors", type=positive_int, help="local actor processes (default 2)")
-    p.add_argument("--listen", default=None,
-                   help="endpoint the learner listens on (default tcp/127.0.0.1:7447)")
-    p.add_argument("--serial", action="store_true",
-                   help="learner and one actor in this process (debugging, tests)")
-    p.add_argument("--eval-every", type=positive_int, metavar="N", default=None,
-                   help="while training, evaluate a checkpoint every N env steps on the 100 "
-                        "validation tasks, in a separate process")
+    p.add_argument(
+        "--listen",
+        default=None,
+        help="endpoint the learner listens on (default tcp/127.0.0.1:7447)",
+    )
+    p.add_argument(
+        "--serial",
+        action="store_true",
+        help="learner and one actor in this process (debugging, tests)",
+    )
+    p.add_argument(
+        "--eval-every",
+        type=positive_int,
+        metavar="N",
+        default=None,
+        help="while training, evaluate a checkpoint every N env steps on the 100 "
+        "validation tasks, in a separate process",
+    )
     p.set_defaults(handler=run)
 
 
@@ -52,8 +62,10 @@ def run(args) -> int:
             print(f"error: {node.failed}", file=sys.stderr)
             return 1
         how = f"stopped by {stop.signal_name}" if stop() else "finished"
-        print(f"serial run {how}: {node.env_steps} env steps, {node.learner.updates} updates; "
-              f"checkpoints in {run_dir / 'checkpoints'}")
+        print(
+            f"serial run {how}: {node.env_steps} env steps, {node.learner.updates} updates; "
+            f"checkpoints in {run_dir / 'checkpoints'}"
+        )
         return 0
     from dclpp_dist.runtime.supervisor import run_training
 
@@ -61,9 +73,14 @@ def run(args) -> int:
     if args.eval_every:
         eval_watcher = start_eval_watcher(run_dir, args.eval_every)
     try:
-        return run_training(cfg, run_dir, cfg.transport.listen,
-                            zenoh_config=cfg.transport.zenoh_config, resume=bool(args.resume),
-                            secret=run_secret(cfg.transport.secret_file))
+        return run_training(
+            cfg,
+            run_dir,
+            cfg.transport.listen,
+            zenoh_config=cfg.transport.zenoh_config,
+            resume=bool(args.resume),
+            secret=run_secret(cfg.transport.secret_file),
+        )
     finally:
         if eval_watcher is not None:
             eval_watcher.terminate()
@@ -76,8 +93,11 @@ def start_eval_watcher(run_dir: Path, every_env_steps: int, tasks: int = 100):
 
     from dclpp_dist.evaluation.eval_watcher import watcher_main
 
-    p = mp.get_context("spawn").Process(target=watcher_main, args=(str(run_dir), tasks),
-                                        kwargs={"every_env_steps": every_env_steps},
-                                        name="dclpp-eval")
+    p = mp.get_context("spawn").Process(
+        target=watcher_main,
+        args=(str(run_dir), tasks),
+        kwargs={"every_env_steps": every_env_steps},
+        name="dclpp-eval",
+    )
     p.start()
     return p

@@ -20,12 +20,18 @@ import itertools
 import subprocess
 import sys
 import time
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
-from dclpp_dist.transport.drive_messages import (decode_command, decode_drive_status,
-                                                 encode_goal, encode_odometry, encode_scan)
+from dclpp_dist.transport.drive_messages import (
+    decode_command,
+    decode_drive_status,
+    encode_goal,
+    encode_odometry,
+    encode_scan,
+)
 from dclpp_dist.transport.keys import DriveKeys
 
 COMMAND_CAPACITY = 64
@@ -36,17 +42,29 @@ class ClosedLoopError(RuntimeError):
     """The drive node did not answer in time, or exited."""
 
 
-def spawn_drive(policy_path: str, endpoint: str, prefix: str, extra: Sequence[str] = (),
-                log=None) -> subprocess.Popen:
+def spawn_drive(
+    policy_path: str, endpoint: str, prefix: str, extra: Sequence[str] = (), log=None
+) -> subprocess.Popen:
     """`dclpp-dist drive` as a child process connecting to `endpoint`."""
-    cmd = [sys.executable, "-m", "dclpp_dist", "drive", "--policy", str(policy_path),
-           "--connect", endpoint, "--prefix", prefix, *extra]
-    return subprocess.Popen(cmd, stdout=log or subprocess.DEVNULL,
-                            stderr=log or subprocess.DEVNULL)
+    cmd = [
+        sys.executable,
+        "-m",
+        "dclpp_dist",
+        "drive",
+        "--policy",
+        str(policy_path),
+        "--connect",
+        endpoint,
+        "--prefix",
+        prefix,
+        *extra,
+    ]
+    return subprocess.Popen(cmd, stdout=log or subprocess.DEVNULL, stderr=log or subprocess.DEVNULL)
 
 
-def wait_for_drive(bus, keys: DriveKeys, drive: subprocess.Popen | None,
-                   timeout_s: float = 180.0) -> None:
+def wait_for_drive(
+    bus, keys: DriveKeys, drive: subprocess.Popen | None, timeout_s: float = 180.0
+) -> None:
     """Until the drive node subscribes to the scan key (it imports torch and onnxruntime first)."""
     deadline = time.monotonic() + timeout_s
     while not bus.has_subscribers(keys.scan):
@@ -75,9 +93,15 @@ def publish_step(bus, keys: DriveKeys, robot, seq: int, stamp_s: float) -> None:
     bus.put(keys.scan, encode_scan(robot.scan(seq, stamp_s)))
 
 
-def play_lockstep(bus, keys: DriveKeys, robot, tasks: Sequence, *,
-                  command_timeout_s: float = 60.0, drive: subprocess.Popen | None = None
-                  ) -> list[dict[str, Any]]:
+def play_lockstep(
+    bus,
+    keys: DriveKeys,
+    robot,
+    tasks: Sequence,
+    *,
+    command_timeout_s: float = 60.0,
+    drive: subprocess.Popen | None = None,
+) -> list[dict[str, Any]]:
     """Play each task to its end, one command per scan; returns the episode summaries, with
     `stops` (answers that were safety stops, 0 in a healthy loop) and `path_xy`."""
     commands = bus.subscribe(keys.cmd_vel, capacity=COMMAND_CAPACITY, newest_only=True)
@@ -116,8 +140,15 @@ def _answer(commands, seq: int, timeout_s: float, drive):
             raise ClosedLoopError(f"no command for scan {seq} within {timeout_s} s")
 
 
-def play_realtime(bus, keys: DriveKeys, robot, tasks: Sequence, n_scans: int,
-                  rate_hz: float = 10.0, settle_s: float = 1.0) -> dict[str, Any]:
+def play_realtime(
+    bus,
+    keys: DriveKeys,
+    robot,
+    tasks: Sequence,
+    n_scans: int,
+    rate_hz: float = 10.0,
+    settle_s: float = 1.0,
+) -> dict[str, Any]:
     """Scans at `rate_hz` for `n_scans` scans (tasks repeat as episodes end), the newest command
     applied at each step; returns latency figures [ms], counts, safety stops by reason and the
     node's last status."""
@@ -172,14 +203,33 @@ def play_realtime(bus, keys: DriveKeys, robot, tasks: Sequence, n_scans: int,
         commands.close()
         statuses.close()
     ms = np.asarray(latencies) * 1e3
-    return {"scans": n_scans, "answered": int(ms.size), "unanswered": n_scans - int(ms.size),
-            "late": int((ms > period * 1e3).sum()), "stops": dict(stop_reasons),
-            "episodes_ended": episodes, "rate_hz": rate_hz,
-            "node": None if last_status is None else decode_drive_status(last_status[1]),
-            "latency_ms": ({"p50": float(np.percentile(ms, 50)),
-                            "p99": float(np.percentile(ms, 99)), "max": float(ms.max()),
-                            "mean": float(ms.mean())} if ms.size else None)}
+    return {
+        "scans": n_scans,
+        "answered": int(ms.size),
+        "unanswered": n_scans - int(ms.size),
+        "late": int((ms > period * 1e3).sum()),
+        "stops": dict(stop_reasons),
+        "episodes_ended": episodes,
+        "rate_hz": rate_hz,
+        "node": None if last_status is None else decode_drive_status(last_status[1]),
+        "latency_ms": (
+            {
+                "p50": float(np.percentile(ms, 50)),
+                "p99": float(np.percentile(ms, 99)),
+                "max": float(ms.max()),
+                "mean": float(ms.mean()),
+            }
+            if ms.size
+            else None
+        ),
+    }
 
 
-__all__ = ["ClosedLoopError", "play_lockstep", "play_realtime", "spawn_drive", "stop_drive",
-           "wait_for_drive"]
+__all__ = [
+    "ClosedLoopError",
+    "play_lockstep",
+    "play_realtime",
+    "spawn_drive",
+    "stop_drive",
+    "wait_for_drive",
+]

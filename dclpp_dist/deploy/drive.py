@@ -30,12 +30,26 @@ import numpy as np
 from dclpp_dist.sim import observation
 from dclpp_dist.sim.geometry import Rectangle
 from dclpp_dist.transport.codec import CodecError
-from dclpp_dist.transport.drive_messages import (Command, Goal, Odometry, Scan, decode_goal,
-                                                 decode_odometry, decode_scan)
+from dclpp_dist.transport.drive_messages import (
+    Command,
+    Goal,
+    Odometry,
+    Scan,
+    decode_goal,
+    decode_odometry,
+    decode_scan,
+)
 
 DRIVE_STATUS_SCHEMA = 1
-STOP_REASONS = ("no_scan", "scan_timeout", "no_odometry", "stale_odometry", "no_goal",
-                "policy_error", "shutdown")
+STOP_REASONS = (
+    "no_scan",
+    "scan_timeout",
+    "no_odometry",
+    "stale_odometry",
+    "no_goal",
+    "policy_error",
+    "shutdown",
+)
 """Every `Command.reason` / status `reason` of a safety stop."""
 _LATENCY_WINDOW = 1000
 
@@ -60,7 +74,10 @@ class DriveCore:
     """Observation, policy and safety rules of one robot (see the module docstring)."""
 
     def __init__(self, policy, settings: DriveSettings = DriveSettings()) -> None:
-        from dclpp_dist.sim.env import state_vector, velocity_targets  # pure; env imports irsim lazily
+        from dclpp_dist.sim.env import (  # pure; env imports irsim lazily
+            state_vector,
+            velocity_targets,
+        )
 
         self._state_vector, self._velocity_targets = state_vector, velocity_targets
         self.policy = policy
@@ -69,19 +86,22 @@ class DriveCore:
         self.variant = sc["variant"]
         self.beams = int(sc["sensor"]["beams"])
         self.angles_rad = policy.angles_rad
-        self.footprint = Rectangle(float(sc["footprint"]["half_length_m"]),
-                                   float(sc["footprint"]["half_width_m"]))
+        self.footprint = Rectangle(
+            float(sc["footprint"]["half_length_m"]), float(sc["footprint"]["half_width_m"])
+        )
         self.sensor_pose = tuple(float(v) for v in sc["sensor"]["pose_body"])
         self.range_max_m = float(sc["sensor"]["range_max_m"])
         self.n_bins = int(sc["n_bins"])
         self.rule = sc["pooling_rule"]
         self.v_max_mps = float(sc["v_max_mps"])
         self.omega_max_radps = float(sc["omega_max_radps"])
-        self._limits = SimpleNamespace(v_max_mps=self.v_max_mps,
-                                       omega_max_radps=self.omega_max_radps)
+        self._limits = SimpleNamespace(
+            v_max_mps=self.v_max_mps, omega_max_radps=self.omega_max_radps
+        )
         self.default_accel = (
             settings.accel_v_max_mps2 or sum(sc["accel_v_range_mps2"]) / 2,
-            settings.accel_omega_max_radps2 or sum(sc["accel_omega_range_radps2"]) / 2)
+            settings.accel_omega_max_radps2 or sum(sc["accel_omega_range_radps2"]) / 2,
+        )
         self.odometry: Odometry | None = None
         self.odometry_time_s: float | None = None
         self.goal: Goal | None = None
@@ -163,18 +183,34 @@ class DriveCore:
             return self._stop(scan.seq, scan.stamp_s, "no_odometry", now_s)
         if now_s - self.odometry_time_s > self.settings.odometry_timeout_s:
             return self._stop(scan.seq, scan.stamp_s, "stale_odometry", now_s)
-        points = observation.observe(self.variant, scan.ranges_m, self.angles_rad, scan.valid,
-                                     radial, relative, n_bins=self.n_bins,
-                                     range_max=self.range_max_m, sensor_pose=self.sensor_pose,
-                                     footprint=self.footprint, rule=self.rule)
+        points = observation.observe(
+            self.variant,
+            scan.ranges_m,
+            self.angles_rad,
+            scan.valid,
+            radial,
+            relative,
+            n_bins=self.n_bins,
+            range_max=self.range_max_m,
+            sensor_pose=self.sensor_pose,
+            footprint=self.footprint,
+            rule=self.rule,
+        )
         o, g = self.odometry, self.goal
         accel_v = g.accel_v_max_mps2 or self.default_accel[0]
         accel_w = g.accel_omega_max_radps2 or self.default_accel[1]
-        state = self._state_vector((o.x_m, o.y_m, o.yaw_rad), (o.v_mps, o.omega_radps),
-                                   (g.x_m, g.y_m), self._limits, accel_v, accel_w)
+        state = self._state_vector(
+            (o.x_m, o.y_m, o.yaw_rad),
+            (o.v_mps, o.omega_radps),
+            (g.x_m, g.y_m),
+            self._limits,
+            accel_v,
+            accel_w,
+        )
         try:
-            v, w = self._velocity_targets(self.policy.act(points, state), self.v_max_mps,
-                                          self.omega_max_radps)
+            v, w = self._velocity_targets(
+                self.policy.act(points, state), self.v_max_mps, self.omega_max_radps
+            )
         except ValueError:  # a non-finite action
             return self._stop(scan.seq, scan.stamp_s, "policy_error", now_s)
         self.state, self.reason = "driving", None
@@ -208,13 +244,19 @@ class DriveCore:
         sc = self.policy.sidecar
         compute = np.asarray(self._compute_s) * 1e3
         return {
-            "schema": DRIVE_STATUS_SCHEMA, "state": self.state, "reason": self.reason,
-            "variant": self.variant, "checkpoint_step": sc["checkpoint_step"],
-            "scans": self.scans, "commands": self.commands, "stops": self.stops,
+            "schema": DRIVE_STATUS_SCHEMA,
+            "state": self.state,
+            "reason": self.reason,
+            "variant": self.variant,
+            "checkpoint_step": sc["checkpoint_step"],
+            "scans": self.scans,
+            "commands": self.commands,
+            "stops": self.stops,
             "scans_skipped": self.scans_skipped,
             "malformed": int(sum(self.malformed.values())),
             "malformed_by_reason": dict(sorted(self.malformed.items())),
-            "has_goal": self.goal is not None, "has_odometry": self.odometry is not None,
+            "has_goal": self.goal is not None,
+            "has_odometry": self.odometry is not None,
             "scan_age_s": None if self.last_scan_time_s is None else now_s - self.last_scan_time_s,
             "compute_ms_p50": float(np.percentile(compute, 50)) if compute.size else None,
             "compute_ms_max": float(compute.max()) if compute.size else None,
@@ -232,10 +274,18 @@ class DriveCore:
         self._last_stop_s = now_s
         return self._command(scan_seq, stamp_s, 0.0, 0.0, True, reason)
 
-    def _command(self, scan_seq: int, stamp_s: float, v: float, w: float, stop: bool,
-                 reason: str | None) -> Command:
-        cmd = Command(seq=self.command_seq, scan_seq=scan_seq, stamp_s=stamp_s, v_mps=v,
-                      omega_radps=w, stop=stop, reason=reason)
+    def _command(
+        self, scan_seq: int, stamp_s: float, v: float, w: float, stop: bool, reason: str | None
+    ) -> Command:
+        cmd = Command(
+            seq=self.command_seq,
+            scan_seq=scan_seq,
+            stamp_s=stamp_s,
+            v_mps=v,
+            omega_radps=w,
+            stop=stop,
+            reason=reason,
+        )
         self.command_seq += 1
         self.commands += 1
         return cmd

@@ -27,8 +27,15 @@ INPUT_CAPACITY = 256
 class DriveNode:
     """Feeds bus frames to a `DriveCore` and publishes its commands and status."""
 
-    def __init__(self, bus, core: DriveCore, keys: DriveKeys, *, status_every_s: float = 1.0,
-                 clock=time.monotonic) -> None:
+    def __init__(
+        self,
+        bus,
+        core: DriveCore,
+        keys: DriveKeys,
+        *,
+        status_every_s: float = 1.0,
+        clock=time.monotonic,
+    ) -> None:
         self.bus, self.core, self.keys = bus, core, keys
         self.clock = clock
         self.status_every_s = status_every_s
@@ -53,8 +60,9 @@ class DriveNode:
             message = self.core.decode(channel, payload, arrived)
             if message is not None:
                 decoded.append((channel, message, arrived))
-        last_scan = max((i for i, (channel, _, _) in enumerate(decoded) if channel == "scan"),
-                        default=-1)
+        last_scan = max(
+            (i for i, (channel, _, _) in enumerate(decoded) if channel == "scan"), default=-1
+        )
         published = 0
         for i, (channel, message, arrived) in enumerate(decoded):
             if channel == "scan" and i != last_scan:
@@ -91,11 +99,17 @@ class DriveNode:
         self.bus.put_latest(self.keys.status, encode_drive_status(self.core.status(now)))
 
 
-def drive_main(policy_path: str, connect: list[str], prefix: str, settings,
-               zenoh_config: str | None = None, max_seconds: float | None = None) -> int:
+def drive_main(
+    policy_path: str,
+    connect: list[str],
+    prefix: str,
+    settings,
+    zenoh_config: str | None = None,
+    max_seconds: float | None = None,
+) -> int:
     """The `dclpp-dist drive` process: open a Zenoh client, run the node until a signal."""
-    from dclpp_dist.runtime.processes import StopFlag
     from dclpp_dist.deploy.onnx_policy import OnnxPolicy
+    from dclpp_dist.runtime.processes import StopFlag
     from dclpp_dist.transport.zenoh_bus import ZenohBus
 
     policy = OnnxPolicy.load(policy_path)

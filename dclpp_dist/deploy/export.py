@@ -30,16 +30,30 @@ INPUT_NAMES = ("points", "state")
 OUTPUT_NAMES = ("action",)
 OPSET = 18
 """ONNX opset of the exported graph."""
-STATE_LAYOUT = ("goal_distance_m", "goal_bearing_rad", "v_mps", "omega_radps", "v_max_mps",
-                "omega_max_radps", "accel_v_max_mps2", "accel_omega_max_radps2")
+STATE_LAYOUT = (
+    "goal_distance_m",
+    "goal_bearing_rad",
+    "v_mps",
+    "omega_radps",
+    "v_max_mps",
+    "omega_max_radps",
+    "accel_v_max_mps2",
+    "accel_omega_max_radps2",
+)
 """Eq. (2): the 8 entries of `state`, in order; the goal bearing is body frame, in [-π, π)."""
 POINT_CHANNELS = {
     "e3": ("cos_bearing", "sin_bearing", "range_m"),
     "b0": ("cos_bearing", "sin_bearing", "clearance_m"),
     "b0_prec": ("cos_bearing", "sin_bearing", "clearance_m"),
     "f1": ("cos_bearing", "sin_bearing", "clearance_m", "gate"),
-    "g2": ("cos_bearing", "sin_bearing", "clearance_m", "entry", "one_minus_dmin_bar",
-           "entry_times_one_minus_te_bar"),
+    "g2": (
+        "cos_bearing",
+        "sin_bearing",
+        "clearance_m",
+        "entry",
+        "one_minus_dmin_bar",
+        "entry_times_one_minus_te_bar",
+    ),
 }
 """Columns of `points` per variant (`observation.py` builds them)."""
 
@@ -62,16 +76,26 @@ def make_sidecar(cfg, meta: dict[str, Any]) -> dict[str, Any]:
         "policy_version": int(meta["policy_version"]),
         "motion_lambda": float(meta["motion_lambda"]),
         "variant": o.variant,
-        "inputs": {"points": ["batch", o.n_bins, len(POINT_CHANNELS[o.variant])],
-                   "state": ["batch", len(STATE_LAYOUT)]},
+        "inputs": {
+            "points": ["batch", o.n_bins, len(POINT_CHANNELS[o.variant])],
+            "state": ["batch", len(STATE_LAYOUT)],
+        },
         "outputs": {"action": ["batch", 2]},
         "point_channels": list(POINT_CHANNELS[o.variant]),
         "state_layout": list(STATE_LAYOUT),
-        "footprint": {"shape": "rectangle", "half_length_m": s.robot_half_length_m,
-                      "half_width_m": s.robot_half_width_m},
-        "sensor": {"pose_body": [0.0, 0.0, 0.0], "beams": s.lidar_beams,
-                   "angle_min_rad": -angle_range / 2, "angle_max_rad": angle_range / 2,
-                   "range_min_m": s.lidar_range_min_m, "range_max_m": s.lidar_range_max_m},
+        "footprint": {
+            "shape": "rectangle",
+            "half_length_m": s.robot_half_length_m,
+            "half_width_m": s.robot_half_width_m,
+        },
+        "sensor": {
+            "pose_body": [0.0, 0.0, 0.0],
+            "beams": s.lidar_beams,
+            "angle_min_rad": -angle_range / 2,
+            "angle_max_rad": angle_range / 2,
+            "range_min_m": s.lidar_range_min_m,
+            "range_max_m": s.lidar_range_max_m,
+        },
         "n_bins": o.n_bins,
         "pooling_rule": o.pooling_rule,
         "v_max_mps": s.v_max_mps,
@@ -129,10 +153,16 @@ def export_checkpoint(checkpoint: str | Path, out: str | Path) -> dict[str, Any]
     try:
         with torch.no_grad(), contextlib.redirect_stdout(io.StringIO()), warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            program = torch.onnx.export(module, example, input_names=list(INPUT_NAMES),
-                                        output_names=list(OUTPUT_NAMES), dynamo=True,
-                                        dynamic_shapes=({0: batch}, {0: batch}),
-                                        opset_version=OPSET, verbose=False)
+            program = torch.onnx.export(
+                module,
+                example,
+                input_names=list(INPUT_NAMES),
+                output_names=list(OUTPUT_NAMES),
+                dynamo=True,
+                dynamic_shapes=({0: batch}, {0: batch}),
+                opset_version=OPSET,
+                verbose=False,
+            )
     finally:
         onnx_log.setLevel(level)
     program.save(str(out))
@@ -141,5 +171,14 @@ def export_checkpoint(checkpoint: str | Path, out: str | Path) -> dict[str, Any]
     return sidecar
 
 
-__all__ = ["INPUT_NAMES", "OUTPUT_NAMES", "POINT_CHANNELS", "SIDECAR_FORMAT", "STATE_LAYOUT",
-           "deterministic_module", "export_checkpoint", "make_sidecar", "sidecar_path"]
+__all__ = [
+    "INPUT_NAMES",
+    "OUTPUT_NAMES",
+    "POINT_CHANNELS",
+    "SIDECAR_FORMAT",
+    "STATE_LAYOUT",
+    "deterministic_module",
+    "export_checkpoint",
+    "make_sidecar",
+    "sidecar_path",
+]

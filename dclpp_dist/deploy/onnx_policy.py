@@ -1,9 +1,9 @@
 """An exported policy as the robot runs it: onnxruntime on one CPU thread, plus its sidecar.
 
-    policy = OnnxPolicy.load("policy.onnx")            # reads policy.onnx.json beside it
-    policy.sidecar["variant"], policy.angles_rad       # (N,) beam angles, sensor frame
-    action = policy.act(points (n_bins, C), state (8,))   # (2,) float32 in [-1, 1]
-    actions = policy.act_batch(points (B, n_bins, C), state (B, 8))
+policy = OnnxPolicy.load("policy.onnx")            # reads policy.onnx.json beside it
+policy.sidecar["variant"], policy.angles_rad       # (N,) beam angles, sensor frame
+action = policy.act(points (n_bins, C), state (8,))   # (2,) float32 in [-1, 1]
+actions = policy.act_batch(points (B, n_bins, C), state (B, 8))
 """
 
 from __future__ import annotations
@@ -14,11 +14,22 @@ from typing import Any
 
 import numpy as np
 
-from dclpp_dist.errors import UserError
 from dclpp_dist.deploy.export import POINT_CHANNELS, SIDECAR_FORMAT, STATE_LAYOUT, sidecar_path
+from dclpp_dist.errors import UserError
 
-_REQUIRED = ("format", "variant", "n_bins", "pooling_rule", "footprint", "sensor", "v_max_mps",
-             "omega_max_radps", "state_layout", "checkpoint_step", "package_version")
+_REQUIRED = (
+    "format",
+    "variant",
+    "n_bins",
+    "pooling_rule",
+    "footprint",
+    "sensor",
+    "v_max_mps",
+    "omega_max_radps",
+    "state_layout",
+    "checkpoint_step",
+    "package_version",
+)
 
 
 def read_sidecar(onnx_path: str | Path) -> dict[str, Any]:
@@ -33,8 +44,10 @@ def read_sidecar(onnx_path: str | Path) -> dict[str, Any]:
     if not isinstance(doc, dict) or any(k not in doc for k in _REQUIRED):
         raise UserError(f"{path}: not a dclpp-dist policy sidecar (missing keys)")
     if doc["format"] != SIDECAR_FORMAT:
-        raise UserError(f"{path}: sidecar format {doc['format']!r} is not supported "
-                        f"(this version reads {SIDECAR_FORMAT})")
+        raise UserError(
+            f"{path}: sidecar format {doc['format']!r} is not supported "
+            f"(this version reads {SIDECAR_FORMAT})"
+        )
     if doc["variant"] not in POINT_CHANNELS or list(doc["state_layout"]) != list(STATE_LAYOUT):
         raise UserError(f"{path}: unknown variant or state layout")
     return doc
@@ -58,7 +71,7 @@ class OnnxPolicy:
         self.angles_rad = beam_angles(sidecar)
 
     @classmethod
-    def load(cls, onnx_path: str | Path, threads: int = 1) -> "OnnxPolicy":
+    def load(cls, onnx_path: str | Path, threads: int = 1) -> OnnxPolicy:
         import onnxruntime as ort
 
         p = Path(onnx_path)
@@ -79,13 +92,19 @@ class OnnxPolicy:
 
     def act_batch(self, points: np.ndarray, state: np.ndarray) -> np.ndarray:
         """(B, 2) float32 actions for (B, n_bins, C) points and (B, 8) states."""
-        return self.session.run(None, {"points": np.ascontiguousarray(points, np.float32),
-                                       "state": np.ascontiguousarray(state, np.float32)})[0]
+        return self.session.run(
+            None,
+            {
+                "points": np.ascontiguousarray(points, np.float32),
+                "state": np.ascontiguousarray(state, np.float32),
+            },
+        )[0]
 
     def act(self, points: np.ndarray, state: np.ndarray) -> np.ndarray:
         """(2,) float32 action for one observation."""
-        return self.act_batch(np.asarray(points, np.float32)[None],
-                              np.asarray(state, np.float32)[None])[0]
+        return self.act_batch(
+            np.asarray(points, np.float32)[None], np.asarray(state, np.float32)[None]
+        )[0]
 
 
 __all__ = ["OnnxPolicy", "beam_angles", "read_sidecar"]

@@ -40,15 +40,17 @@ class SimRobot:
 
     def goal(self) -> Goal:
         layout = self.env.layout
-        return Goal(x_m=float(layout.goal[0]), y_m=float(layout.goal[1]),
-                    accel_v_max_mps2=float(layout.accel_v_mps2),
-                    accel_omega_max_radps2=float(layout.accel_omega_radps2))
+        return Goal(
+            x_m=float(layout.goal[0]),
+            y_m=float(layout.goal[1]),
+            accel_v_max_mps2=float(layout.accel_v_mps2),
+            accel_omega_max_radps2=float(layout.accel_omega_radps2),
+        )
 
     def odometry(self, seq: int, stamp_s: float) -> Odometry:
         x, y, yaw = self.env.world.robot_pose
         v, w = self.env.world.robot_velocity
-        return Odometry(seq=seq, stamp_s=stamp_s, x_m=x, y_m=y, yaw_rad=yaw, v_mps=v,
-                        omega_radps=w)
+        return Odometry(seq=seq, stamp_s=stamp_s, x_m=x, y_m=y, yaw_rad=yaw, v_mps=v, omega_radps=w)
 
     def scan(self, seq: int, stamp_s: float) -> Scan:
         """The scan the env's latest observation was built from (noise included)."""
@@ -56,9 +58,14 @@ class SimRobot:
         valid = env.last_valid
         radial = np.where(valid, env.world.lidar.radial_velocity, 0.0)
         relative = env.relative_velocity_body(env.world.robot_pose, valid)
-        return Scan(seq=seq, stamp_s=stamp_s, ranges_m=np.asarray(env.last_ranges, np.float64),
-                    valid=np.asarray(valid, bool), radial_velocity_mps=radial,
-                    relative_velocity_body_mps=relative)
+        return Scan(
+            seq=seq,
+            stamp_s=stamp_s,
+            ranges_m=np.asarray(env.last_ranges, np.float64),
+            valid=np.asarray(valid, bool),
+            radial_velocity_mps=radial,
+            relative_velocity_body_mps=relative,
+        )
 
     def apply(self, v_mps: float, omega_radps: float) -> bool:
         """One step toward the commanded velocity; returns whether the episode ended."""

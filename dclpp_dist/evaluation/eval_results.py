@@ -22,17 +22,38 @@ from pathlib import Path
 from typing import Any
 
 from dclpp_dist.atomic import write_atomic
-from dclpp_dist.learning.checkpoint import CHECKPOINT_DIR
 from dclpp_dist.errors import UserError
 from dclpp_dist.evaluation.metrics import EPISODE_FIELDS, outcome, summarize_episodes
+from dclpp_dist.learning.checkpoint import CHECKPOINT_DIR
 
 EVAL_SCHEMA = 1
 REQUIRED_META = ("env_steps", "variant", "run_seed")
-REQUIRED_KEYS = ("schema", "checkpoint", "env_steps", "variant", "run_seed", "n_tasks", "metrics",
-                 "episodes")
-CSV_COLUMNS = ("checkpoint", "env_steps", "variant", "run_seed", "task_seed", "speed_limit_mps",
-               "outcome", "steps", "time_s", "path_length_m", "arrived", "collided", "left_world",
-               "truncated")
+REQUIRED_KEYS = (
+    "schema",
+    "checkpoint",
+    "env_steps",
+    "variant",
+    "run_seed",
+    "n_tasks",
+    "metrics",
+    "episodes",
+)
+CSV_COLUMNS = (
+    "checkpoint",
+    "env_steps",
+    "variant",
+    "run_seed",
+    "task_seed",
+    "speed_limit_mps",
+    "outcome",
+    "steps",
+    "time_s",
+    "path_length_m",
+    "arrived",
+    "collided",
+    "left_world",
+    "truncated",
+)
 _EVAL_NAME = re.compile(r"^step_(\d{9})\.eval\.json$")
 _INT_FIELDS = ("task_seed", "steps")
 _FLOAT_FIELDS = ("speed_limit_mps", "time_s", "path_length_m")
@@ -79,8 +100,9 @@ def _write_atomic(path: Path, text: str) -> None:
     write_atomic(path, lambda f: f.write(text), binary=False)
 
 
-def write_eval_results(checkpoint_path: str | Path, meta: dict[str, Any],
-                       summaries: list[dict[str, Any]]) -> tuple[Path, Path]:
+def write_eval_results(
+    checkpoint_path: str | Path, meta: dict[str, Any], summaries: list[dict[str, Any]]
+) -> tuple[Path, Path]:
     """Write the evaluation of one checkpoint; returns (json_path, csv_path).
 
     `meta` needs env_steps, variant and run_seed; its other keys are stored as they are.
@@ -90,18 +112,32 @@ def write_eval_results(checkpoint_path: str | Path, meta: dict[str, Any],
     if missing:
         raise ValueError(f"evaluation meta lacks {', '.join(missing)}")
     episodes = [_plain_episode(s) for s in summaries]
-    doc = {**meta, "schema": EVAL_SCHEMA, "checkpoint": checkpoint_path.name,
-           "env_steps": int(meta["env_steps"]), "variant": str(meta["variant"]),
-           "run_seed": int(meta["run_seed"]), "n_tasks": len(episodes),
-           "metrics": summarize_episodes(episodes), "episodes": episodes}
+    doc = {
+        **meta,
+        "schema": EVAL_SCHEMA,
+        "checkpoint": checkpoint_path.name,
+        "env_steps": int(meta["env_steps"]),
+        "variant": str(meta["variant"]),
+        "run_seed": int(meta["run_seed"]),
+        "n_tasks": len(episodes),
+        "metrics": summarize_episodes(episodes),
+        "episodes": episodes,
+    }
 
     buf = io.StringIO()
     writer = csv.DictWriter(buf, fieldnames=CSV_COLUMNS, extrasaction="ignore", lineterminator="\n")
     writer.writeheader()
     for episode in episodes:
-        writer.writerow({**episode, "checkpoint": doc["checkpoint"], "env_steps": doc["env_steps"],
-                         "variant": doc["variant"], "run_seed": doc["run_seed"],
-                         "outcome": outcome(episode)})
+        writer.writerow(
+            {
+                **episode,
+                "checkpoint": doc["checkpoint"],
+                "env_steps": doc["env_steps"],
+                "variant": doc["variant"],
+                "run_seed": doc["run_seed"],
+                "outcome": outcome(episode),
+            }
+        )
     json_path, csv_path = eval_json_path(checkpoint_path), eval_csv_path(checkpoint_path)
     _write_atomic(csv_path, buf.getvalue())
     _write_atomic(json_path, json.dumps(doc, indent=1, default=_json_default) + "\n")
@@ -116,19 +152,30 @@ def read_eval_results(path: str | Path) -> dict[str, Any]:
     try:
         doc = json.loads(p.read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise UserError(f"{p}: not a readable evaluation result ({type(exc).__name__}: "
-                        f"{str(exc).splitlines()[0][:100]})") from None
+        raise UserError(
+            f"{p}: not a readable evaluation result ({type(exc).__name__}: "
+            f"{str(exc).splitlines()[0][:100]})"
+        ) from None
     if not isinstance(doc, dict):
         raise UserError(f"{p}: not a dclpp-dist evaluation result (not a JSON object)")
     missing = [k for k in REQUIRED_KEYS if k not in doc]
     if missing:
         raise UserError(f"{p}: not a dclpp-dist evaluation result (missing {', '.join(missing)})")
     if doc["schema"] != EVAL_SCHEMA:
-        raise UserError(f"{p}: evaluation schema {doc['schema']!r} is not supported "
-                        f"(this version reads {EVAL_SCHEMA})")
+        raise UserError(
+            f"{p}: evaluation schema {doc['schema']!r} is not supported "
+            f"(this version reads {EVAL_SCHEMA})"
+        )
     problems = []
-    for key, kind in (("env_steps", int), ("run_seed", int), ("n_tasks", int), ("variant", str),
-                      ("checkpoint", str), ("metrics", dict), ("episodes", list)):
+    for key, kind in (
+        ("env_steps", int),
+        ("run_seed", int),
+        ("n_tasks", int),
+        ("variant", str),
+        ("checkpoint", str),
+        ("metrics", dict),
+        ("episodes", list),
+    ):
         if not isinstance(doc[key], kind) or isinstance(doc[key], bool):
             problems.append(f"{key} is not {kind.__name__}")
     if not problems:

@@ -36,10 +36,15 @@ def spaced(checkpoints: list[Path], every_env_steps: int, last_steps: int) -> li
     return chosen
 
 
-def watch_and_evaluate(run_dir: str | Path, tasks: int, workers: int | None,
-                       stop: Callable[[], bool], poll_s: float = 5.0,
-                       on_evaluated: Callable[[Path, dict], None] | None = None,
-                       every_env_steps: int = 1) -> list[Path]:
+def watch_and_evaluate(
+    run_dir: str | Path,
+    tasks: int,
+    workers: int | None,
+    stop: Callable[[], bool],
+    poll_s: float = 5.0,
+    on_evaluated: Callable[[Path, dict], None] | None = None,
+    every_env_steps: int = 1,
+) -> list[Path]:
     """Evaluate every checkpoint of `run_dir` lacking results (one per `every_env_steps`), now and
     as new ones appear, until `stop()`; returns the checkpoints evaluated. A checkpoint that
     cannot be evaluated (corrupt, mismatched) is logged once and skipped."""
@@ -68,8 +73,12 @@ def watch_and_evaluate(run_dir: str | Path, tasks: int, workers: int | None,
                 continue
             evaluated.append(checkpoint)
             last_steps = int(checkpoint.stem.split("_")[-1])
-            log.info("evaluated %s: success %.0f%% on %d tasks", checkpoint.name,
-                     100 * doc["metrics"]["rates"]["success"], doc["n_tasks"])
+            log.info(
+                "evaluated %s: success %.0f%% on %d tasks",
+                checkpoint.name,
+                100 * doc["metrics"]["rates"]["success"],
+                doc["n_tasks"],
+            )
             if on_evaluated is not None:
                 on_evaluated(checkpoint, doc)
         deadline = time.monotonic() + poll_s
@@ -78,8 +87,13 @@ def watch_and_evaluate(run_dir: str | Path, tasks: int, workers: int | None,
     return evaluated
 
 
-def watcher_main(run_dir: str, tasks: int, workers: int | None = None, poll_s: float = 5.0,
-                 every_env_steps: int = 1) -> int:
+def watcher_main(
+    run_dir: str,
+    tasks: int,
+    workers: int | None = None,
+    poll_s: float = 5.0,
+    every_env_steps: int = 1,
+) -> int:
     """Process entry point: watch `run_dir` until SIGINT/SIGTERM."""
     from dclpp_dist.evaluation.evaluate import default_workers
     from dclpp_dist.runtime import wiring

@@ -37,8 +37,12 @@ DEFAULT_MAX_WORKERS = 4
 EXPERT_LABEL = "pid_expert"
 BASELINES = {"pid": EXPERT_LABEL, "random": "random_actions", "still": "standing_still"}
 """Baseline agents of the results table (`--baseline NAME`) and the label each is filed under."""
-_WORKER_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
-               "MPLBACKEND": "Agg"}
+_WORKER_ENV = {
+    "OPENBLAS_NUM_THREADS": "1",
+    "OMP_NUM_THREADS": "1",
+    "MKL_NUM_THREADS": "1",
+    "MPLBACKEND": "Agg",
+}
 _POLICY_KEYS = ("policy", "policy_version", "motion_lambda")
 
 
@@ -49,11 +53,12 @@ def default_workers() -> int:
 
 # ------------------------------------------------------------------------------------ episodes
 
+
 class Agent(Protocol):
     """What plays an evaluation episode.
 
-        agent.reset(task_seed)                         # at every episode start
-        action = agent.act(points (N, C), state (8,))  # (2,) in [-1, 1]
+    agent.reset(task_seed)                         # at every episode start
+    action = agent.act(points (N, C), state (8,))  # (2,) in [-1, 1]
     """
 
     def reset(self, task_seed: int = 0) -> None: ...
@@ -88,8 +93,9 @@ class EmptyScanAgent:
 
     def act(self, points, state):
         if points is not None and points.shape != self.empty_points.shape:
-            raise ValueError(f"points {points.shape} do not match the empty scan "
-                             f"{self.empty_points.shape}")
+            raise ValueError(
+                f"points {points.shape} do not match the empty scan {self.empty_points.shape}"
+            )
         return self.agent.act(self.empty_points, state)
 
 
@@ -150,16 +156,18 @@ def make_baseline_agent(name: str, cfg: Config) -> Agent:
 
 def as_agent(policy_or_expert) -> Agent:
     """A Policy (has `load_weights`) or a PIDExpert (has `act(state)`) as an `Agent`."""
-    if isinstance(policy_or_expert, (PolicyAgent, EmptyScanAgent, ExpertAgent, RandomAgent,
-                                     StillAgent)):
+    if isinstance(
+        policy_or_expert, (PolicyAgent, EmptyScanAgent, ExpertAgent, RandomAgent, StillAgent)
+    ):
         return policy_or_expert
     if hasattr(policy_or_expert, "load_weights"):
         return PolicyAgent(policy_or_expert)
     return ExpertAgent(policy_or_expert)
 
 
-def run_episode(env, policy_or_expert, task, on_step: Callable[[Any], None] | None = None
-                ) -> dict[str, Any]:
+def run_episode(
+    env, policy_or_expert, task, on_step: Callable[[Any], None] | None = None
+) -> dict[str, Any]:
     """Play `task` (a TaskSpec or seed) to its end; returns `env.episode_summary()`.
 
     `on_step(env)` is called after the reset and after every step (the renderer records frames).
@@ -183,6 +191,7 @@ def run_episode(env, policy_or_expert, task, on_step: Callable[[Any], None] | No
 
 
 # --------------------------------------------------------------------------------- checkpoints
+
 
 @dataclass(frozen=True)
 class LoadedCheckpoint:
@@ -224,22 +233,32 @@ def load_for_evaluation(path: str | Path, expected_variant: str | None = None) -
     except UserError as exc:
         raise UserError(f"{p}: {exc}") from None
     if cfg.observation.variant != data["variant"]:
-        raise UserError(f"{p}: checkpoint says variant {data['variant']!r} but its config says "
-                        f"{cfg.observation.variant!r}")
+        raise UserError(
+            f"{p}: checkpoint says variant {data['variant']!r} but its config says "
+            f"{cfg.observation.variant!r}"
+        )
     policy = data["policy"]
     if not isinstance(policy, dict):
         raise UserError(f"{p}: checkpoint policy is not a dict of tensors")
     try:
-        arrays = {str(k): np.asarray(v.numpy() if hasattr(v, "numpy") else v, dtype=np.float32)
-                  for k, v in policy.items()}
+        arrays = {
+            str(k): np.asarray(v.numpy() if hasattr(v, "numpy") else v, dtype=np.float32)
+            for k, v in policy.items()
+        }
         weights = PolicyWeights(int(data["policy_version"]), float(data["motion_lambda"]), arrays)
     except (TypeError, ValueError) as exc:
         raise UserError(f"{p}: checkpoint policy is unreadable ({exc})") from None
     make_policy(cfg, weights, source=p)
-    meta = {"env_steps": int(data["env_steps"]), "variant": str(data["variant"]),
-            "run_seed": int(cfg.run.seed), "run_id": cfg.run.run_id,
-            "policy_version": weights.version, "motion_lambda": weights.motion_lambda,
-            "max_steps": cfg.scenario.max_steps, "deterministic": True}
+    meta = {
+        "env_steps": int(data["env_steps"]),
+        "variant": str(data["variant"]),
+        "run_seed": int(cfg.run.seed),
+        "run_id": cfg.run.run_id,
+        "policy_version": weights.version,
+        "motion_lambda": weights.motion_lambda,
+        "max_steps": cfg.scenario.max_steps,
+        "deterministic": True,
+    }
     return LoadedCheckpoint(path=p, config=cfg, weights=weights, meta=meta)
 
 
@@ -260,8 +279,12 @@ def make_policy(cfg: Config, weights, source: str | Path = "weights"):
 _WORKER: dict[str, Any] = {}
 
 
-def _init_worker(config_dict: dict[str, Any], checkpoint_path: str | None,
-                 baseline: str = "pid", empty_scan: bool = False) -> None:
+def _init_worker(
+    config_dict: dict[str, Any],
+    checkpoint_path: str | None,
+    baseline: str = "pid",
+    empty_scan: bool = False,
+) -> None:
     """Spawned worker: one torch thread, one NavEnv, the checkpoint's policy or a baseline."""
     # A raising initializer makes Pool respawn workers forever: keep the error for _run_task.
     try:
@@ -270,8 +293,12 @@ def _init_worker(config_dict: dict[str, Any], checkpoint_path: str | None,
         _WORKER["error"] = exc
 
 
-def _build_worker(config_dict: dict[str, Any], checkpoint_path: str | None,
-                  baseline: str = "pid", empty_scan: bool = False) -> None:
+def _build_worker(
+    config_dict: dict[str, Any],
+    checkpoint_path: str | None,
+    baseline: str = "pid",
+    empty_scan: bool = False,
+) -> None:
     for key, value in _WORKER_ENV.items():
         os.environ.setdefault(key, value)
     import torch
@@ -311,9 +338,16 @@ def _worker_environment() -> Iterator[None]:
                 os.environ[k] = v
 
 
-def play_tasks(cfg: Config, checkpoint_path: str | Path | None, tasks: Sequence, workers: int,
-               progress: Progress | None = None, label: str = "",
-               baseline: str = "pid", empty_scan: bool = False) -> list[dict[str, Any]]:
+def play_tasks(
+    cfg: Config,
+    checkpoint_path: str | Path | None,
+    tasks: Sequence,
+    workers: int,
+    progress: Progress | None = None,
+    label: str = "",
+    baseline: str = "pid",
+    empty_scan: bool = False,
+) -> list[dict[str, Any]]:
     """Episode summaries of `tasks` (sorted by task seed), played in `workers` spawned processes.
 
     `checkpoint_path` None plays the `baseline` agent; `empty_scan` shows the agent only empty
@@ -328,8 +362,11 @@ def play_tasks(cfg: Config, checkpoint_path: str | Path | None, tasks: Sequence,
     successes = 0
     ctx = multiprocessing.get_context("spawn")
     with _worker_environment():
-        pool = ctx.Pool(n_workers, initializer=_init_worker,
-                        initargs=(cfg.to_dict(), ckpt, baseline, bool(empty_scan)))
+        pool = ctx.Pool(
+            n_workers,
+            initializer=_init_worker,
+            initargs=(cfg.to_dict(), ckpt, baseline, bool(empty_scan)),
+        )
     try:
         for summary in pool.imap_unordered(_run_task, tasks):
             summaries.append(summary)
@@ -355,51 +392,94 @@ def select_tasks(n_tasks: int) -> list:
 
 # ------------------------------------------------------------------------------- entry points
 
-def evaluate_checkpoint(path: str | Path, tasks: int = 100, workers: int | None = None,
-                        progress: Progress | None = None, expected_variant: str | None = None,
-                        write: bool = True, empty_scan: bool = False) -> dict[str, Any]:
+
+def evaluate_checkpoint(
+    path: str | Path,
+    tasks: int = 100,
+    workers: int | None = None,
+    progress: Progress | None = None,
+    expected_variant: str | None = None,
+    write: bool = True,
+    empty_scan: bool = False,
+) -> dict[str, Any]:
     """Evaluate one checkpoint; writes `<checkpoint>.eval.json/.csv` and returns the document.
 
     `empty_scan`: the policy sees only empty bins (an ablation, never written: `write` False).
     """
-    from dclpp_dist.evaluation.eval_results import eval_json_path, read_eval_results, write_eval_results
+    from dclpp_dist.evaluation.eval_results import (
+        eval_json_path,
+        read_eval_results,
+        write_eval_results,
+    )
     from dclpp_dist.evaluation.metrics import summarize_episodes
 
     if empty_scan and write:
-        raise UserError("an empty-scan evaluation is not written beside the checkpoint "
-                        "(use write=False)")
+        raise UserError(
+            "an empty-scan evaluation is not written beside the checkpoint (use write=False)"
+        )
     task_list = select_tasks(tasks)
     loaded = load_for_evaluation(path, expected_variant)
-    summaries = play_tasks(loaded.config, loaded.path, task_list, workers or default_workers(),
-                           progress, label=loaded.path.name, empty_scan=empty_scan)
+    summaries = play_tasks(
+        loaded.config,
+        loaded.path,
+        task_list,
+        workers or default_workers(),
+        progress,
+        label=loaded.path.name,
+        empty_scan=empty_scan,
+    )
     if not write:
-        return {**loaded.meta, "empty_scan": bool(empty_scan), "checkpoint": loaded.path.name,
-                "n_tasks": len(summaries), "metrics": summarize_episodes(summaries),
-                "episodes": summaries}
+        return {
+            **loaded.meta,
+            "empty_scan": bool(empty_scan),
+            "checkpoint": loaded.path.name,
+            "n_tasks": len(summaries),
+            "metrics": summarize_episodes(summaries),
+            "episodes": summaries,
+        }
     write_eval_results(loaded.path, loaded.meta, summaries)
     return read_eval_results(eval_json_path(loaded.path))
 
 
-def evaluate_expert(cfg: Config, tasks: int = 100, workers: int | None = None,
-                    progress: Progress | None = None) -> dict[str, Any]:
+def evaluate_expert(
+    cfg: Config, tasks: int = 100, workers: int | None = None, progress: Progress | None = None
+) -> dict[str, Any]:
     """The PID expert on the validation tasks under `cfg.scenario`; returns a result document."""
     return evaluate_baseline(cfg, "pid", tasks, workers, progress)
 
 
-def evaluate_baseline(cfg: Config, name: str, tasks: int = 100, workers: int | None = None,
-                      progress: Progress | None = None) -> dict[str, Any]:
+def evaluate_baseline(
+    cfg: Config,
+    name: str,
+    tasks: int = 100,
+    workers: int | None = None,
+    progress: Progress | None = None,
+) -> dict[str, Any]:
     """A baseline agent (pid, random, still) on the validation tasks; returns a result document."""
     from dclpp_dist.evaluation.metrics import summarize_episodes
 
     if name not in BASELINES:
         raise UserError(f"unknown baseline {name!r} (choose from {', '.join(BASELINES)})")
     label = BASELINES[name]
-    summaries = play_tasks(cfg, None, select_tasks(tasks), workers or default_workers(), progress,
-                           label=label, baseline=name)
-    return {"agent": label, "baseline": name, "n_tasks": len(summaries),
-            "max_steps": cfg.scenario.max_steps, "deterministic": name != "random",
-            "seeded_per_task": True, "metrics": summarize_episodes(summaries),
-            "episodes": summaries}
+    summaries = play_tasks(
+        cfg,
+        None,
+        select_tasks(tasks),
+        workers or default_workers(),
+        progress,
+        label=label,
+        baseline=name,
+    )
+    return {
+        "agent": label,
+        "baseline": name,
+        "n_tasks": len(summaries),
+        "max_steps": cfg.scenario.max_steps,
+        "deterministic": name != "random",
+        "seeded_per_task": True,
+        "metrics": summarize_episodes(summaries),
+        "episodes": summaries,
+    }
 
 
 def is_evaluated(checkpoint_path: str | Path, tasks: int) -> bool:
@@ -434,15 +514,42 @@ def pending_checkpoints(run_dir: str | Path, tasks: int, force: bool = False) ->
     return found if force else [c for c in found if not is_evaluated(c, tasks)]
 
 
-def evaluate_run(run_dir: str | Path, tasks: int = 100, workers: int | None = None,
-                 progress: Progress | None = None, force: bool = False) -> list[dict[str, Any]]:
+def evaluate_run(
+    run_dir: str | Path,
+    tasks: int = 100,
+    workers: int | None = None,
+    progress: Progress | None = None,
+    force: bool = False,
+) -> list[dict[str, Any]]:
     """Evaluate every not yet evaluated checkpoint of a run, oldest first; returns the documents."""
-    return [evaluate_checkpoint(c, tasks, workers, progress)
-            for c in pending_checkpoints(run_dir, tasks, force)]
+    return [
+        evaluate_checkpoint(c, tasks, workers, progress)
+        for c in pending_checkpoints(run_dir, tasks, force)
+    ]
 
 
-__all__ = ["Agent", "BASELINES", "EmptyScanAgent", "ExpertAgent", "LoadedCheckpoint", "PolicyAgent",
-           "RandomAgent", "StillAgent", "as_agent", "default_workers", "evaluate_baseline",
-           "evaluate_checkpoint", "evaluate_expert", "evaluate_run", "make_baseline_agent",
-           "is_evaluated", "load_for_evaluation", "make_policy", "pending_checkpoints",
-           "play_tasks", "resolve_run_dir", "run_episode", "select_tasks"]
+__all__ = [
+    "Agent",
+    "BASELINES",
+    "EmptyScanAgent",
+    "ExpertAgent",
+    "LoadedCheckpoint",
+    "PolicyAgent",
+    "RandomAgent",
+    "StillAgent",
+    "as_agent",
+    "default_workers",
+    "evaluate_baseline",
+    "evaluate_checkpoint",
+    "evaluate_expert",
+    "evaluate_run",
+    "make_baseline_agent",
+    "is_evaluated",
+    "load_for_evaluation",
+    "make_policy",
+    "pending_checkpoints",
+    "play_tasks",
+    "resolve_run_dir",
+    "run_episode",
+    "select_tasks",
+]

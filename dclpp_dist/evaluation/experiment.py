@@ -96,8 +96,12 @@ def plan(grid: Grid, root: str | Path) -> list[Action]:
             kind, reason = training_state(run_dir, grid.env_steps)
             trainings.append(Action(kind, run_dir, variant, seed, reason))
             evaluations.append(Action("evaluate", run_dir, variant, seed))
-    report = Action("report", root / REPORT_DIR, reason="all runs",
-                    run_dirs=tuple(a.run_dir for a in evaluations))
+    report = Action(
+        "report",
+        root / REPORT_DIR,
+        reason="all runs",
+        run_dirs=tuple(a.run_dir for a in evaluations),
+    )
     return [*trainings, *evaluations, report]
 
 
@@ -115,8 +119,14 @@ def train_command(action: Action, grid: Grid, port: int, python: str = sys.execu
         cmd += ["--resume", str(action.run_dir)]
     else:
         cmd += ["--run-dir", str(action.run_dir)]
-    cmd += ["--run-id", action.run_id, "--env-steps", str(grid.env_steps),
-            "--listen", f"tcp/127.0.0.1:{port}"]
+    cmd += [
+        "--run-id",
+        action.run_id,
+        "--env-steps",
+        str(grid.env_steps),
+        "--listen",
+        f"tcp/127.0.0.1:{port}",
+    ]
     if grid.actors:
         cmd += ["--actors", str(grid.actors)]
     if grid.device:
@@ -143,9 +153,13 @@ class _Running:
     started: float
 
 
-def run_trainings(actions: Sequence[Action], grid: Grid, parallel: int = 1,
-                  should_stop: Callable[[], bool] = lambda: False,
-                  say: Callable[[str], None] = print) -> dict[Path, int]:
+def run_trainings(
+    actions: Sequence[Action],
+    grid: Grid,
+    parallel: int = 1,
+    should_stop: Callable[[], bool] = lambda: False,
+    say: Callable[[str], None] = print,
+) -> dict[Path, int]:
     """Run the train/resume actions, `parallel` at once; returns {run_dir: exit code}."""
     queue = [a for a in actions if a.kind in ("train", "resume")]
     running: list[_Running] = []
@@ -158,10 +172,13 @@ def run_trainings(actions: Sequence[Action], grid: Grid, parallel: int = 1,
                 action.run_dir.mkdir(parents=True, exist_ok=True)
                 log_file = open(action.run_dir / TRAIN_LOG, "ab")
                 cmd = train_command(action, grid, port)
-                say(f"[experiment] {action.kind} {action.run_id} on port {port} "
-                    f"(log {action.run_dir / TRAIN_LOG})")
-                process = subprocess.Popen(cmd, stdout=log_file, stderr=subprocess.STDOUT,
-                                           stdin=subprocess.DEVNULL)
+                say(
+                    f"[experiment] {action.kind} {action.run_id} on port {port} "
+                    f"(log {action.run_dir / TRAIN_LOG})"
+                )
+                process = subprocess.Popen(
+                    cmd, stdout=log_file, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL
+                )
                 running.append(_Running(action, process, port, log_file, time.monotonic()))
             time.sleep(POLL_S)
             for r in list(running):
@@ -172,8 +189,10 @@ def run_trainings(actions: Sequence[Action], grid: Grid, parallel: int = 1,
                 r.log_file.close()
                 codes[r.action.run_dir] = code
                 took = time.monotonic() - r.started
-                say(f"[experiment] {r.action.run_id} {'finished' if code == 0 else 'FAILED'} "
-                    f"(exit {code}, {took:.0f} s)")
+                say(
+                    f"[experiment] {r.action.run_id} {'finished' if code == 0 else 'FAILED'} "
+                    f"(exit {code}, {took:.0f} s)"
+                )
     finally:
         # Ctrl-C or a stop request: let each training write its final checkpoint (SIGINT).
         for r in running:
@@ -189,9 +208,14 @@ def run_trainings(actions: Sequence[Action], grid: Grid, parallel: int = 1,
     return codes
 
 
-def run_grid(grid: Grid, root: str | Path, parallel: int = 1, workers: int | None = None,
-             say: Callable[[str], None] = print, should_stop: Callable[[], bool] = lambda: False
-             ) -> dict:
+def run_grid(
+    grid: Grid,
+    root: str | Path,
+    parallel: int = 1,
+    workers: int | None = None,
+    say: Callable[[str], None] = print,
+    should_stop: Callable[[], bool] = lambda: False,
+) -> dict:
     """Train, evaluate and report the grid under `root`; returns a summary dict."""
     from dclpp_dist.evaluation.evaluate import evaluate_run
     from dclpp_dist.evaluation.report import make_report
@@ -210,8 +234,10 @@ def run_grid(grid: Grid, root: str | Path, parallel: int = 1, workers: int | Non
             continue
         if not list_checkpoints(a.run_dir):
             if read_run_log(a.run_dir):  # it started: every run started is reported
-                say(f"[experiment] no checkpoints in {a.run_dir}: not evaluated; reported as "
-                    f"stopped before its first checkpoint")
+                say(
+                    f"[experiment] no checkpoints in {a.run_dir}: not evaluated; reported as "
+                    f"stopped before its first checkpoint"
+                )
                 stopped_early.append(a.run_dir)
             else:
                 say(f"[experiment] no checkpoints in {a.run_dir}: not evaluated")
@@ -223,18 +249,31 @@ def run_grid(grid: Grid, root: str | Path, parallel: int = 1, workers: int | Non
     if evaluated and not should_stop():
         report = make_report(evaluated + stopped_early, Path(root) / REPORT_DIR)
         say(report["table"].rstrip("\n"))
-    return {"trained": sorted(str(d) for d, c in codes.items() if c == 0), "failed": failed,
-            "evaluated": [str(d) for d in evaluated],
-            "skipped": [str(a.run_dir) for a in actions if a.kind == "skip"],
-            "report": None if report is None else str(Path(root) / REPORT_DIR)}
+    return {
+        "trained": sorted(str(d) for d, c in codes.items() if c == 0),
+        "failed": failed,
+        "evaluated": [str(d) for d in evaluated],
+        "skipped": [str(a.run_dir) for a in actions if a.kind == "skip"],
+        "report": None if report is None else str(Path(root) / REPORT_DIR),
+    }
 
 
 def _progress(say: Callable[[str], None]):
     def progress(label: str, done: int, total: int, successes: int) -> None:
         if done == total:
             say(f"[evaluate {label}] {done}/{total} tasks  success {100 * successes / done:.0f}%")
+
     return progress
 
 
-__all__ = ["Action", "Grid", "checkpoint_steps", "plan", "run_grid", "run_name",
-           "run_trainings", "train_command", "training_state"]
+__all__ = [
+    "Action",
+    "Grid",
+    "checkpoint_steps",
+    "plan",
+    "run_grid",
+    "run_name",
+    "run_trainings",
+    "train_command",
+    "training_state",
+]

@@ -22,14 +22,51 @@ from typing import Any
 
 OUTCOMES = ("success", "collision", "left_world", "timeout")
 """The four exclusive outcomes, in report order (precedence is in `outcome`)."""
-EPISODE_FIELDS = ("task_seed", "speed_limit_mps", "steps", "time_s", "path_length_m", "arrived",
-                  "collided", "left_world", "truncated")
+EPISODE_FIELDS = (
+    "task_seed",
+    "speed_limit_mps",
+    "steps",
+    "time_s",
+    "path_length_m",
+    "arrived",
+    "collided",
+    "left_world",
+    "truncated",
+)
 """The keys every episode summary must have."""
 
-_T975 = (12.706205, 4.302653, 3.182446, 2.776445, 2.570582, 2.446912, 2.364624, 2.306004,
-         2.262157, 2.228139, 2.200985, 2.178813, 2.160369, 2.144787, 2.131450, 2.119905,
-         2.109816, 2.100922, 2.093024, 2.085963, 2.079614, 2.073873, 2.068658, 2.063899,
-         2.059539, 2.055529, 2.051831, 2.048407, 2.045230, 2.042272)
+_T975 = (
+    12.706205,
+    4.302653,
+    3.182446,
+    2.776445,
+    2.570582,
+    2.446912,
+    2.364624,
+    2.306004,
+    2.262157,
+    2.228139,
+    2.200985,
+    2.178813,
+    2.160369,
+    2.144787,
+    2.131450,
+    2.119905,
+    2.109816,
+    2.100922,
+    2.093024,
+    2.085963,
+    2.079614,
+    2.073873,
+    2.068658,
+    2.063899,
+    2.059539,
+    2.055529,
+    2.051831,
+    2.048407,
+    2.045230,
+    2.042272,
+)
 """t_{0.975, df} for df = 1..30, to 6 decimals (computed with scipy.stats.t.ppf)."""
 _Z975 = 1.959963984540054
 
@@ -44,8 +81,10 @@ def outcome(summary: dict[str, Any]) -> str:
         return "success"
     if summary["truncated"]:
         return "timeout"
-    raise ValueError(f"episode of task {summary.get('task_seed')} has no outcome "
-                     "(none of arrived, collided, left_world, truncated is set)")
+    raise ValueError(
+        f"episode of task {summary.get('task_seed')} has no outcome "
+        "(none of arrived, collided, left_world, truncated is set)"
+    )
 
 
 def speed_limit_key(speed_limit_mps: float) -> str:
@@ -88,8 +127,10 @@ def summarize_episodes(summaries: Sequence[dict[str, Any]]) -> dict[str, Any]:
     by_limit: dict[str, list[dict[str, Any]]] = {}
     for s in sorted(summaries, key=lambda s: float(s["speed_limit_mps"])):
         by_limit.setdefault(speed_limit_key(s["speed_limit_mps"]), []).append(s)
-    return {**_block(summaries),
-            "by_speed_limit": {key: _block(group) for key, group in by_limit.items()}}
+    return {
+        **_block(summaries),
+        "by_speed_limit": {key: _block(group) for key, group in by_limit.items()},
+    }
 
 
 def t_quantile_975(df: int) -> float:

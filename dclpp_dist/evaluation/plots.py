@@ -23,8 +23,12 @@ def mean_curve(curves: Sequence[Curve]) -> list[tuple[int, float]]:
     return [(step, sum(m[step] for m in maps) / len(maps)) for step in common]
 
 
-def plot_success_curves(curves: Mapping[str, Mapping[int, Curve]], path: str | Path,
-                        labels: Mapping[str, str] | None = None, title: str | None = None) -> Path:
+def plot_success_curves(
+    curves: Mapping[str, Mapping[int, Curve]],
+    path: str | Path,
+    labels: Mapping[str, str] | None = None,
+    title: str | None = None,
+) -> Path:
     """Write the PNG of `curves` ({variant: {seed: [(env_steps, success %)]}}) to `path`.
 
     `labels` maps a variant to its legend name (default: the variant). Returns the path.
@@ -47,8 +51,13 @@ def plot_success_curves(curves: Mapping[str, Mapping[int, Curve]], path: str | P
         mean = mean_curve(runs)
         if mean:
             xs, ys = zip(*mean)
-            ax.plot(xs, ys, color=colour, linewidth=2.6,
-                    label=f"{labels.get(variant, variant)} (mean of {len(runs)} seeds)")
+            ax.plot(
+                xs,
+                ys,
+                color=colour,
+                linewidth=2.6,
+                label=f"{labels.get(variant, variant)} (mean of {len(runs)} seeds)",
+            )
     ax.set_xlabel("environment steps")
     ax.set_ylabel("success on validation tasks (%)")
     ax.set_ylim(0, 100)
@@ -57,8 +66,16 @@ def plot_success_curves(curves: Mapping[str, Mapping[int, Curve]], path: str | P
         ax.set_title(title)
     ax.xaxis.set_major_formatter(FuncFormatter(lambda x, _: f"{x:,.0f}"))
     if curves:
-        ax.plot([], [], color="grey", linewidth=0.9, alpha=0.6, marker="o", markersize=2,
-                label="thin lines: one seed each")
+        ax.plot(
+            [],
+            [],
+            color="grey",
+            linewidth=0.9,
+            alpha=0.6,
+            marker="o",
+            markersize=2,
+            label="thin lines: one seed each",
+        )
         ax.legend(loc="upper left", fontsize="small")
     out = Path(path)
     out.parent.mkdir(parents=True, exist_ok=True)

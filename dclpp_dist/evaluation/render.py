@@ -44,11 +44,13 @@ def capture_frame(env) -> Frame:
         ranges, valid = np.asarray(env.last_ranges), np.asarray(env.last_valid, dtype=bool)
         r, a = ranges[valid], angles[valid]
         lidar_xy = np.column_stack((x + r * np.cos(a), y + r * np.sin(a)))
-    return Frame(step=int(env.episode_summary()["steps"]),
-                 robot=np.asarray(world.robot.vertices, dtype=float).T.copy(),
-                 obstacles=tuple(np.asarray(o.vertices, dtype=float).T.copy()
-                                 for o in world.obstacles),
-                 lidar_xy=lidar_xy, position=(x, y))
+    return Frame(
+        step=int(env.episode_summary()["steps"]),
+        robot=np.asarray(world.robot.vertices, dtype=float).T.copy(),
+        obstacles=tuple(np.asarray(o.vertices, dtype=float).T.copy() for o in world.obstacles),
+        lidar_xy=lidar_xy,
+        position=(x, y),
+    )
 
 
 def _outcome_text(summary: dict[str, Any]) -> str:
@@ -60,9 +62,17 @@ def _outcome_text(summary: dict[str, Any]) -> str:
         return "running"
 
 
-def draw_frames(frames: list[Frame], layout, world_size_m: float, goal_threshold_m: float,
-                step_time_s: float, out_path: str | Path, fps: int = DEFAULT_FPS,
-                title: str = "", final_text: str = "") -> Path:
+def draw_frames(
+    frames: list[Frame],
+    layout,
+    world_size_m: float,
+    goal_threshold_m: float,
+    step_time_s: float,
+    out_path: str | Path,
+    fps: int = DEFAULT_FPS,
+    title: str = "",
+    final_text: str = "",
+) -> Path:
     """Write `frames` as a looping GIF (one matplotlib Agg figure, redrawn per frame)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
@@ -78,19 +88,27 @@ def draw_frames(frames: list[Frame], layout, world_size_m: float, goal_threshold
     ax.set_ylim(0, world_size_m)
     ax.set_aspect("equal")
     ax.tick_params(labelsize=7)
-    ax.add_patch(Polygon([[0, 0], [world_size_m, 0], [world_size_m, world_size_m],
-                          [0, world_size_m]], closed=True, fill=False, edgecolor="black"))
+    ax.add_patch(
+        Polygon(
+            [[0, 0], [world_size_m, 0], [world_size_m, world_size_m], [0, world_size_m]],
+            closed=True,
+            fill=False,
+            edgecolor="black",
+        )
+    )
     gx, gy = float(layout.goal[0]), float(layout.goal[1])
     ax.add_patch(Circle((gx, gy), goal_threshold_m, color="tab:green", alpha=0.35))
     ax.plot([gx], [gy], marker="*", color="tab:green", markersize=12)
     first = frames[0]
-    obstacle_patches = [ax.add_patch(Polygon(v, closed=True, facecolor="0.55", edgecolor="0.3"))
-                        for v in first.obstacles]
-    robot_patch = ax.add_patch(Polygon(first.robot, closed=True, facecolor="tab:blue",
-                                       edgecolor="navy"))
+    obstacle_patches = [
+        ax.add_patch(Polygon(v, closed=True, facecolor="0.55", edgecolor="0.3"))
+        for v in first.obstacles
+    ]
+    robot_patch = ax.add_patch(
+        Polygon(first.robot, closed=True, facecolor="tab:blue", edgecolor="navy")
+    )
     (path_line,) = ax.plot([], [], color="tab:blue", linewidth=1.0)
-    (lidar_dots,) = ax.plot([], [], linestyle="none", marker=".", markersize=1.5,
-                            color="tab:red")
+    (lidar_dots,) = ax.plot([], [], linestyle="none", marker=".", markersize=1.5, color="tab:red")
     heading = ax.set_title(title, fontsize=9)
 
     images = []
@@ -116,13 +134,21 @@ def draw_frames(frames: list[Frame], layout, world_size_m: float, goal_threshold
     duration_ms = max(20, int(round(1000 / max(fps, 1))))
     # The last frame lingers for a second so that the outcome can be read.
     durations = [duration_ms] * (len(images) - 1) + [max(duration_ms, 1000)]
-    images[0].save(out, format="GIF", save_all=True, append_images=images[1:],
-                   duration=durations, loop=0)
+    images[0].save(
+        out, format="GIF", save_all=True, append_images=images[1:], duration=durations, loop=0
+    )
     return out
 
 
-def render_episode(env, policy_or_expert, task, out_path: str | Path, fps: int = DEFAULT_FPS,
-                   every: int = 1, label: str = "") -> dict[str, Any]:
+def render_episode(
+    env,
+    policy_or_expert,
+    task,
+    out_path: str | Path,
+    fps: int = DEFAULT_FPS,
+    every: int = 1,
+    label: str = "",
+) -> dict[str, Any]:
     """Play `task` with the agent, recording a frame every `every` steps (and the last one), and
     write the GIF; returns {"summary", "frames", "path"}."""
     from dclpp_dist.evaluation.evaluate import run_episode
@@ -141,13 +167,24 @@ def render_episode(env, policy_or_expert, task, out_path: str | Path, fps: int =
         frames.append(last[0])
     s = env.scenario_config
     layout = env.layout
-    title = f"{label + '  ' if label else ''}task {summary['task_seed']}  " \
-            f"L={summary['speed_limit_mps']:g} m/s"
+    title = (
+        f"{label + '  ' if label else ''}task {summary['task_seed']}  "
+        f"L={summary['speed_limit_mps']:g} m/s"
+    )
     final = _outcome_text(summary)
     if final == "success":
         final += f" ({summary['time_s']:.1f} s, {summary['path_length_m']:.1f} m)"
-    path = draw_frames(frames, layout, s.world_size_m, s.goal_threshold_m, s.step_time_s,
-                       out_path, fps=fps, title=title, final_text=final)
+    path = draw_frames(
+        frames,
+        layout,
+        s.world_size_m,
+        s.goal_threshold_m,
+        s.step_time_s,
+        out_path,
+        fps=fps,
+        title=title,
+        final_text=final,
+    )
     return {"summary": summary, "frames": len(frames), "path": path}
 
 

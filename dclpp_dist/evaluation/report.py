@@ -27,29 +27,50 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from dclpp_dist.learning.collapse import CollapseVerdict, collapse_verdict
 from dclpp_dist.config import VARIANTS, Config
 from dclpp_dist.errors import UserError
 from dclpp_dist.evaluation.eval_results import list_eval_results, read_eval_results
 from dclpp_dist.evaluation.metrics import OUTCOMES, confidence_interval_95
+from dclpp_dist.learning.collapse import CollapseVerdict, collapse_verdict
 from dclpp_dist.runtime.run_log import logged_env_steps, non_finite_stop, read_run_log
 
-VARIANT_LABELS = {"e3": "Range (E3)", "b0": "Clearance (B0)",
-                  "b0_prec": "Power reciprocal (B0-Prec)", "f1": "Radial motion (F1)",
-                  "g2": "Oracle motion (G2)"}
+VARIANT_LABELS = {
+    "e3": "Range (E3)",
+    "b0": "Clearance (B0)",
+    "b0_prec": "Power reciprocal (B0-Prec)",
+    "f1": "Radial motion (F1)",
+    "g2": "Oracle motion (G2)",
+}
 """Table I's row names."""
-RESULTS_COLUMNS = ("variant", "run_seed", "run_dir", "checkpoint", "env_steps", "n_tasks",
-                   "success_rate", "collision_rate", "left_world_rate", "timeout_rate", "is_final",
-                   "arm", "collapsed")
-DELIBERATE_OPTIONS = {("model", "reciprocal_floor_m"): ("floor", "floor", " m"),
-                      ("sac", "critic_max_grad_norm"): ("gradclip", "critic grad-norm clip", "")}
+RESULTS_COLUMNS = (
+    "variant",
+    "run_seed",
+    "run_dir",
+    "checkpoint",
+    "env_steps",
+    "n_tasks",
+    "success_rate",
+    "collision_rate",
+    "left_world_rate",
+    "timeout_rate",
+    "is_final",
+    "arm",
+    "collapsed",
+)
+DELIBERATE_OPTIONS = {
+    ("model", "reciprocal_floor_m"): ("floor", "floor", " m"),
+    ("sac", "critic_max_grad_norm"): ("gradclip", "critic grad-norm clip", ""),
+}
 """Config fields that make a run an arm of its own when they differ from the default:
 (key in the arm's name, words in its label, unit)."""
 PROFILE_VALUES = {("model", "reciprocal_floor_m", 1e-8): ("paper-exact", "paper-exact ε = 1e-8")}
 """Values of a deliberate option that are a named profile (`config.PROFILES`): the arm is named
 after the profile (key, label) instead of the bare value."""
-BASELINE_LABELS = {"pid_expert": "PID expert (no obstacle avoidance)",
-                   "random_actions": "Uniformly random actions", "standing_still": "Standing still"}
+BASELINE_LABELS = {
+    "pid_expert": "PID expert (no obstacle avoidance)",
+    "random_actions": "Uniformly random actions",
+    "standing_still": "Standing still",
+}
 _HEALTH_NAME = re.compile(r"^step_(\d{9})\.health\.json$")
 
 
@@ -116,8 +137,9 @@ class RunResults:
 
     @property
     def verdict(self) -> CollapseVerdict:
-        return collapse_verdict(self.success_curve(), self.health,
-                                stopped_non_finite=self.non_finite_stop)
+        return collapse_verdict(
+            self.success_curve(), self.health, stopped_non_finite=self.non_finite_stop
+        )
 
     @property
     def evaluated(self) -> bool:
@@ -127,14 +149,19 @@ class RunResults:
     def status(self) -> str:
         """'finished', 'stopped at N of M env steps' when short of the target, 'stopped
         non-finite at N of M env steps' after a non-finite stop."""
-        target = (f" of {self.target_env_steps:,}" if self.target_env_steps is not None else "")
+        target = f" of {self.target_env_steps:,}" if self.target_env_steps is not None else ""
         if self.non_finite_stop is not None:
-            where = ("before its first checkpoint" if not self.evals
-                     else f"newest evaluated checkpoint {self.final['env_steps']:,}")
+            where = (
+                "before its first checkpoint"
+                if not self.evals
+                else f"newest evaluated checkpoint {self.final['env_steps']:,}"
+            )
             return f"stopped non-finite at {self.non_finite_stop[0]:,}{target} env steps ({where})"
         if not self.evals:
-            return (f"stopped at {self.logged_env_steps or 0:,}{target} env steps, before its "
-                    f"first checkpoint")
+            return (
+                f"stopped at {self.logged_env_steps or 0:,}{target} env steps, before its "
+                f"first checkpoint"
+            )
         final = self.final["env_steps"]
         if self.target_env_steps is None or final >= self.target_env_steps:
             return "finished"
@@ -170,9 +197,18 @@ def load_run(run_dir: str | Path) -> RunResults:
         raise UserError(f"{d}: two evaluation results for the same env steps")
     variant, seed = identities.pop()
     arm, label = run_arm(d, variant)
-    return RunResults(run_dir=d, variant=variant, run_seed=seed, evals=evals, arm=arm,
-                      label=label, target_env_steps=run_target_env_steps(d), health=read_health(d),
-                      non_finite_stop=non_finite_stop(log), logged_env_steps=logged_env_steps(log))
+    return RunResults(
+        run_dir=d,
+        variant=variant,
+        run_seed=seed,
+        evals=evals,
+        arm=arm,
+        label=label,
+        target_env_steps=run_target_env_steps(d),
+        health=read_health(d),
+        non_finite_stop=non_finite_stop(log),
+        logged_env_steps=logged_env_steps(log),
+    )
 
 
 def _load_unevaluated(d: Path, log: list[dict[str, Any]]) -> RunResults:
@@ -193,12 +229,23 @@ def _load_unevaluated(d: Path, log: list[dict[str, Any]]) -> RunResults:
     try:
         variant, seed = str(stored["observation"]["variant"]), int(stored["run"]["seed"])
     except (KeyError, TypeError, ValueError):
-        raise UserError(f"{d}: no evaluation results and no readable config.json to say which "
-                        f"variant and seed it ran") from None
+        raise UserError(
+            f"{d}: no evaluation results and no readable config.json to say which "
+            f"variant and seed it ran"
+        ) from None
     arm, label = run_arm(d, variant)
-    return RunResults(run_dir=d, variant=variant, run_seed=seed, evals=[], arm=arm, label=label,
-                      target_env_steps=run_target_env_steps(d), health=read_health(d),
-                      non_finite_stop=non_finite_stop(log), logged_env_steps=logged_env_steps(log))
+    return RunResults(
+        run_dir=d,
+        variant=variant,
+        run_seed=seed,
+        evals=[],
+        arm=arm,
+        label=label,
+        target_env_steps=run_target_env_steps(d),
+        health=read_health(d),
+        non_finite_stop=non_finite_stop(log),
+        logged_env_steps=logged_env_steps(log),
+    )
 
 
 def _checkpoint_every(stored: Any) -> int:
@@ -217,8 +264,10 @@ def load_runs(run_dirs: list[str | Path]) -> list[RunResults]:
     for run in runs:
         key = (run.arm, run.run_seed)
         if key in seen:
-            raise UserError(f"{seen[key]} and {run.run_dir} are both {run.label} seed "
-                            f"{run.run_seed}; give each run once")
+            raise UserError(
+                f"{seen[key]} and {run.run_dir} are both {run.label} seed "
+                f"{run.run_seed}; give each run once"
+            )
         seen[key] = run.run_dir
     return sorted(runs, key=lambda r: (_variant_order(r.variant), r.arm, r.run_seed))
 
@@ -243,15 +292,24 @@ def table_rows(runs: list[RunResults]) -> list[dict[str, Any]]:
     for arm, group in _by_variant(runs).items():
         evaluated = [r for r in group if r.evaluated]
         finals = {r.run_seed: 100.0 * r.final["metrics"]["rates"]["success"] for r in evaluated}
-        mean, low, high = (confidence_interval_95(list(finals.values())) if finals
-                           else (None, None, None))
-        rows.append({"variant": group[0].variant, "arm": arm,
-                     "label": group[0].label or VARIANT_LABELS.get(arm, arm),
-                     "seeds": finals, "mean": mean, "ci_low": low, "ci_high": high,
-                     "n_seeds": len(evaluated),
-                     "collapsed_seeds": sorted(r.run_seed for r in group if r.verdict.collapsed),
-                     "unevaluated_seeds": sorted(r.run_seed for r in group if not r.evaluated),
-                     "final_env_steps": sorted({r.final["env_steps"] for r in evaluated})})
+        mean, low, high = (
+            confidence_interval_95(list(finals.values())) if finals else (None, None, None)
+        )
+        rows.append(
+            {
+                "variant": group[0].variant,
+                "arm": arm,
+                "label": group[0].label or VARIANT_LABELS.get(arm, arm),
+                "seeds": finals,
+                "mean": mean,
+                "ci_low": low,
+                "ci_high": high,
+                "n_seeds": len(evaluated),
+                "collapsed_seeds": sorted(r.run_seed for r in group if r.verdict.collapsed),
+                "unevaluated_seeds": sorted(r.run_seed for r in group if not r.evaluated),
+                "final_env_steps": sorted({r.final["env_steps"] for r in evaluated}),
+            }
+        )
     return rows
 
 
@@ -259,26 +317,24 @@ def _pct(value: float | None) -> str:
     return "n/a" if value is None else f"{value:.1f}"
 
 
+def _seed_cell(row: dict[str, Any], seed: int) -> str:
+    mark = " †" if seed in set(row.get("collapsed_seeds", ())) else ""
+    if seed in row["seeds"]:
+        return _pct(row["seeds"][seed]) + mark
+    return "no checkpoint" + mark if seed in set(row.get("unevaluated_seeds", ())) else "—"
+
+
 def markdown_table(rows: list[dict[str, Any]]) -> str:
     """Table I in Markdown: a column per seed seen in any run ("—" where a variant lacks it)."""
-    seeds = sorted({s for row in rows
-                    for s in [*row["seeds"], *row.get("unevaluated_seeds", ())]})
+    seeds = sorted({s for row in rows for s in [*row["seeds"], *row.get("unevaluated_seeds", ())]})
     head = ["Variant", *(f"Seed {s}" for s in seeds), "Mean", "95 % CI", "n seeds", "Env steps"]
-    lines = ["| " + " | ".join(head) + " |",
-             "|" + "|".join([":---"] + ["---:"] * (len(head) - 1)) + "|"]
+    lines = [
+        "| " + " | ".join(head) + " |",
+        "|" + "|".join([":---"] + ["---:"] * (len(head) - 1)) + "|",
+    ]
     for row in rows:
-        collapsed = set(row.get("collapsed_seeds", ()))
-        unevaluated = set(row.get("unevaluated_seeds", ()))
-
-        def cell(s: int) -> str:
-            mark = " †" if s in collapsed else ""
-            if s in row["seeds"]:
-                return _pct(row["seeds"][s]) + mark
-            return "no checkpoint" + mark if s in unevaluated else "—"
-
-        per_seed = [cell(s) for s in seeds]
-        ci = ("n/a" if row["ci_low"] is None
-              else f"[{row['ci_low']:.1f}, {row['ci_high']:.1f}]")
+        per_seed = [_seed_cell(row, s) for s in seeds]
+        ci = "n/a" if row["ci_low"] is None else f"[{row['ci_low']:.1f}, {row['ci_high']:.1f}]"
         fs = row["final_env_steps"]
         steps = "—" if not fs else f"{fs[0]:,}" if len(fs) == 1 else f"{fs[0]:,}–{fs[-1]:,}"
         cells = [row["label"], *per_seed, _pct(row["mean"]), ci, str(row["n_seeds"]), steps]
@@ -289,13 +345,26 @@ def markdown_table(rows: list[dict[str, Any]]) -> str:
 def outcome_table(runs: list[RunResults]) -> str:
     """Final outcome rates (%) per variant, mean over its seeds, in Markdown."""
     head = ["Variant", *(o.replace("_", " ") for o in OUTCOMES), "n seeds"]
-    lines = ["| " + " | ".join(head) + " |",
-             "|" + "|".join([":---"] + ["---:"] * (len(head) - 1)) + "|"]
+    lines = [
+        "| " + " | ".join(head) + " |",
+        "|" + "|".join([":---"] + ["---:"] * (len(head) - 1)) + "|",
+    ]
     for arm, group in _by_variant([r for r in runs if r.evaluated]).items():
-        means = [100.0 * sum(r.final["metrics"]["rates"][o] for r in group) / len(group)
-                 for o in OUTCOMES]
-        lines.append("| " + " | ".join([group[0].label or VARIANT_LABELS.get(arm, arm),
-                                        *(f"{m:.1f}" for m in means), str(len(group))]) + " |")
+        means = [
+            100.0 * sum(r.final["metrics"]["rates"][o] for r in group) / len(group)
+            for o in OUTCOMES
+        ]
+        lines.append(
+            "| "
+            + " | ".join(
+                [
+                    group[0].label or VARIANT_LABELS.get(arm, arm),
+                    *(f"{m:.1f}" for m in means),
+                    str(len(group)),
+                ]
+            )
+            + " |"
+        )
     return "\n".join(lines) + "\n"
 
 
@@ -308,13 +377,18 @@ def speed_limit_table(runs: list[RunResults]) -> str:
     runs = [r for r in runs if r.evaluated]
     limits = _speed_limits([r.final["metrics"] for r in runs])
     head = ["Arm", *(f"L = {v} m/s" for v in limits), "n seeds"]
-    lines = ["| " + " | ".join(head) + " |",
-             "|" + "|".join([":---"] + ["---:"] * (len(head) - 1)) + "|"]
+    lines = [
+        "| " + " | ".join(head) + " |",
+        "|" + "|".join([":---"] + ["---:"] * (len(head) - 1)) + "|",
+    ]
     for arm, group in _by_variant(runs).items():
         cells = []
         for v in limits:
-            vals = [100.0 * r.final["metrics"]["by_speed_limit"][v]["rates"]["success"]
-                    for r in group if v in r.final["metrics"].get("by_speed_limit", {})]
+            vals = [
+                100.0 * r.final["metrics"]["by_speed_limit"][v]["rates"]["success"]
+                for r in group
+                if v in r.final["metrics"].get("by_speed_limit", {})
+            ]
             cells.append(f"{sum(vals) / len(vals):.1f}" if vals else "—")
         lines.append("| " + " | ".join([group[0].label or arm, *cells, str(len(group))]) + " |")
     return "\n".join(lines) + "\n"
@@ -330,8 +404,12 @@ def checkpoint_table(runs: list[RunResults]) -> str:
     for n in steps:
         cells = []
         for group in groups.values():
-            vals = [100.0 * e["metrics"]["rates"]["success"] for r in group for e in r.evals
-                    if e["env_steps"] == n]
+            vals = [
+                100.0 * e["metrics"]["rates"]["success"]
+                for r in group
+                for e in r.evals
+                if e["env_steps"] == n
+            ]
             cells.append(f"{sum(vals) / len(vals):.1f} ({len(vals)})" if vals else "—")
         lines.append("| " + " | ".join([f"{n:,}", *cells]) + " |")
     return "\n".join(lines) + "\n"
@@ -357,16 +435,32 @@ def paired_table(runs: list[RunResults], reference: str = "e3") -> str:
         a = sum(mine[n] for n in common) / len(common)
         b = sum(theirs[n] for n in common) / len(common)
         wins = sum(1 for n in common if mine[n] > theirs[n])
-        lines.append(f"| {r.label} | {r.run_seed} | {common[0]:,}–{common[-1]:,} ({len(common)}) "
-                     f"| {a:.1f} | {b:.1f} | {a - b:+.1f} | {wins} of {len(common)} |")
+        lines.append(
+            f"| {r.label} | {r.run_seed} | {common[0]:,}–{common[-1]:,} ({len(common)}) "
+            f"| {a:.1f} | {b:.1f} | {a - b:+.1f} | {wins} of {len(common)} |"
+        )
     if not lines:
         return ""
     ref_label = next(iter(refs.values())).label
-    head = ["Arm", "Seed", "Shared checkpoints", "Arm: mean success", f"{ref_label}: mean success",
-            "Difference (points)", "Checkpoints where the arm is higher"]
-    return "\n".join(["| " + " | ".join(head) + " |",
-                      "|" + "|".join([":---", "---:", ":---"] + ["---:"] * 4) + "|",
-                      *lines]) + "\n"
+    head = [
+        "Arm",
+        "Seed",
+        "Shared checkpoints",
+        "Arm: mean success",
+        f"{ref_label}: mean success",
+        "Difference (points)",
+        "Checkpoints where the arm is higher",
+    ]
+    return (
+        "\n".join(
+            [
+                "| " + " | ".join(head) + " |",
+                "|" + "|".join([":---", "---:", ":---"] + ["---:"] * 4) + "|",
+                *lines,
+            ]
+        )
+        + "\n"
+    )
 
 
 def load_baselines(paths: list[str | Path]) -> list[dict[str, Any]]:
@@ -377,8 +471,10 @@ def load_baselines(paths: list[str | Path]) -> list[dict[str, Any]]:
             doc = json.loads(Path(p).read_text())
             doc["metrics"]["rates"]["success"]
         except (OSError, ValueError, KeyError, TypeError):
-            raise UserError(f"--baselines {p}: not a baseline result document (write one with "
-                            f"`dclpp-dist evaluate --baseline NAME --out FILE`)") from None
+            raise UserError(
+                f"--baselines {p}: not a baseline result document (write one with "
+                f"`dclpp-dist evaluate --baseline NAME --out FILE`)"
+            ) from None
         docs.append(doc)
     return docs
 
@@ -386,32 +482,57 @@ def load_baselines(paths: list[str | Path]) -> list[dict[str, Any]]:
 def baseline_table(baselines: list[dict[str, Any]]) -> str:
     """Outcome rates (%) and success per L of each baseline, in Markdown."""
     limits = _speed_limits([b["metrics"] for b in baselines])
-    head = ["Baseline", *(o.replace("_", " ") for o in OUTCOMES),
-            *(f"success L = {v}" for v in limits), "tasks"]
-    lines = ["| " + " | ".join(head) + " |",
-             "|" + "|".join([":---"] + ["---:"] * (len(head) - 1)) + "|"]
+    head = [
+        "Baseline",
+        *(o.replace("_", " ") for o in OUTCOMES),
+        *(f"success L = {v}" for v in limits),
+        "tasks",
+    ]
+    lines = [
+        "| " + " | ".join(head) + " |",
+        "|" + "|".join([":---"] + ["---:"] * (len(head) - 1)) + "|",
+    ]
     for b in baselines:
         m = b["metrics"]
-        per_l = [f"{100.0 * m['by_speed_limit'][v]['rates']['success']:.1f}"
-                 if v in m.get("by_speed_limit", {}) else "—" for v in limits]
-        lines.append("| " + " | ".join([BASELINE_LABELS.get(b.get("agent"), str(b.get("agent"))),
-                                        *(f"{100.0 * m['rates'][o]:.1f}" for o in OUTCOMES),
-                                        *per_l, str(b.get("n_tasks", m.get("n_tasks")))]) + " |")
+        per_l = [
+            f"{100.0 * m['by_speed_limit'][v]['rates']['success']:.1f}"
+            if v in m.get("by_speed_limit", {})
+            else "—"
+            for v in limits
+        ]
+        lines.append(
+            "| "
+            + " | ".join(
+                [
+                    BASELINE_LABELS.get(b.get("agent"), str(b.get("agent"))),
+                    *(f"{100.0 * m['rates'][o]:.1f}" for o in OUTCOMES),
+                    *per_l,
+                    str(b.get("n_tasks", m.get("n_tasks"))),
+                ]
+            )
+            + " |"
+        )
     return "\n".join(lines) + "\n"
 
 
-def results_markdown(runs: list[RunResults], table: str,
-                     baselines: list[dict[str, Any]] = (),
-                     density: dict[str, float] | None = None) -> str:
+def results_markdown(
+    runs: list[RunResults],
+    table: str,
+    baselines: list[dict[str, Any]] = (),
+    density: dict[str, float] | None = None,
+) -> str:
     evaluated = [r for r in runs if r.evaluated]
     n_tasks = sorted({r.final["n_tasks"] for r in evaluated})
     tasks = f" ({' or '.join(str(n) for n in n_tasks)} tasks)" if n_tasks else ""
     collapsed = [r for r in runs if r.verdict.collapsed]
     unevaluated = len(runs) - len(evaluated)
-    covered = (f"all {len(runs)} runs given" if not unevaluated else
-               f"all {len(evaluated)} evaluated runs of the {len(runs)} given; the "
-               f"{unevaluated} that stopped before a first checkpoint (\"no checkpoint\") "
-               f"have no success value and are in no mean")
+    covered = (
+        f"all {len(runs)} runs given"
+        if not unevaluated
+        else f"all {len(evaluated)} evaluated runs of the {len(runs)} given; the "
+        f'{unevaluated} that stopped before a first checkpoint ("no checkpoint") '
+        f"have no success value and are in no mean"
+    )
     parts = [
         "# Results\n\n",
         f"Success rate (%) at each run's final evaluated checkpoint on the fixed validation set"
@@ -430,7 +551,8 @@ def results_markdown(runs: list[RunResults], table: str,
             f"tasks, {density['n_obstacles']} obstacles in a {density['world_size_m']:g} m "
             f"world): area fraction {100 * density['area_fraction']:.1f} %, mean free path "
             f"{density['mean_free_path_m']:.1f} m (pi x free area / total obstacle perimeter)."
-            f"\n\n")
+            f"\n\n"
+        )
     parts += [
         "## Final outcomes (% of tasks, mean over seeds)\n\n",
         "Each episode has exactly one outcome; precedence collision > left world > success > "
@@ -444,18 +566,30 @@ def results_markdown(runs: list[RunResults], table: str,
     ]
     paired = paired_table(runs)
     if paired:
-        parts += ["## Against E3 on the same seed, at the same checkpoints\n\n"
-                  "Mean success over the checkpoints both runs evaluated (one checkpoint is one "
-                  "draw of the tasks, ±5 points of standard error near 50 % on 100 tasks).\n\n",
-                  f"{paired}\n"]
+        parts += [
+            "## Against E3 on the same seed, at the same checkpoints\n\n"
+            "Mean success over the checkpoints both runs evaluated (one checkpoint is one "
+            "draw of the tasks, ±5 points of standard error near 50 % on 100 tasks).\n\n",
+            f"{paired}\n",
+        ]
     if collapsed:
-        parts.append("## Collapsed runs\n\n" + "".join(
-            f"- {r.label} seed {r.run_seed}: {r.verdict.describe()}\n" for r in collapsed) + "\n")
-    parts.append("## Runs\n\n" + "".join(
-        f"- {r.label} seed {r.run_seed}: `{r.run_dir}`, {r.status} "
-        + (f"({len(r.evals)} checkpoints evaluated, final {r.final['checkpoint']})\n"
-           if r.evaluated else "(no checkpoint, nothing evaluated)\n")
-        for r in runs))
+        parts.append(
+            "## Collapsed runs\n\n"
+            + "".join(f"- {r.label} seed {r.run_seed}: {r.verdict.describe()}\n" for r in collapsed)
+            + "\n"
+        )
+    parts.append(
+        "## Runs\n\n"
+        + "".join(
+            f"- {r.label} seed {r.run_seed}: `{r.run_dir}`, {r.status} "
+            + (
+                f"({len(r.evals)} checkpoints evaluated, final {r.final['checkpoint']})\n"
+                if r.evaluated
+                else "(no checkpoint, nothing evaluated)\n"
+            )
+            for r in runs
+        )
+    )
     return "".join(parts)
 
 
@@ -466,17 +600,28 @@ def write_results_csv(runs: list[RunResults], path: Path) -> None:
         for run in runs:
             for e in run.evals:
                 rates = e["metrics"]["rates"]
-                writer.writerow({
-                    "variant": run.variant, "run_seed": run.run_seed, "run_dir": str(run.run_dir),
-                    "checkpoint": e["checkpoint"], "env_steps": e["env_steps"],
-                    "n_tasks": e["n_tasks"], **{f"{o}_rate": rates[o] for o in OUTCOMES},
-                    "is_final": e is run.final, "arm": run.arm,
-                    "collapsed": run.verdict.collapsed})
+                writer.writerow(
+                    {
+                        "variant": run.variant,
+                        "run_seed": run.run_seed,
+                        "run_dir": str(run.run_dir),
+                        "checkpoint": e["checkpoint"],
+                        "env_steps": e["env_steps"],
+                        "n_tasks": e["n_tasks"],
+                        **{f"{o}_rate": rates[o] for o in OUTCOMES},
+                        "is_final": e is run.final,
+                        "arm": run.arm,
+                        "collapsed": run.verdict.collapsed,
+                    }
+                )
 
 
-def make_report(run_dirs: list[str | Path], out_dir: str | Path,
-                baseline_files: list[str | Path] = (),
-                density: dict[str, float] | None = None) -> dict[str, Any]:
+def make_report(
+    run_dirs: list[str | Path],
+    out_dir: str | Path,
+    baseline_files: list[str | Path] = (),
+    density: dict[str, float] | None = None,
+) -> dict[str, Any]:
     """Read the runs (and baseline documents) and write the three outputs; returns
     {table, png, markdown, csv, runs}. `density`: `density.scenario_density(...)`, optional."""
     from dclpp_dist.evaluation.plots import plot_success_curves
@@ -495,8 +640,12 @@ def make_report(run_dirs: list[str | Path], out_dir: str | Path,
         if run.evaluated:
             curves.setdefault(run.arm, {})[run.run_seed] = run.success_curve()
         labels[run.arm] = run.label
-    png = plot_success_curves(curves, out / "success_curves.png", labels=labels,
-                              title="Offline success on the validation tasks")
+    png = plot_success_curves(
+        curves,
+        out / "success_curves.png",
+        labels=labels,
+        title="Offline success on the validation tasks",
+    )
     table = markdown_table(table_rows(runs))
     md = out / "results.md"
     md.write_text(results_markdown(runs, table, baselines, density), encoding="utf-8")

@@ -23,12 +23,25 @@ import shutil
 from pathlib import Path
 from typing import Any
 
-from dclpp_dist.learning.checkpoint import CHECKPOINT_DIR, latest_checkpoint, load_checkpoint, save_checkpoint
 from dclpp_dist.errors import UserError
+from dclpp_dist.learning.checkpoint import (
+    CHECKPOINT_DIR,
+    latest_checkpoint,
+    load_checkpoint,
+    save_checkpoint,
+)
 from dclpp_dist.runtime.run_log import logged_env_steps, non_finite_stop, read_run_log
 
-POLICY_KEYS = ("policy", "policy_version", "motion_lambda", "variant", "config", "episodes",
-               "counters", "health")
+POLICY_KEYS = (
+    "policy",
+    "policy_version",
+    "motion_lambda",
+    "variant",
+    "config",
+    "episodes",
+    "counters",
+    "health",
+)
 """What the policy-only checkpoint keeps; `learner` (networks, optimisers) becomes empty."""
 SMALL_SUFFIXES = (".eval.json", ".eval.csv", ".health.json")
 
@@ -41,14 +54,22 @@ def run_info(run_dir: Path, final: dict[str, Any]) -> dict[str, Any]:
     steps = int(final["env_steps"])
     log = read_run_log(run_dir)
     stop = non_finite_stop(log)
-    status = ("finished" if steps >= target
-              else f"failed: {stop[1]}" if stop is not None
-              else f"stopped at {steps} of {target} env steps")
+    status = (
+        "finished"
+        if steps >= target
+        else f"failed: {stop[1]}"
+        if stop is not None
+        else f"stopped at {steps} of {target} env steps"
+    )
     return {
-        "run_dir": str(Path(run_dir).resolve()), "variant": final["variant"],
-        "run_seed": int(cfg["run"]["seed"]), "status": status, "env_steps": steps,
+        "run_dir": str(Path(run_dir).resolve()),
+        "variant": final["variant"],
+        "run_seed": int(cfg["run"]["seed"]),
+        "status": status,
+        "env_steps": steps,
         "env_steps_exact": int(counters.get("env_steps", steps)),
-        "target_env_steps": target, "updates": int(final["learner"].get("updates", 0)),
+        "target_env_steps": target,
+        "updates": int(final["learner"].get("updates", 0)),
         "episodes": int(final.get("episodes", 0)),
         "wall_time_s": counters.get("wall_time_s"),
         "sessions": sum(1 for e in log if e.get("event") == "start"),
@@ -110,21 +131,29 @@ def run_info_without_checkpoint(run_dir: Path, log: list[dict[str, Any]]) -> dic
     target = cfg.get("run", {}).get("env_steps")
     steps = logged_env_steps(log) or 0
     stop = non_finite_stop(log)
-    status = (f"failed: {stop[1]}" if stop is not None
-              else f"stopped at {steps} of {target} env steps, before its first checkpoint")
+    status = (
+        f"failed: {stop[1]}"
+        if stop is not None
+        else f"stopped at {steps} of {target} env steps, before its first checkpoint"
+    )
     return {
         "run_dir": str(Path(run_dir).resolve()),
         "variant": cfg.get("observation", {}).get("variant"),
-        "run_seed": cfg.get("run", {}).get("seed"), "status": status, "env_steps": steps,
-        "env_steps_exact": steps, "target_env_steps": target,
-        "updates": max((int(e["updates"]) for e in log if isinstance(e.get("updates"), int)),
-                       default=0),
+        "run_seed": cfg.get("run", {}).get("seed"),
+        "status": status,
+        "env_steps": steps,
+        "env_steps_exact": steps,
+        "target_env_steps": target,
+        "updates": max(
+            (int(e["updates"]) for e in log if isinstance(e.get("updates"), int)), default=0
+        ),
         "episodes": None,
         "wall_time_s": round(sum(float(e.get("wall_time_s") or 0.0) for e in log), 1),
         "sessions": sum(1 for e in log if e.get("event") == "start"),
         "commits": sorted({e["commit"] for e in log if "commit" in e}),
         "machines": sorted({f"{e.get('host')} ({e.get('machine')})" for e in log}),
-        "package_version": next((e.get("package_version") for e in reversed(log)
-                                 if e.get("package_version")), None),
+        "package_version": next(
+            (e.get("package_version") for e in reversed(log) if e.get("package_version")), None
+        ),
         "health": None,
     }

@@ -38,8 +38,12 @@ def save_checkpoint(run_dir: str | Path, env_steps: int, payload: dict[str, Any]
     directory = Path(run_dir) / CHECKPOINT_DIR
     directory.mkdir(parents=True, exist_ok=True)
     final = directory / checkpoint_name(env_steps)
-    full = {"format": CHECKPOINT_FORMAT, "package_version": __version__, "env_steps": env_steps,
-            **payload}
+    full = {
+        "format": CHECKPOINT_FORMAT,
+        "package_version": __version__,
+        "env_steps": env_steps,
+        **payload,
+    }
     write_atomic(final, lambda f: torch.save(full, f))
     return final
 
@@ -70,9 +74,12 @@ def load_checkpoint(path: str | Path, expected_variant: str | None = None) -> di
     if not isinstance(data, dict) or any(k not in data for k in REQUIRED_KEYS):
         raise UserError(f"{p}: not a dclpp-dist checkpoint (missing keys)")
     if data["format"] != CHECKPOINT_FORMAT:
-        raise UserError(f"{p}: checkpoint format {data['format']} is not supported "
-                        f"(this version reads {CHECKPOINT_FORMAT})")
+        raise UserError(
+            f"{p}: checkpoint format {data['format']} is not supported "
+            f"(this version reads {CHECKPOINT_FORMAT})"
+        )
     if expected_variant is not None and data["variant"] != expected_variant:
-        raise UserError(f"{p}: checkpoint is of variant {data['variant']!r}, "
-                        f"expected {expected_variant!r}")
+        raise UserError(
+            f"{p}: checkpoint is of variant {data['variant']!r}, expected {expected_variant!r}"
+        )
     return data

@@ -40,30 +40,40 @@ class CollapseVerdict:
 
     @property
     def collapsed(self) -> bool:
-        return (self.collapsed_at_env_steps is not None
-                or self.critic_frozen_at_env_steps is not None
-                or self.stopped_non_finite_at_env_steps is not None)
+        return (
+            self.collapsed_at_env_steps is not None
+            or self.critic_frozen_at_env_steps is not None
+            or self.stopped_non_finite_at_env_steps is not None
+        )
 
     def describe(self) -> str:
         """A short phrase for the report ('' when the run is healthy)."""
         parts = []
         if self.collapsed_at_env_steps is not None:
-            parts.append(f"collapsed at {self.collapsed_at_env_steps:,} env steps (success fell "
-                         f"> {DROP_POINTS:.0f} points below its best {self.best_success:.0f} % "
-                         f"and stayed there for {self.checkpoints_collapsed} checkpoint(s))")
+            parts.append(
+                f"collapsed at {self.collapsed_at_env_steps:,} env steps (success fell "
+                f"> {DROP_POINTS:.0f} points below its best {self.best_success:.0f} % "
+                f"and stayed there for {self.checkpoints_collapsed} checkpoint(s))"
+            )
         if self.critic_frozen_at_env_steps is not None:
-            parts.append(f"critic optimiser state non-finite (frozen) from "
-                         f"{self.critic_frozen_at_env_steps:,} env steps")
+            parts.append(
+                f"critic optimiser state non-finite (frozen) from "
+                f"{self.critic_frozen_at_env_steps:,} env steps"
+            )
         if self.stopped_non_finite_at_env_steps is not None:
-            parts.append(f"stopped non-finite at {self.stopped_non_finite_at_env_steps:,} env "
-                         f"steps (\"{self.stop_reason}\")")
+            parts.append(
+                f"stopped non-finite at {self.stopped_non_finite_at_env_steps:,} env "
+                f'steps ("{self.stop_reason}")'
+            )
         return "; ".join(parts)
 
 
-def collapse_verdict(curve: list[tuple[int, float]],
-                     health: dict[int, dict[str, float]] | None = None,
-                     drop_points: float = DROP_POINTS,
-                     stopped_non_finite: tuple[int, str] | None = None) -> CollapseVerdict:
+def collapse_verdict(
+    curve: list[tuple[int, float]],
+    health: dict[int, dict[str, float]] | None = None,
+    drop_points: float = DROP_POINTS,
+    stopped_non_finite: tuple[int, str] | None = None,
+) -> CollapseVerdict:
     """The verdict for `curve` [(env_steps, success %)], `health` {env_steps: health record} and
     `stopped_non_finite` (env steps, reason) of a non-finite stop, None when there was none."""
     points = sorted(curve)
@@ -83,9 +93,13 @@ def collapse_verdict(curve: list[tuple[int, float]],
             break
     best_any = max((s for _, s in points), default=None)
     n_tail = sum(1 for steps, _ in points if collapsed_at is not None and steps >= collapsed_at)
-    return CollapseVerdict(collapsed_at_env_steps=collapsed_at,
-                           best_success=best_before if collapsed_at is not None else best_any,
-                           critic_frozen_at_env_steps=frozen_at, checkpoints_collapsed=n_tail,
-                           stopped_non_finite_at_env_steps=(None if stopped_non_finite is None
-                                                            else int(stopped_non_finite[0])),
-                           stop_reason=None if stopped_non_finite is None else stopped_non_finite[1])
+    return CollapseVerdict(
+        collapsed_at_env_steps=collapsed_at,
+        best_success=best_before if collapsed_at is not None else best_any,
+        critic_frozen_at_env_steps=frozen_at,
+        checkpoints_collapsed=n_tail,
+        stopped_non_finite_at_env_steps=(
+            None if stopped_non_finite is None else int(stopped_non_finite[0])
+        ),
+        stop_reason=None if stopped_non_finite is None else stopped_non_finite[1],
+    )

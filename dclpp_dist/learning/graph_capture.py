@@ -16,7 +16,8 @@ fake one:
 
 from __future__ import annotations
 
-from typing import Any, Callable, Protocol
+from collections.abc import Callable
+from typing import Any, Protocol
 
 import torch
 from tensordict import TensorDictBase
@@ -38,10 +39,10 @@ class CapturedGraph(Protocol):
 class GraphCapture(Protocol):
     """How `GraphedUpdate` warms a function up and records it.
 
-        capture = CudaGraphCapture(torch.device("cuda", 0))
-        out = capture.warm_up(fn)          # runs fn() for real
-        graph = capture.capture(fn)        # records fn() WITHOUT running it
-        graph.replay()                     # runs it; graph.outputs hold the results
+    capture = CudaGraphCapture(torch.device("cuda", 0))
+    out = capture.warm_up(fn)          # runs fn() for real
+    graph = capture.capture(fn)        # records fn() WITHOUT running it
+    graph.replay()                     # runs it; graph.outputs hold the results
     """
 
     def warm_up(self, fn: Callable[[], Any]) -> Any:
@@ -91,9 +92,14 @@ class GraphedUpdate:
     before the capture, with no sample in flight afterwards (the replay drains its prefetch).
     """
 
-    def __init__(self, fn: Callable[[TensorDictBase], TensorDictBase], capture: GraphCapture,
-                 warmup_calls: int, device: str | torch.device,
-                 before_capture: Callable[[], None] = lambda: None) -> None:
+    def __init__(
+        self,
+        fn: Callable[[TensorDictBase], TensorDictBase],
+        capture: GraphCapture,
+        warmup_calls: int,
+        device: str | torch.device,
+        before_capture: Callable[[], None] = lambda: None,
+    ) -> None:
         if warmup_calls < 1:
             raise ValueError(f"warmup_calls must be >= 1, got {warmup_calls}")
         self.fn, self.capture, self.warmup_calls = fn, capture, warmup_calls

@@ -13,8 +13,8 @@ plain `SACLoss` on an unshared critic; `make_naive_loss` builds that plain form 
 from __future__ import annotations
 
 import copy
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 import torch
@@ -26,8 +26,12 @@ from torchrl.objectives import SACLoss, SoftUpdate
 from torchrl.objectives.utils import ValueEstimators, distance_loss
 
 from dclpp_dist.config import STATE_DIM, VARIANT_CHANNELS, ModelConfig, SACConfig
-from dclpp_dist.learning.graph_capture import (GRAPH_WARMUP_CALLS, CudaGraphCapture, GraphCapture,
-                                      GraphedUpdate)
+from dclpp_dist.learning.graph_capture import (
+    GRAPH_WARMUP_CALLS,
+    CudaGraphCapture,
+    GraphCapture,
+    GraphedUpdate,
+)
 from dclpp_dist.learning.models import ACTION_DIM, Actor, Critic, TanhGaussianMixture
 from dclpp_dist.learning.static_batch import StaticBatch
 
@@ -49,15 +53,24 @@ def make_actor_module(actor: Actor) -> ProbabilisticActor:
     """`actor` as a TorchRL ProbabilisticActor reading `OBS_KEYS`, writing "action" in [-1, 1]^2."""
     module = TensorDictModule(actor, in_keys=list(OBS_KEYS), out_keys=["logits", "loc", "scale"])
     return ProbabilisticActor(
-        module, in_keys=["logits", "loc", "scale"], out_keys=["action"],
-        distribution_class=TanhGaussianMixture, return_log_prob=False,
+        module,
+        in_keys=["logits", "loc", "scale"],
+        out_keys=["action"],
+        distribution_class=TanhGaussianMixture,
+        return_log_prob=False,
         spec=Bounded(-1.0, 1.0, shape=(ACTION_DIM,)),
     )
 
 
 def _sac_kwargs(sac_cfg: SACConfig) -> dict:
-    return dict(fixed_alpha=True, alpha_init=sac_cfg.entropy_coef, target_entropy=-float(ACTION_DIM),
-                loss_function="l2", delay_actor=False, delay_qvalue=True)
+    return dict(
+        fixed_alpha=True,
+        alpha_init=sac_cfg.entropy_coef,
+        target_entropy=-float(ACTION_DIM),
+        loss_function="l2",
+        delay_actor=False,
+        delay_qvalue=True,
+    )
 
 
 def make_naive_loss(actor: Actor, qvalue: torch.nn.Module, sac_cfg: SACConfig) -> SACLoss:
@@ -65,8 +78,11 @@ def make_naive_loss(actor: Actor, qvalue: torch.nn.Module, sac_cfg: SACConfig) -
 
     The batch must carry "motion_lambda" and ("next", "motion_lambda") of shape (B, 1).
     """
-    q_module = TensorDictModule(qvalue, in_keys=["points", "state", "action", "motion_lambda"],
-                                out_keys=["state_action_value"])
+    q_module = TensorDictModule(
+        qvalue,
+        in_keys=["points", "state", "action", "motion_lambda"],
+        out_keys=["state_action_value"],
+    )
     loss = SACLoss(make_actor_module(actor), q_module, num_qvalue_nets=2, **_sac_kwargs(sac_cfg))
     loss.make_value_estimator(ValueEstimators.TD0, gamma=sac_cfg.gamma)
     return loss
@@ -83,10 +99,13 @@ class DCLPSACLoss(SACLoss):
 
     def __init__(self, actor: Actor, critic: Critic, sac_cfg: SACConfig) -> None:
         critic_module = TensorDictModule(
-            critic, in_keys=["points", "state", "action", "motion_lambda"],
-            out_keys=["state_action_value"])
-        super().__init__(make_actor_module(actor), critic_module, num_qvalue_nets=1,
-                         **_sac_kwargs(sac_cfg))
+            critic,
+            in_keys=["points", "state", "action", "motion_lambda"],
+            out_keys=["state_action_value"],
+        )
+        super().__init__(
+            make_actor_module(actor), critic_module, num_qvalue_nets=1, **_sac_kwargs(sac_cfg)
+        )
         # SACLoss stacks one parameter copy per Q estimate; this critic holds both heads itself.
         self.convert_to_functional(critic_module, "qvalue_network", create_target_params=True)
         self.make_value_estimator(ValueEstimators.TD0, gamma=sac_cfg.gamma)
@@ -110,30 +129,42 @@ class DCLPSACLoss(SACLoss):
             q_next = self.target_critic(nxt.get("points"), nxt.get("state"), next_action, lam)
             next_value = (q_next - alpha * next_log_prob).min(0)[0]
             target = self.value_estimator.value_estimate(
-                tensordict, next_value=next_value.unsqueeze(-1)).squeeze(-1)
+                tensordict, next_value=next_value.unsqueeze(-1)
+            ).squeeze(-1)
 
         features = critic.features(tensordict.get("points"), tensordict.get("state"), lam)
         q_pred = critic.q(features, tensordict.get("action"))
-        loss_qvalue = distance_loss(q_pred, target.expand_as(q_pred),
-                                    loss_function=self.loss_function).sum(0)
+        loss_qvalue = distance_loss(
+            q_pred, target.expand_as(q_pred), loss_function=self.loss_function
+        ).sum(0)
         loss_qvalue = self._reduce_loss(loss_qvalue, tensordict=tensordict, weights=weights)
         td_error = (q_pred - target).abs().detach().max(0)[0]
 
         dist = TanhGaussianMixture(*actor(tensordict.get("points"), tensordict.get("state"), lam))
         action, log_prob = dist.rsample_and_log_prob()
         q_actor = critic.q(features.detach(), action, detach_params=True).min(0)[0]
-        loss_actor = self._reduce_loss(alpha * log_prob - q_actor, tensordict=tensordict,
-                                       weights=weights)
+        loss_actor = self._reduce_loss(
+            alpha * log_prob - q_actor, tensordict=tensordict, weights=weights
+        )
         log_prob = log_prob.detach()
-        loss_alpha = self._reduce_loss(self._alpha_loss(log_prob), tensordict=tensordict,
-                                       weights=weights)
+        loss_alpha = self._reduce_loss(
+            self._alpha_loss(log_prob), tensordict=tensordict, weights=weights
+        )
         tensordict.set(self.tensor_keys.priority, td_error)
         q_mean = q_pred.detach().mean(-1)
-        return TensorDict({
-            "loss_actor": loss_actor, "loss_qvalue": loss_qvalue, "loss_alpha": loss_alpha,
-            "alpha": alpha, "entropy": -log_prob.mean(),
-            "q1_mean": q_mean[0], "q2_mean": q_mean[1], "target_mean": target.mean(),
-        }, batch_size=[])
+        return TensorDict(
+            {
+                "loss_actor": loss_actor,
+                "loss_qvalue": loss_qvalue,
+                "loss_alpha": loss_alpha,
+                "alpha": alpha,
+                "entropy": -log_prob.mean(),
+                "q1_mean": q_mean[0],
+                "q2_mean": q_mean[1],
+                "target_mean": target.mean(),
+            },
+            batch_size=[],
+        )
 
 
 @dataclass(frozen=True)
@@ -145,8 +176,17 @@ class PolicyWeights:
     arrays: dict[str, np.ndarray]
 
 
-METRIC_KEYS = ("loss_actor", "loss_qvalue", "q1_mean", "q2_mean", "target_mean", "entropy",
-               "alpha", "reward_mean", "expert_fraction")
+METRIC_KEYS = (
+    "loss_actor",
+    "loss_qvalue",
+    "q1_mean",
+    "q2_mean",
+    "target_mean",
+    "entropy",
+    "alpha",
+    "reward_mean",
+    "expert_fraction",
+)
 
 
 def _encoding_metrics(prefix: str, encoder) -> dict[str, torch.Tensor]:
@@ -188,9 +228,15 @@ class Learner:
     in another `GraphCapture` (tests drive the graph path on a CPU with a fake one).
     """
 
-    def __init__(self, model_cfg: ModelConfig, sac_cfg: SACConfig, variant: str,
-                 device: str | torch.device = "cpu", *,
-                 capture: GraphCapture | None = None) -> None:
+    def __init__(
+        self,
+        model_cfg: ModelConfig,
+        sac_cfg: SACConfig,
+        variant: str,
+        device: str | torch.device = "cpu",
+        *,
+        capture: GraphCapture | None = None,
+    ) -> None:
         if variant not in VARIANT_CHANNELS:
             raise ValueError(f"unknown variant {variant!r}")
         self.model_cfg, self.sac_cfg, self.variant = model_cfg, sac_cfg, variant
@@ -205,7 +251,9 @@ class Learner:
         # Fused Adam is ~3x faster on CPU too; CUDA graph capture needs capturable (as TorchRL's SOTA).
         opt_kw = dict(capturable=True) if cudagraphs else dict(fused=True)
         self.actor_optim = torch.optim.Adam(self.actor.parameters(), lr=sac_cfg.actor_lr, **opt_kw)
-        self.critic_optim = torch.optim.Adam(self.critic.parameters(), lr=sac_cfg.critic_lr, **opt_kw)
+        self.critic_optim = torch.optim.Adam(
+            self.critic.parameters(), lr=sac_cfg.critic_lr, **opt_kw
+        )
         self.updates = 0
         self.version = 0
         self._published_updates = 0
@@ -223,8 +271,13 @@ class Learner:
         if capture is None and cudagraphs:
             capture = CudaGraphCapture(self.device)
         if capture is not None:
-            self._graphed = GraphedUpdate(update, capture, GRAPH_WARMUP_CALLS, self.device,
-                                          before_capture=lambda: self.before_capture())
+            self._graphed = GraphedUpdate(
+                update,
+                capture,
+                GRAPH_WARMUP_CALLS,
+                self.device,
+                before_capture=lambda: self.before_capture(),
+            )
         self._update_fn = update
 
     @property
@@ -249,8 +302,10 @@ class Learner:
         for prefix in ((), ("next",)):
             points = batch.get((*prefix, "points"))
             if points.dim() != 3 or points.shape[-1] != c:
-                raise ValueError(f"{self.variant}: expected {prefix + ('points',)} of shape "
-                                 f"(B, N, {c}), got {tuple(points.shape)}")
+                raise ValueError(
+                    f"{self.variant}: expected {prefix + ('points',)} of shape "
+                    f"(B, N, {c}), got {tuple(points.shape)}"
+                )
             if batch.get((*prefix, "state")).shape[-1] != STATE_DIM:
                 raise ValueError(f"expected {prefix + ('state',)} of shape (B, {STATE_DIM})")
 
@@ -259,8 +314,11 @@ class Learner:
             # What the encodings see in this update, before the step moves alpha. Channel 2 is
             # the distance (range or clearance) of every variant, current and next points.
             d = torch.cat([batch.get("points")[..., 2], batch.get(("next", "points"))[..., 2]])
-            inputs = {name: value for prefix, encoder in self._encoders()
-                      for name, value in _encoding_input_metrics(prefix, encoder, d).items()}
+            inputs = {
+                name: value
+                for prefix, encoder in self._encoders()
+                for name, value in _encoding_input_metrics(prefix, encoder, d).items()
+            }
         out = self.loss(batch)
         self.actor_optim.zero_grad(set_to_none=True)
         self.critic_optim.zero_grad(set_to_none=True)
@@ -268,14 +326,18 @@ class Learner:
         # detached), so one backward fills both optimisers' gradients.
         (out["loss_actor"] + out["loss_qvalue"]).backward()
         # Logged before any clipping: the norm the loss asked for.
-        grad_norms = {"grad_norm_actor": _grad_norm(self.actor),
-                      "grad_norm_critic": _grad_norm(self.critic)}
+        grad_norms = {
+            "grad_norm_actor": _grad_norm(self.actor),
+            "grad_norm_critic": _grad_norm(self.critic),
+        }
         if self.sac_cfg.critic_max_grad_norm > 0:
             # Scales the critic gradient as a whole; its Adam state then never sees the raw
             # 1e16-1e19 gradients that froze faithful B0's alpha.
-            torch.nn.utils.clip_grads_with_norm_(self.critic.parameters(),
-                                                 self.sac_cfg.critic_max_grad_norm,
-                                                 grad_norms["grad_norm_critic"])
+            torch.nn.utils.clip_grads_with_norm_(
+                self.critic.parameters(),
+                self.sac_cfg.critic_max_grad_norm,
+                grad_norms["grad_norm_critic"],
+            )
         self.critic_optim.step()
         self.actor_optim.step()
         self.target_updater.step()
@@ -305,7 +367,9 @@ class Learner:
             if key.endswith(WINDOW_MAX_SUFFIXES):
                 # Clone the first value: a graph replay overwrites its static outputs in place.
                 prev = self._window_max.get(key)
-                self._window_max[key] = value.clone() if prev is None else torch.maximum(prev, value)
+                self._window_max[key] = (
+                    value.clone() if prev is None else torch.maximum(prev, value)
+                )
             elif key.endswith(WINDOW_MEAN_SUFFIXES):
                 prev = self._window_sum.get(key)
                 self._window_sum[key] = value.clone() if prev is None else prev + value
@@ -320,8 +384,10 @@ class Learner:
         if self._last_metrics is not None:
             for key in ("loss_actor", "loss_qvalue"):
                 groups.append(("loss", key, self._last_metrics.get(key)))
-        for net_name, net, optim in (("actor", self.actor, self.actor_optim),
-                                     ("critic", self.critic, self.critic_optim)):
+        for net_name, net, optim in (
+            ("actor", self.actor, self.actor_optim),
+            ("critic", self.critic, self.critic_optim),
+        ):
             names = {id(p): n for n, p in net.named_parameters()}
             for name, p in net.named_parameters():
                 groups.append((f"{net_name} parameter", name, p.detach()))
@@ -330,8 +396,9 @@ class Learner:
             for p, state in optim.state.items():
                 for sname, t in state.items():
                     if torch.is_tensor(t) and t.is_floating_point() and sname != "step":
-                        groups.append((f"{net_name} optimiser state {sname}",
-                                       names.get(id(p), "?"), t))
+                        groups.append(
+                            (f"{net_name} optimiser state {sname}", names.get(id(p), "?"), t)
+                        )
         if not groups:
             return None
         finite = torch.stack([torch.isfinite(t).all() for _, _, t in groups])
@@ -339,8 +406,10 @@ class Learner:
             return None
         kind, name, t = groups[int((~finite).nonzero()[0, 0])]
         bad = int((~torch.isfinite(t)).sum())
-        return (f"non-finite {kind} {name} ({bad} of {t.numel()} element(s)) after "
-                f"{self.updates} updates")
+        return (
+            f"non-finite {kind} {name} ({bad} of {t.numel()} element(s)) after "
+            f"{self.updates} updates"
+        )
 
     def health(self) -> dict[str, float]:
         """Per-network optimiser health for checkpoints: non-finite state elements, largest
@@ -396,14 +465,20 @@ class Learner:
         m = self._last_metrics
         keys = list(m.keys())
         n = max(self._window_n, 1)
-        tensors = [self._window_max[k] if k in self._window_max
-                   else self._window_sum[k] / n if k in self._window_sum else m.get(k)
-                   for k in keys]
+        tensors = [
+            self._window_max[k]
+            if k in self._window_max
+            else self._window_sum[k] / n
+            if k in self._window_sum
+            else m.get(k)
+            for k in keys
+        ]
         values = torch.stack([t.float().reshape(()) for t in tensors]).tolist()
         self._window_max, self._window_sum, self._window_n = {}, {}, 0
         result = dict(zip(keys, values))
-        result["motion_lambda"] = motion_lambda_at(self.updates - 1,
-                                                   self.model_cfg.motion_warmup_updates)
+        result["motion_lambda"] = motion_lambda_at(
+            self.updates - 1, self.model_cfg.motion_warmup_updates
+        )
         result["updates"] = float(self.updates)
         return result
 
@@ -417,8 +492,10 @@ class Learner:
         if self.updates != self._published_updates:
             self.version += 1
             self._published_updates = self.updates
-        arrays = {name: t.detach().to("cpu", torch.float32).numpy().copy()
-                  for name, t in self.actor.state_dict().items()}
+        arrays = {
+            name: t.detach().to("cpu", torch.float32).numpy().copy()
+            for name, t in self.actor.state_dict().items()
+        }
         return PolicyWeights(self.version, self.motion_lambda, arrays)
 
     def state_dict(self) -> dict:
@@ -441,10 +518,14 @@ class Learner:
             # would leave it updating the old.
             raise RuntimeError("load the learner state before the first update in graph mode")
         if state.get("format") != STATE_FORMAT:
-            raise ValueError(f"not a learner state of format {STATE_FORMAT!r}: {state.get('format')!r}")
+            raise ValueError(
+                f"not a learner state of format {STATE_FORMAT!r}: {state.get('format')!r}"
+            )
         if state.get("variant") != self.variant:
-            raise ValueError(f"learner state is for variant {state.get('variant')!r}, "
-                             f"this learner is {self.variant!r}")
+            raise ValueError(
+                f"learner state is for variant {state.get('variant')!r}, "
+                f"this learner is {self.variant!r}"
+            )
         # In-place copies keep the target critic bound to the target parameters.
         self.loss.load_state_dict(state["loss"])
         self.actor_optim.load_state_dict(state["actor_optim"])

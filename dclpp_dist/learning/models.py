@@ -101,8 +101,9 @@ class _MaxPoolLinear(torch.autograd.Function):
     @staticmethod
     def forward(h: Tensor, weight: Tensor, bias: Tensor) -> tuple[Tensor, Tensor]:
         # max_pool1d with indices is much faster on CPU than torch.max over a middle dim.
-        values, idx = F.max_pool1d(torch.matmul(h, weight.t()).transpose(-1, -2), h.shape[-2],
-                                   return_indices=True)
+        values, idx = F.max_pool1d(
+            torch.matmul(h, weight.t()).transpose(-1, -2), h.shape[-2], return_indices=True
+        )
         return values.squeeze(-1) + bias, idx.squeeze(-1)
 
     @staticmethod
@@ -117,7 +118,7 @@ class _MaxPoolLinear(torch.autograd.Function):
         b, n, k = h.shape
         rows = (idx + torch.arange(b, device=idx.device).unsqueeze(1) * n).reshape(-1)  # (B*M,)
         flat_h = h.reshape(b * n, k)
-        selected = flat_h.index_select(0, rows).view(b, -1, k)                          # (B, M, K)
+        selected = flat_h.index_select(0, rows).view(b, -1, k)  # (B, M, K)
         grad_weight = torch.bmm(grad.t().unsqueeze(1), selected.transpose(0, 1)).squeeze(1)
         contrib = (grad.unsqueeze(-1) * weight).reshape(-1, k)
         grad_h = torch.zeros_like(flat_h).index_add_(0, rows, contrib).view(b, n, k)
@@ -131,8 +132,9 @@ def max_pool_linear(h: Tensor, weight: Tensor, bias: Tensor) -> Tensor:
     but the backward pass reads only the arg-max row of each channel: a (B, M, K) gather and
     scatter instead of two (B*N, M, K) products.
     """
-    if not (torch.is_grad_enabled() and (h.requires_grad or weight.requires_grad
-                                         or bias.requires_grad)):
+    if not (
+        torch.is_grad_enabled() and (h.requires_grad or weight.requires_grad or bias.requires_grad)
+    ):
         return torch.matmul(h, weight.t()).amax(-2) + bias
     return _MaxPoolLinear.apply(h, weight, bias)[0]
 
@@ -144,8 +146,13 @@ class PointEncoder(nn.Module):
     `"conv1d"` is the plain Conv1d form (the naive benchmark baseline); both compute the same map.
     """
 
-    def __init__(self, variant: str, channels: tuple[int, ...] = (32, 64, 128),
-                 point_layer: str = "linear", reciprocal_floor_m: float = EPS) -> None:
+    def __init__(
+        self,
+        variant: str,
+        channels: tuple[int, ...] = (32, 64, 128),
+        point_layer: str = "linear",
+        reciprocal_floor_m: float = EPS,
+    ) -> None:
         super().__init__()
         if variant not in VARIANT_CHANNELS:
             raise ValueError(f"unknown variant {variant!r}")
@@ -155,8 +162,11 @@ class PointEncoder(nn.Module):
         self.in_channels = VARIANT_CHANNELS[variant]
         self.point_layer = point_layer
         self.out_dim = channels[-1]
-        self.encoding = (PowerReciprocalEncoding() if variant == "b0_prec"
-                         else ReciprocalEncoding(reciprocal_floor_m))
+        self.encoding = (
+            PowerReciprocalEncoding()
+            if variant == "b0_prec"
+            else ReciprocalEncoding(reciprocal_floor_m)
+        )
         widths = (3, *channels)
         if point_layer == "linear":
             self.layers = nn.ModuleList(nn.Linear(a, b) for a, b in zip(widths[:-1], widths[1:]))
@@ -220,19 +230,23 @@ class Actor(nn.Module):
         self.n_components = cfg.n_mixture_components
         self.log_std_min = cfg.log_std_min
         self.log_std_max = cfg.log_std_max
-        self.encoder = PointEncoder(variant, cfg.encoder_channels, point_layer,
-                                    cfg.reciprocal_floor_m)
+        self.encoder = PointEncoder(
+            variant, cfg.encoder_channels, point_layer, cfg.reciprocal_floor_m
+        )
         self.trunk = mlp(self.encoder.out_dim + STATE_DIM, cfg.hidden_width, cfg.n_hidden_layers)
         self.head = nn.Linear(cfg.hidden_width, self.n_components * (1 + 2 * ACTION_DIM))
 
-    def forward(self, points: Tensor, state: Tensor, motion_lambda: Tensor
-                ) -> tuple[Tensor, Tensor, Tensor]:
+    def forward(
+        self, points: Tensor, state: Tensor, motion_lambda: Tensor
+    ) -> tuple[Tensor, Tensor, Tensor]:
         x = torch.cat([self.encoder(points, motion_lambda), state], dim=-1)
         out = self.head(self.trunk(x))
         k, d = self.n_components, ACTION_DIM
         logits = out[..., :k]
-        loc = out[..., k:k + k * d].unflatten(-1, (k, d))
-        log_std = out[..., k + k * d:].unflatten(-1, (k, d)).clamp(self.log_std_min, self.log_std_max)
+        loc = out[..., k : k + k * d].unflatten(-1, (k, d))
+        log_std = (
+            out[..., k + k * d :].unflatten(-1, (k, d)).clamp(self.log_std_min, self.log_std_max)
+        )
         return logits, loc, log_std.exp()
 
 
@@ -250,7 +264,11 @@ class TwinLinear(nn.Module):
         self.bias = nn.Parameter(torch.empty(n, 1, out_dim).uniform_(-bound, bound))
 
     def forward(self, x: Tensor, detach_params: bool = False) -> Tensor:
-        w, b = (self.weight.detach(), self.bias.detach()) if detach_params else (self.weight, self.bias)
+        w, b = (
+            (self.weight.detach(), self.bias.detach())
+            if detach_params
+            else (self.weight, self.bias)
+        )
         return torch.baddbmm(b, x, w.transpose(1, 2))
 
 
@@ -280,14 +298,20 @@ class Critic(nn.Module):
     to both heads; `False` gives each head its own encoder (features (2, B, F)), the textbook form.
     """
 
-    def __init__(self, cfg: ModelConfig, variant: str, shared_encoder: bool = True,
-                 point_layer: str = "linear") -> None:
+    def __init__(
+        self,
+        cfg: ModelConfig,
+        variant: str,
+        shared_encoder: bool = True,
+        point_layer: str = "linear",
+    ) -> None:
         super().__init__()
         self.shared_encoder = shared_encoder
         n = 1 if shared_encoder else 2
         self.encoders = nn.ModuleList(
             PointEncoder(variant, cfg.encoder_channels, point_layer, cfg.reciprocal_floor_m)
-            for _ in range(n))
+            for _ in range(n)
+        )
         feat_dim = self.encoders[0].out_dim + STATE_DIM
         self.heads = TwinQHeads(feat_dim, cfg.hidden_width, cfg.n_hidden_layers)
 
@@ -298,7 +322,9 @@ class Critic(nn.Module):
     def q(self, features: Tensor, action: Tensor, detach_params: bool = False) -> Tensor:
         return self.heads(features, action, detach_params)
 
-    def forward(self, points: Tensor, state: Tensor, action: Tensor, motion_lambda: Tensor) -> Tensor:
+    def forward(
+        self, points: Tensor, state: Tensor, action: Tensor, motion_lambda: Tensor
+    ) -> Tensor:
         """(2, B) action values."""
         return self.q(self.features(points, state, motion_lambda), action)
 
@@ -311,13 +337,17 @@ class QNetwork(nn.Module):
 
     def __init__(self, cfg: ModelConfig, variant: str, point_layer: str = "conv1d") -> None:
         super().__init__()
-        self.encoder = PointEncoder(variant, cfg.encoder_channels, point_layer,
-                                    cfg.reciprocal_floor_m)
-        self.trunk = mlp(self.encoder.out_dim + STATE_DIM + ACTION_DIM, cfg.hidden_width,
-                         cfg.n_hidden_layers)
+        self.encoder = PointEncoder(
+            variant, cfg.encoder_channels, point_layer, cfg.reciprocal_floor_m
+        )
+        self.trunk = mlp(
+            self.encoder.out_dim + STATE_DIM + ACTION_DIM, cfg.hidden_width, cfg.n_hidden_layers
+        )
         self.out = nn.Linear(cfg.hidden_width, 1)
 
-    def forward(self, points: Tensor, state: Tensor, action: Tensor, motion_lambda: Tensor) -> Tensor:
+    def forward(
+        self, points: Tensor, state: Tensor, action: Tensor, motion_lambda: Tensor
+    ) -> Tensor:
         x = torch.cat([self.encoder(points, motion_lambda), state, action], dim=-1)
         return self.out(self.trunk(x))
 
@@ -335,8 +365,9 @@ def mixture_log_prob(logits: Tensor, loc: Tensor, scale: Tensor, u: Tensor) -> T
     return log_mix - log_det
 
 
-def mixture_sample(logits: Tensor, loc: Tensor, scale: Tensor, uniform: Tensor, normal: Tensor
-                   ) -> Tensor:
+def mixture_sample(
+    logits: Tensor, loc: Tensor, scale: Tensor, uniform: Tensor, normal: Tensor
+) -> Tensor:
     """Pre-squash draw u (..., D) from given noise: uniform (..., K) in (0, 1), normal (..., D).
 
     The component is chosen by Gumbel-max (no host sync, no gradient); u is reparameterised
@@ -353,7 +384,9 @@ def mixture_sample(logits: Tensor, loc: Tensor, scale: Tensor, uniform: Tensor, 
 def mixture_mode(logits: Tensor, loc: Tensor) -> Tensor:
     """Deterministic action: tanh of the mean of the highest-logit component, (..., D)."""
     k = logits.argmax(-1, keepdim=True)
-    return torch.tanh(torch.gather(loc, -2, k.unsqueeze(-1).expand(*k.shape, loc.shape[-1])).squeeze(-2))
+    return torch.tanh(
+        torch.gather(loc, -2, k.unsqueeze(-1).expand(*k.shape, loc.shape[-1])).squeeze(-2)
+    )
 
 
 class TanhGaussianMixture(torch.distributions.Distribution):
@@ -368,13 +401,15 @@ class TanhGaussianMixture(torch.distributions.Distribution):
 
     def __init__(self, logits: Tensor, loc: Tensor, scale: Tensor, validate_args=None) -> None:
         self.logits, self.loc, self.scale = logits, loc, scale
-        super().__init__(batch_shape=logits.shape[:-1], event_shape=loc.shape[-1:],
-                         validate_args=False)
+        super().__init__(
+            batch_shape=logits.shape[:-1], event_shape=loc.shape[-1:], validate_args=False
+        )
 
     @property
     def support(self):
         return torch.distributions.constraints.independent(
-            torch.distributions.constraints.interval(-1.0, 1.0), 1)
+            torch.distributions.constraints.interval(-1.0, 1.0), 1
+        )
 
     def _noise(self, sample_shape: torch.Size) -> tuple[Tensor, Tensor]:
         shape = torch.Size(sample_shape) + self.batch_shape
@@ -397,8 +432,9 @@ class TanhGaussianMixture(torch.distributions.Distribution):
 
     def log_prob(self, value: Tensor) -> Tensor:
         bound = 1.0 - 1e-6
-        return mixture_log_prob(self.logits, self.loc, self.scale,
-                                torch.atanh(value.clamp(-bound, bound)))
+        return mixture_log_prob(
+            self.logits, self.loc, self.scale, torch.atanh(value.clamp(-bound, bound))
+        )
 
     @property
     def mode(self) -> Tensor:

@@ -43,7 +43,11 @@ class Policy:
 
     def load_weights(self, w: PolicyWeights) -> None:
         """Copy `w` into the actor; ValueError on missing or extra names, shapes or bad values."""
-        if not isinstance(w.version, (int, np.integer)) or isinstance(w.version, bool) or w.version < 0:
+        if (
+            not isinstance(w.version, (int, np.integer))
+            or isinstance(w.version, bool)
+            or w.version < 0
+        ):
             raise ValueError(f"weights version must be an integer >= 0, got {w.version!r}")
         lam = float(w.motion_lambda)
         if not (math.isfinite(lam) and 0.0 <= lam <= 1.0):
@@ -51,14 +55,17 @@ class Policy:
         missing = sorted(set(self._tensors) - set(w.arrays))
         extra = sorted(set(w.arrays) - set(self._tensors))
         if missing or extra:
-            raise ValueError(f"weights do not match the {self.variant} actor: "
-                             f"missing {missing}, unexpected {extra}")
+            raise ValueError(
+                f"weights do not match the {self.variant} actor: "
+                f"missing {missing}, unexpected {extra}"
+            )
         converted = {}
         for name, target in self._tensors.items():
             array = np.asarray(w.arrays[name])
             if array.shape != tuple(target.shape):
-                raise ValueError(f"weights {name!r}: shape {array.shape}, expected "
-                                 f"{tuple(target.shape)}")
+                raise ValueError(
+                    f"weights {name!r}: shape {array.shape}, expected {tuple(target.shape)}"
+                )
             if not np.issubdtype(array.dtype, np.floating):
                 raise ValueError(f"weights {name!r}: dtype {array.dtype} is not floating point")
             converted[name] = torch.from_numpy(np.array(array, dtype=np.float32, order="C"))
@@ -68,8 +75,13 @@ class Policy:
         self._lambda.fill_(lam)
         self.version = int(w.version)
 
-    def act(self, points: np.ndarray, state: np.ndarray, deterministic: bool,
-            generator: torch.Generator | np.random.Generator | None = None) -> np.ndarray:
+    def act(
+        self,
+        points: np.ndarray,
+        state: np.ndarray,
+        deterministic: bool,
+        generator: torch.Generator | np.random.Generator | None = None,
+    ) -> np.ndarray:
         """Normalised action (2,) float32 in [-1, 1] for one observation (points (N, C), state (8,)).
 
         Stochastic actions sample the mixture with `generator` (torch or numpy; None: torch's
@@ -80,7 +92,9 @@ class Policy:
         points = np.asarray(points, dtype=np.float32)
         state = np.asarray(state, dtype=np.float32)
         if points.ndim != 2 or points.shape[1] != self.channels:
-            raise ValueError(f"{self.variant}: points must be (N, {self.channels}), got {points.shape}")
+            raise ValueError(
+                f"{self.variant}: points must be (N, {self.channels}), got {points.shape}"
+            )
         if state.shape != (STATE_DIM,):
             raise ValueError(f"state must be ({STATE_DIM},), got {state.shape}")
         threads = torch.get_num_threads()
@@ -88,8 +102,11 @@ class Policy:
             torch.set_num_threads(1)
         try:
             with torch.inference_mode():
-                logits, loc, scale = self.actor(torch.from_numpy(points).unsqueeze(0),
-                                                torch.from_numpy(state).unsqueeze(0), self._lambda)
+                logits, loc, scale = self.actor(
+                    torch.from_numpy(points).unsqueeze(0),
+                    torch.from_numpy(state).unsqueeze(0),
+                    self._lambda,
+                )
                 if deterministic:
                     action = mixture_mode(logits, loc)
                 else:

@@ -16,8 +16,13 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import torch
-from torchrl.data import (LazyMemmapStorage, LazyTensorStorage, RandomSampler, ReplayBuffer,
-                          RoundRobinWriter)
+from torchrl.data import (
+    LazyMemmapStorage,
+    LazyTensorStorage,
+    RandomSampler,
+    ReplayBuffer,
+    RoundRobinWriter,
+)
 
 from dclpp_dist.config import ReplayConfig
 
@@ -25,8 +30,9 @@ STORAGE_SUBDIR = "storage"
 """The memmap files live in `<dir>/storage`, where `ReplayBuffer.dumps(<dir>)` writes them too."""
 
 
-def make_replay(cfg: ReplayConfig, scratch_dir: Path, batch_size: int,
-                device: str | torch.device = "cpu") -> ReplayBuffer:
+def make_replay(
+    cfg: ReplayConfig, scratch_dir: Path, batch_size: int, device: str | torch.device = "cpu"
+) -> ReplayBuffer:
     """Uniform replay of `cfg.capacity` transitions memory-mapped under `scratch_dir/storage`.
 
     Samples are TensorDicts of `batch_size` transitions in pageable CPU memory;
@@ -42,11 +48,15 @@ def make_replay(cfg: ReplayConfig, scratch_dir: Path, batch_size: int,
         storage = LazyTensorStorage(cfg.capacity, device=device)
     else:
         scratch.mkdir(parents=True, exist_ok=True)
-        storage = LazyMemmapStorage(cfg.capacity, scratch_dir=scratch / STORAGE_SUBDIR,
-                                    existsok=True)
+        storage = LazyMemmapStorage(
+            cfg.capacity, scratch_dir=scratch / STORAGE_SUBDIR, existsok=True
+        )
     return ReplayBuffer(
-        storage=storage, sampler=RandomSampler(), writer=RoundRobinWriter(),
-        batch_size=batch_size, prefetch=cfg.prefetch_batches or None,
+        storage=storage,
+        sampler=RandomSampler(),
+        writer=RoundRobinWriter(),
+        batch_size=batch_size,
+        prefetch=cfg.prefetch_batches or None,
     )
 
 

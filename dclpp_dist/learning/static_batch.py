@@ -33,8 +33,9 @@ class StaticBatch:
         self.nbytes = offset
         self.buffer = torch.zeros(self.nbytes, dtype=torch.uint8, device=self.device)
         self._dsts = self._views(self.buffer)
-        self.batch = TensorDict(dict(zip(self.keys, self._dsts)), batch_size=template.batch_size,
-                                device=self.device)
+        self.batch = TensorDict(
+            dict(zip(self.keys, self._dsts)), batch_size=template.batch_size, device=self.device
+        )
         self._pin = self.device.type == "cuda"
 
     @property
@@ -42,8 +43,10 @@ class StaticBatch:
         return [key for key, *_ in self._layout]
 
     def _views(self, buffer: torch.Tensor) -> list[torch.Tensor]:
-        return [buffer[offset:offset + nbytes].view(dtype).view(shape)
-                for _, shape, dtype, offset, nbytes in self._layout]
+        return [
+            buffer[offset : offset + nbytes].view(dtype).view(shape)
+            for _, shape, dtype, offset, nbytes in self._layout
+        ]
 
     def copy_(self, batch: TensorDictBase) -> TensorDict:
         """Write `batch`'s leaves into the static buffer (one transfer); returns `self.batch`.
@@ -63,8 +66,10 @@ class StaticBatch:
         for key, shape, dtype, _, _ in self._layout:
             src = batch.get(key)
             if tuple(src.shape) != shape or src.dtype != dtype:
-                raise ValueError(f"batch {key!r} is {tuple(src.shape)} {src.dtype}, the static "
-                                 f"batch holds {shape} {dtype}")
+                raise ValueError(
+                    f"batch {key!r} is {tuple(src.shape)} {src.dtype}, the static "
+                    f"batch holds {shape} {dtype}"
+                )
             srcs.append(src)
         return srcs
 

@@ -35,8 +35,13 @@ class Expert(Protocol):
 class ActingPolicy(Protocol):
     version: int
 
-    def act(self, points: np.ndarray, state: np.ndarray, deterministic: bool,
-            generator: torch.Generator | None = None) -> np.ndarray: ...
+    def act(
+        self,
+        points: np.ndarray,
+        state: np.ndarray,
+        deterministic: bool,
+        generator: torch.Generator | None = None,
+    ) -> np.ndarray: ...
 
     def load_weights(self, weights: Any) -> None: ...
 
@@ -64,8 +69,16 @@ class Chunk:
 class Actor:
     """Steps one NavEnv with the expert (warm start) or the policy, emitting `Chunk`s."""
 
-    def __init__(self, env, policy: ActingPolicy, expert: Expert, *, actor_id: int,
-                 chunk_transitions: int, seed: int):
+    def __init__(
+        self,
+        env,
+        policy: ActingPolicy,
+        expert: Expert,
+        *,
+        actor_id: int,
+        chunk_transitions: int,
+        seed: int,
+    ):
         self.env = env
         self.policy = policy
         self.expert = expert
@@ -111,8 +124,10 @@ class Actor:
         """
         self.warm_start_done = self.warm_start_done or warm_start_done
         epoch = int(getattr(weights, "epoch", 0))
-        if self.has_weights and (epoch, weights.version) <= (self.policy_epoch,
-                                                              self.policy.version):
+        if self.has_weights and (epoch, weights.version) <= (
+            self.policy_epoch,
+            self.policy.version,
+        ):
             return None
         cut = self.flush() if self.has_weights and epoch != self.policy_epoch else None
         self.policy.load_weights(weights)

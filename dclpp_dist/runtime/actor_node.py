@@ -24,8 +24,12 @@ from dclpp_dist.runtime.actor import Actor
 from dclpp_dist.runtime.status import RateMeter, StatusPublisherState, encode_status
 from dclpp_dist.transport.codec import CodecError
 from dclpp_dist.transport.keys import Keys
-from dclpp_dist.transport.messages import (TransitionChunk, decode_control, decode_weights,
-                                           encode_transitions)
+from dclpp_dist.transport.messages import (
+    TransitionChunk,
+    decode_control,
+    decode_weights,
+    encode_transitions,
+)
 
 log = logging.getLogger("dclpp.actor")
 
@@ -38,8 +42,16 @@ LEARNER_SILENT_S = 2.0
 class ActorNode:
     """One actor's side of a run over any `Bus`."""
 
-    def __init__(self, run_id: str, bus, actor: Actor, *, status_every_s: float = 1.0,
-                 secret: bytes | None = None, learner_silent_s: float | None = LEARNER_SILENT_S):
+    def __init__(
+        self,
+        run_id: str,
+        bus,
+        actor: Actor,
+        *,
+        status_every_s: float = 1.0,
+        secret: bytes | None = None,
+        learner_silent_s: float | None = LEARNER_SILENT_S,
+    ):
         self.bus = bus
         self.actor = actor
         self.keys = Keys(run_id)
@@ -107,8 +119,9 @@ class ActorNode:
             self.learner_alive = True  # a chunk cut by a new lineage goes to this learner
             self._control_heard = None  # a new link: silence is measured from its first control
             log.info("actor %d: learner is up, fetching weights", self.actor.actor_id)
-            self._on_weights_frame(self.bus.query(self.keys.weights_latest(),
-                                                  WEIGHTS_QUERY_TIMEOUT_S))
+            self._on_weights_frame(
+                self.bus.query(self.keys.weights_latest(), WEIGHTS_QUERY_TIMEOUT_S)
+            )
         self.learner_alive = alive
 
     def _check_silence(self) -> None:
@@ -118,22 +131,37 @@ class ActorNode:
         if not self.learner_alive:
             self.learner_silent = False
             return
-        silent = (self.learner_silent_s is not None and self._control_heard is not None
-                  and time.monotonic() - self._control_heard > self.learner_silent_s)
+        silent = (
+            self.learner_silent_s is not None
+            and self._control_heard is not None
+            and time.monotonic() - self._control_heard > self.learner_silent_s
+        )
         if silent != self.learner_silent:
             if silent:
-                log.info("actor %d: no control from the learner for %.1f s; collection waits",
-                         self.actor.actor_id, self.learner_silent_s)
+                log.info(
+                    "actor %d: no control from the learner for %.1f s; collection waits",
+                    self.actor.actor_id,
+                    self.learner_silent_s,
+                )
             else:
-                log.info("actor %d: the learner is heard again; collection goes on",
-                         self.actor.actor_id)
+                log.info(
+                    "actor %d: the learner is heard again; collection goes on", self.actor.actor_id
+                )
         self.learner_silent = silent
 
     def send(self, chunk) -> None:
-        frame = encode_transitions(TransitionChunk.from_arrays(
-            self.actor.actor_id, self.incarnation, self.seq, chunk.first_transition_index,
-            chunk.arrays, episodes=[_jsonable(e) for e in chunk.episodes],
-            policy_epoch=chunk.policy_epoch), secret=self.secret)
+        frame = encode_transitions(
+            TransitionChunk.from_arrays(
+                self.actor.actor_id,
+                self.incarnation,
+                self.seq,
+                chunk.first_transition_index,
+                chunk.arrays,
+                episodes=[_jsonable(e) for e in chunk.episodes],
+                policy_epoch=chunk.policy_epoch,
+            ),
+            secret=self.secret,
+        )
         self.bus.put(self.keys.transitions(self.actor.actor_id), frame)
         self.seq += 1
         self.transitions_sent += chunk.length
@@ -159,8 +187,10 @@ class ActorNode:
     def publish_status(self, reliable: bool = False) -> None:
         self._status_time = time.monotonic()
         put = self.bus.put if reliable else self.bus.put_latest
-        put(self.keys.status("actor", self.actor.actor_id),
-            encode_status(self._status.message(**self.status_fields())))
+        put(
+            self.keys.status("actor", self.actor.actor_id),
+            encode_status(self._status.message(**self.status_fields())),
+        )
 
     def poll(self) -> bool:
         """One round: receive, then one env step unless waiting; returns whether it stepped."""

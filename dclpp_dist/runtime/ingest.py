@@ -19,8 +19,9 @@ from __future__ import annotations
 
 import queue
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Any
 
 READY_CAPACITY = 64
 """Decoded chunks waiting for the training thread; beyond, the thread waits (backpressure)."""
@@ -54,8 +55,9 @@ class Inline:
 class IngestThread:
     """Decodes on a daemon thread into a bounded queue of `Ingested`."""
 
-    def __init__(self, subscription, decode: Callable[[str, bytes], Ingested],
-                 capacity: int = READY_CAPACITY):
+    def __init__(
+        self, subscription, decode: Callable[[str, bytes], Ingested], capacity: int = READY_CAPACITY
+    ):
         self._sub, self._decode = subscription, decode
         self._ready: queue.Queue[Ingested] = queue.Queue(maxsize=capacity)
         self._stop = threading.Event()

@@ -18,16 +18,23 @@ import numpy as np
 import torch
 from tensordict import TensorDict
 
-from dclpp_dist.learning.checkpoint import save_checkpoint
 from dclpp_dist.config import STATE_DIM, VARIANT_CHANNELS, Config
+from dclpp_dist.learning.checkpoint import save_checkpoint
 from dclpp_dist.learning.replay import drain_prefetch
 from dclpp_dist.runtime.ingest import Ingested, IngestThread, Inline
 from dclpp_dist.runtime.progress import Start, log_run_scalars
 from dclpp_dist.runtime.status import RateMeter, StatusPublisherState, decode_status, encode_status
 from dclpp_dist.transport.codec import CodecError
-from dclpp_dist.transport.keys import Keys, KeyFormatError
-from dclpp_dist.transport.messages import (Control, SequenceTracker, TransitionSpec, Weights,
-                                           decode_transitions, encode_control, encode_weights)
+from dclpp_dist.transport.keys import KeyFormatError, Keys
+from dclpp_dist.transport.messages import (
+    Control,
+    SequenceTracker,
+    TransitionSpec,
+    Weights,
+    decode_transitions,
+    encode_control,
+    encode_weights,
+)
 from dclpp_dist.transport.sent_ledger import SentLedger
 
 log = logging.getLogger("dclpp.learner")
@@ -93,9 +100,21 @@ def chunk_to_tensordict(chunk) -> TensorDict:
 class LearnerNode:
     """The learner's side of a run over any `Bus`."""
 
-    def __init__(self, cfg: Config, bus, learner, replay, limiter, run_dir: str | Path, *,
-                 secret: bytes | None = None, counters: dict[str, Any] | None = None,
-                 scalar_logger=None, collect_only: bool = False, ingest_thread: bool = False):
+    def __init__(
+        self,
+        cfg: Config,
+        bus,
+        learner,
+        replay,
+        limiter,
+        run_dir: str | Path,
+        *,
+        secret: bytes | None = None,
+        counters: dict[str, Any] | None = None,
+        scalar_logger=None,
+        collect_only: bool = False,
+        ingest_thread: bool = False,
+    ):
         self.cfg = cfg
         # Benchmarks only (`bench scaling`): insert but never update nor pause collection.
         self.collect_only = collect_only
@@ -111,10 +130,12 @@ class LearnerNode:
         self.secret = secret
         self.scalar_logger = scalar_logger
         self.keys = Keys(cfg.run.run_id)
-        self.spec = TransitionSpec(n_bins=cfg.observation.n_bins,
-                                   channels=VARIANT_CHANNELS[cfg.observation.variant],
-                                   state_dim=STATE_DIM,
-                                   max_transitions=max(cfg.transport.chunk_transitions, 1) * 4)
+        self.spec = TransitionSpec(
+            n_bins=cfg.observation.n_bins,
+            channels=VARIANT_CHANNELS[cfg.observation.variant],
+            state_dim=STATE_DIM,
+            max_transitions=max(cfg.transport.chunk_transitions, 1) * 4,
+        )
         c = counters or {}
         self.env_steps = int(c.get("env_steps", 0))
         self.episodes = int(c.get("episodes", 0))
@@ -125,7 +146,8 @@ class LearnerNode:
         self._ledger_time = float("-inf")
         self.messages_rejected = int(c.get("messages_rejected", 0))
         self.rejected_by_reason: collections.Counter = collections.Counter(
-            c.get("rejected_by_reason", {}))
+            c.get("rejected_by_reason", {})
+        )
         self.actor_restarts = int(c.get("actor_restarts", 0))
         # Wall time summed over every session of the run (a resume continues the sum).
         self._wall_time_before_s = float(c.get("wall_time_s", 0.0))
@@ -135,9 +157,11 @@ class LearnerNode:
         self.epoch = next_epoch(int(c.get("learner_epoch", -1)))
         """This incarnation's weights lineage (see `Weights.epoch`)."""
         self.warm_start_done = bool(c.get("warm_start_done", False)) or (
-            self.episodes >= cfg.run.warmup_episodes)
+            self.episodes >= cfg.run.warmup_episodes
+        )
         self.next_checkpoint = (self.env_steps // cfg.run.checkpoint_every_env_steps + 1) * (
-            cfg.run.checkpoint_every_env_steps)
+            cfg.run.checkpoint_every_env_steps
+        )
         self.tracker = SequenceTracker()
         self._members: set[int] = set()
         self._members_generation: int | None = None
@@ -184,8 +208,9 @@ class LearnerNode:
         """Parse, authenticate, validate, copy into tensors: the ingest thread's work."""
         try:
             actor_id = self.keys.parse_transitions(key)
-            chunk = decode_transitions(payload, self.spec, key_actor_id=actor_id,
-                                       secret=self.secret)
+            chunk = decode_transitions(
+                payload, self.spec, key_actor_id=actor_id, secret=self.secret
+            )
         except KeyFormatError:
             return Ingested(key, reason="bad_key")
         except CodecError as exc:
@@ -197,15 +222,24 @@ class LearnerNode:
         if item.reason:
             self._reject(item.reason, key)
             return 0
-        verdict = self.tracker.observe(chunk.actor_id, chunk.incarnation, chunk.seq,
-                                       chunk.first_transition_index, chunk.n_transitions)
+        verdict = self.tracker.observe(
+            chunk.actor_id,
+            chunk.incarnation,
+            chunk.seq,
+            chunk.first_transition_index,
+            chunk.n_transitions,
+        )
         if not verdict.accepted:
             self._reject(verdict.reason, key)
             return 0
         if verdict.lost:
             self._gap_lost += verdict.lost
-            log.warning("actor %d: %d transitions lost before seq %d", chunk.actor_id,
-                        verdict.lost, chunk.seq)
+            log.warning(
+                "actor %d: %d transitions lost before seq %d",
+                chunk.actor_id,
+                verdict.lost,
+                chunk.seq,
+            )
         self._pending.append(item.td)
         self._pending_rows += item.td.shape[0]
         n = chunk.n_transitions
@@ -235,7 +269,8 @@ class LearnerNode:
         holds them, or nothing would ever fill its replay.
         """
         return self.can_train() and self.limiter.collection_should_pause(
-            self.learner.updates, self.env_steps)
+            self.learner.updates, self.env_steps
+        )
 
     def drain(self, max_chunks: int = MAX_CHUNKS_PER_POLL) -> int:
         """Insert up to `max_chunks` waiting chunks, none while `inserts_held()`; returns the
@@ -268,8 +303,9 @@ class LearnerNode:
         Actors stay paused until the held chunks are in, so the backlog never outgrows what
         they sent in one control period.
         """
-        return self._target_reached() or (self.inserts_held() or (
-            self._backlog is not None and self.can_train()))
+        return self._target_reached() or (
+            self.inserts_held() or (self._backlog is not None and self.can_train())
+        )
 
     @property
     def last_metrics(self) -> dict[str, float]:
@@ -281,9 +317,16 @@ class LearnerNode:
     def publish_weights(self) -> None:
         w = self.learner.policy_weights()
         self.policy_version = int(w.version)
-        frame = encode_weights(Weights(version=w.version, motion_lambda=w.motion_lambda,
-                                       warm_start_done=self.warm_start_done, arrays=w.arrays,
-                                       epoch=self.epoch), secret=self.secret)
+        frame = encode_weights(
+            Weights(
+                version=w.version,
+                motion_lambda=w.motion_lambda,
+                warm_start_done=self.warm_start_done,
+                arrays=w.arrays,
+                epoch=self.epoch,
+            ),
+            secret=self.secret,
+        )
         self._latest_weights_frame = frame
         self._weights_updates = self.learner.updates
         self._weights_time = time.monotonic()
@@ -295,10 +338,18 @@ class LearnerNode:
         # behind a stalled link to one actor (a reliable put waits for queue space). Only the
         # last one, which may say that the run finished, is sent reliably.
         put = self.bus.put if reliable else self.bus.put_latest
-        put(self.keys.control(), encode_control(
-            Control(pause=self.paused, learner_updates=self.learner.updates,
-                    learner_inserts=self.env_steps, run_finished=self.finished),
-            secret=self.secret))
+        put(
+            self.keys.control(),
+            encode_control(
+                Control(
+                    pause=self.paused,
+                    learner_updates=self.learner.updates,
+                    learner_inserts=self.env_steps,
+                    run_finished=self.finished,
+                ),
+                secret=self.secret,
+            ),
+        )
 
     def update_membership(self) -> set[int]:
         """Ids of the actors alive now; an id that left and came back counts as a restart.
@@ -351,8 +402,11 @@ class LearnerNode:
 
         change = self.ledger.settle(next_index, time.monotonic())
         if change > 0:
-            log.warning("%d transitions sent by actors that left the run never arrived "
-                        "(%d lost in all)", change, self.transitions_lost)
+            log.warning(
+                "%d transitions sent by actors that left the run never arrived (%d lost in all)",
+                change,
+                self.transitions_lost,
+            )
         return change
 
     def actors_alive(self) -> int:
@@ -377,8 +431,9 @@ class LearnerNode:
             utd_error_buffer_updates=self.limiter.error_buffer_updates,
             policy_lag_mean=float(np.mean(self.recent_lag)) if self.recent_lag else 0.0,
             episodes=self.episodes,
-            success_rate_recent=(float(np.mean(self.recent_outcomes))
-                                 if self.recent_outcomes else 0.0),
+            success_rate_recent=(
+                float(np.mean(self.recent_outcomes)) if self.recent_outcomes else 0.0
+            ),
             warm_start_done=self.warm_start_done,
             actor_restarts=self.actor_restarts,
             paused_collection=self.paused,
@@ -392,7 +447,8 @@ class LearnerNode:
         put = self.bus.put if reliable else self.bus.put_latest
         put(self.keys.status("learner", 0), encode_status(message))
         if self.scalar_logger is not None and (
-                reliable or self._status_time - self._scalars_time >= RUN_SCALARS_EVERY_S):
+            reliable or self._status_time - self._scalars_time >= RUN_SCALARS_EVERY_S
+        ):
             self._scalars_time = self._status_time
             log_run_scalars(self.scalar_logger, message)
         return message
@@ -400,12 +456,17 @@ class LearnerNode:
     # ---- checkpoints -------------------------------------------------------------------------
 
     def counters(self) -> dict[str, Any]:
-        return dict(env_steps=self.env_steps, episodes=self.episodes,
-                    transitions_lost=self.transitions_lost,
-                    messages_rejected=self.messages_rejected,
-                    rejected_by_reason=dict(self.rejected_by_reason),
-                    actor_restarts=self.actor_restarts, warm_start_done=self.warm_start_done,
-                    wall_time_s=self.wall_time_s, learner_epoch=self.epoch)
+        return dict(
+            env_steps=self.env_steps,
+            episodes=self.episodes,
+            transitions_lost=self.transitions_lost,
+            messages_rejected=self.messages_rejected,
+            rejected_by_reason=dict(self.rejected_by_reason),
+            actor_restarts=self.actor_restarts,
+            warm_start_done=self.warm_start_done,
+            wall_time_s=self.wall_time_s,
+            learner_epoch=self.epoch,
+        )
 
     @property
     def wall_time_s(self) -> float:
@@ -449,8 +510,10 @@ class LearnerNode:
         from dclpp_dist.learning.checkpoint import latest_checkpoint
 
         last = latest_checkpoint(self.run_dir)
-        self.failed = (f"training stopped: {problem}; last good checkpoint: "
-                       f"{last if last is not None else 'none'}")
+        self.failed = (
+            f"training stopped: {problem}; last good checkpoint: "
+            f"{last if last is not None else 'none'}"
+        )
         log.error("%s", self.failed)
         self.finished = True
         return True
@@ -470,8 +533,11 @@ class LearnerNode:
         done = 0
         # `failed`, not `finished`: the final checkpoint catches up too, after the last drain
         # inserted what the actors had in flight when the target was reached.
-        while (self.inserts_held() and self.failed is None
-               and self.limiter.learner_may_update(self.learner.updates, self.env_steps)):
+        while (
+            self.inserts_held()
+            and self.failed is None
+            and self.limiter.learner_may_update(self.learner.updates, self.env_steps)
+        ):
             self.train_once()
             done += 1
         return done
@@ -483,17 +549,21 @@ class LearnerNode:
             return None  # never save the broken state: the last good checkpoint stays newest
         weights = self.learner.policy_weights()
         health = self.learner.health()
-        path = save_checkpoint(self.run_dir, self.nominal_step(final), {
-            "policy": {name: torch.from_numpy(a) for name, a in weights.arrays.items()},
-            "policy_version": weights.version,
-            "motion_lambda": weights.motion_lambda,
-            "variant": self.cfg.observation.variant,
-            "config": self.cfg.to_dict(),
-            "episodes": self.episodes,
-            "counters": self.counters(),
-            "learner": self.learner.state_dict(),
-            "health": health,
-        })
+        path = save_checkpoint(
+            self.run_dir,
+            self.nominal_step(final),
+            {
+                "policy": {name: torch.from_numpy(a) for name, a in weights.arrays.items()},
+                "policy_version": weights.version,
+                "motion_lambda": weights.motion_lambda,
+                "variant": self.cfg.observation.variant,
+                "config": self.cfg.to_dict(),
+                "episodes": self.episodes,
+                "counters": self.counters(),
+                "learner": self.learner.state_dict(),
+                "health": health,
+            },
+        )
         write_health(path, health)
         # The replay snapshot follows the checkpoint: a resume restores both to about this point.
         from dclpp_dist.learning.replay import save_replay
@@ -526,8 +596,9 @@ class LearnerNode:
             self.publish_control()
         t = self.cfg.transport
         if self.learner.updates != self._weights_updates and (
-                self.learner.updates - self._weights_updates >= t.weights_every_updates
-                or now - self._weights_time >= t.weights_every_s):
+            self.learner.updates - self._weights_updates >= t.weights_every_updates
+            or now - self._weights_time >= t.weights_every_s
+        ):
             self.publish_weights()
         if now - self._ledger_time >= LEDGER_EVERY_S:
             self._ledger_time = now

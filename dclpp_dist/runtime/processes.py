@@ -29,7 +29,7 @@ class StopFlag:
         self.stopped = False
         self.signal_name = ""
 
-    def install(self) -> "StopFlag":
+    def install(self) -> StopFlag:
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, self._on_signal)
         return self
@@ -62,15 +62,27 @@ class Endpoints:
 def open_bus(mode: str, endpoints: Endpoints, cfg: Config):
     from dclpp_dist.transport.zenoh_bus import ZenohBus
 
-    return ZenohBus.open(mode, listen=endpoints.listen, connect=endpoints.connect,
-                         config_file=endpoints.zenoh_config or None,
-                         wait_before_close_ms=cfg.transport.wait_before_close_ms)
+    return ZenohBus.open(
+        mode,
+        listen=endpoints.listen,
+        connect=endpoints.connect,
+        config_file=endpoints.zenoh_config or None,
+        wait_before_close_ms=cfg.transport.wait_before_close_ms,
+    )
 
 
-def learner_main(cfg_dict: dict, run_dir: str, endpoints: Endpoints, *, resume: bool = False,
-                 secret: bytes | None = None, progress_every_s: float = 10.0,
-                 log_level: str = "INFO", collect_only: bool = False,
-                 local_actors: int = 0) -> int:
+def learner_main(
+    cfg_dict: dict,
+    run_dir: str,
+    endpoints: Endpoints,
+    *,
+    resume: bool = False,
+    secret: bytes | None = None,
+    progress_every_s: float = 10.0,
+    log_level: str = "INFO",
+    collect_only: bool = False,
+    local_actors: int = 0,
+) -> int:
     """Run the learner until the run's env steps are reached or a signal arrives.
 
     `collect_only` (benchmarks only): insert transitions, never update, never pause actors.
@@ -78,8 +90,8 @@ def learner_main(cfg_dict: dict, run_dir: str, endpoints: Endpoints, *, resume: 
     """
     stop = StopFlag().install()  # first: a signal during the imports below must not kill us
     from dclpp_dist.runtime.learner_node import LearnerNode
-    from dclpp_dist.runtime.serial import progress_line
     from dclpp_dist.runtime.resume import restore_learner
+    from dclpp_dist.runtime.serial import progress_line
 
     wiring.setup_logging(log_level)
     cfg = config_from_dict(cfg_dict)
@@ -93,18 +105,38 @@ def learner_main(cfg_dict: dict, run_dir: str, endpoints: Endpoints, *, resume: 
     replay = wiring.make_replay(cfg, run_dir_p)
     counters = restore_learner(run_dir_p, cfg, learner, replay) if resume else None
     bus = open_bus("peer", endpoints, cfg)
-    node = LearnerNode(cfg, bus, learner, replay, wiring.make_limiter(cfg), run_dir_p,
-                       secret=secret, counters=counters,
-                       scalar_logger=wiring.make_scalar_logger(cfg, run_dir_p),
-                       collect_only=collect_only,
-                       ingest_thread=cfg.transport.ingest_thread)
-    log.info("learner listening on %s (run %s, variant %s, device %s, %d torch threads: %s)",
-             ",".join(endpoints.listen) or "-", cfg.run.run_id, cfg.observation.variant,
-             cfg.sac.device, threads,
-             "sac.threads" if cfg.sac.threads else
-             f"{wiring.cpu_count()} CPUs less one per local actor ({local_actors})")
-    wiring.append_run_log(run_dir_p, "start", mode="learner", resume=resume,
-                          env_steps=node.env_steps, updates=learner.updates)
+    node = LearnerNode(
+        cfg,
+        bus,
+        learner,
+        replay,
+        wiring.make_limiter(cfg),
+        run_dir_p,
+        secret=secret,
+        counters=counters,
+        scalar_logger=wiring.make_scalar_logger(cfg, run_dir_p),
+        collect_only=collect_only,
+        ingest_thread=cfg.transport.ingest_thread,
+    )
+    log.info(
+        "learner listening on %s (run %s, variant %s, device %s, %d torch threads: %s)",
+        ",".join(endpoints.listen) or "-",
+        cfg.run.run_id,
+        cfg.observation.variant,
+        cfg.sac.device,
+        threads,
+        "sac.threads"
+        if cfg.sac.threads
+        else f"{wiring.cpu_count()} CPUs less one per local actor ({local_actors})",
+    )
+    wiring.append_run_log(
+        run_dir_p,
+        "start",
+        mode="learner",
+        resume=resume,
+        env_steps=node.env_steps,
+        updates=learner.updates,
+    )
     started = last = time.monotonic()
     try:
         while not node.finished and not stop():
@@ -119,9 +151,15 @@ def learner_main(cfg_dict: dict, run_dir: str, endpoints: Endpoints, *, resume: 
         # The last control (run finished?) and status are reliable puts: let them leave.
         time.sleep(FLUSH_BEFORE_CLOSE_S)
         bus.close()
-        wiring.append_run_log(run_dir_p, "failed" if node.failed else "stop", mode="learner",
-                              env_steps=node.env_steps, updates=learner.updates,
-                              wall_time_s=round(node.wall_time_s, 1), reason=node.failed)
+        wiring.append_run_log(
+            run_dir_p,
+            "failed" if node.failed else "stop",
+            mode="learner",
+            env_steps=node.env_steps,
+            updates=learner.updates,
+            wall_time_s=round(node.wall_time_s, 1),
+            reason=node.failed,
+        )
     stop.ignore_from_now()
     print(progress_line(node, started), file=sys.stderr, flush=True)
     if node.failed is not None:
@@ -138,8 +176,14 @@ def actor_entry(*args, **kwargs) -> None:
         sys.exit(code)
 
 
-def actor_main(cfg_dict: dict, actor_id: int | None, endpoints: Endpoints, *,
-               secret: bytes | None = None, log_level: str = "INFO") -> int:
+def actor_main(
+    cfg_dict: dict,
+    actor_id: int | None,
+    endpoints: Endpoints,
+    *,
+    secret: bytes | None = None,
+    log_level: str = "INFO",
+) -> int:
     """Run one actor until a signal arrives or the learner says the run finished (exit 0).
 
     It waits for, and outlives, any learner that did not finish the run. `actor_id` None: an id
@@ -151,8 +195,12 @@ def actor_main(cfg_dict: dict, actor_id: int | None, endpoints: Endpoints, *,
     import random
 
     from dclpp_dist.runtime.actor_node import ActorNode
-    from dclpp_dist.runtime.identity import (EXIT_ID_TAKEN, alive_actor_ids, draw_actor_id,
-                                            new_task_stream)
+    from dclpp_dist.runtime.identity import (
+        EXIT_ID_TAKEN,
+        alive_actor_ids,
+        draw_actor_id,
+        new_task_stream,
+    )
     from dclpp_dist.transport.keys import Keys
 
     wiring.setup_logging(log_level)
@@ -162,14 +210,23 @@ def actor_main(cfg_dict: dict, actor_id: int | None, endpoints: Endpoints, *,
     if actor_id is None:
         actor_id = draw_actor_id(taken, random.SystemRandom())
     elif actor_id in taken:
-        print(f"dclpp-dist: actor id {actor_id} is already alive in run {cfg.run.run_id}; "
-              f"give this machine another --actor-id-base, or leave it out", file=sys.stderr,
-              flush=True)
+        print(
+            f"dclpp-dist: actor id {actor_id} is already alive in run {cfg.run.run_id}; "
+            f"give this machine another --actor-id-base, or leave it out",
+            file=sys.stderr,
+            flush=True,
+        )
         bus.close()
         return EXIT_ID_TAKEN
     actor = wiring.make_actor(cfg, actor_id, task_stream=new_task_stream())
-    node = ActorNode(cfg.run.run_id, bus, actor, status_every_s=cfg.transport.status_every_s,
-                     secret=secret, learner_silent_s=cfg.transport.learner_silent_s)
+    node = ActorNode(
+        cfg.run.run_id,
+        bus,
+        actor,
+        status_every_s=cfg.transport.status_every_s,
+        secret=secret,
+        learner_silent_s=cfg.transport.learner_silent_s,
+    )
     log.info("actor %d connected to %s", actor_id, ",".join(endpoints.connect))
     try:
         while not stop() and not node.run_finished:

@@ -10,9 +10,19 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-RUN_SCALARS = ("transitions_per_s", "updates_per_s", "success_rate_recent", "utd_ratio",
-               "utd_lag_updates", "policy_lag_mean", "transitions_lost", "messages_rejected",
-               "actors_alive", "replay_size", "episodes")
+RUN_SCALARS = (
+    "transitions_per_s",
+    "updates_per_s",
+    "success_rate_recent",
+    "utd_ratio",
+    "utd_lag_updates",
+    "policy_lag_mean",
+    "transitions_lost",
+    "messages_rejected",
+    "actors_alive",
+    "replay_size",
+    "episodes",
+)
 """Learner status fields logged as `run/<name>` against env steps (transitions_per_s is the
 env steps/s of all actors together)."""
 
@@ -45,8 +55,14 @@ class Start:
     updates: int
 
 
-def progress_line(f: dict[str, Any], target_env_steps: int, utd_ratio: float, elapsed_s: float,
-                  start: Start, policy_mode: str) -> str:
+def progress_line(
+    f: dict[str, Any],
+    target_env_steps: int,
+    utd_ratio: float,
+    elapsed_s: float,
+    start: Start,
+    policy_mode: str,
+) -> str:
     """One line: elapsed, env steps and updates with rate and ETA, then the run's health."""
     target_updates = int(utd_ratio * target_env_steps)
     steps, updates = f["env_steps"], f["updates"]

@@ -6,9 +6,9 @@ import logging
 from pathlib import Path
 from typing import Any
 
-from dclpp_dist.learning.checkpoint import latest_checkpoint, list_checkpoints, load_checkpoint
 from dclpp_dist.config import Config
 from dclpp_dist.errors import UserError
+from dclpp_dist.learning.checkpoint import latest_checkpoint, list_checkpoints, load_checkpoint
 
 log = logging.getLogger("dclpp.resume")
 
@@ -18,8 +18,10 @@ REPLAY_DIR = "replay"
 def check_fresh_run_dir(run_dir: Path) -> None:
     """A UserError if `run_dir` already holds a run (so that it is never overwritten by accident)."""
     if list_checkpoints(run_dir):
-        raise UserError(f"{run_dir} already holds checkpoints of a run: continue it with "
-                        f"--resume {run_dir}, or choose another --run-dir")
+        raise UserError(
+            f"{run_dir} already holds checkpoints of a run: continue it with "
+            f"--resume {run_dir}, or choose another --run-dir"
+        )
 
 
 def resume_config(run_dir: Path) -> dict[str, Any]:
@@ -54,6 +56,10 @@ def restore_learner(run_dir: Path, cfg: Config, learner, replay) -> dict[str, An
         log.info("restored %d transitions of replay from %s", len(replay), replay_dir)
     except FileNotFoundError:
         log.warning("no replay snapshot in %s: resuming with an empty replay buffer", replay_dir)
-    log.info("resumed from %s: %d env steps, %d updates", path.name, counters["env_steps"],
-             learner.updates)
+    log.info(
+        "resumed from %s: %d env steps, %d updates",
+        path.name,
+        counters["env_steps"],
+        learner.updates,
+    )
     return counters

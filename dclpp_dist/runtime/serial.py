@@ -23,15 +23,25 @@ log = logging.getLogger("dclpp.serial")
 def progress_line(node: LearnerNode, started: float) -> str:
     from dclpp_dist.runtime import progress
 
-    return progress.progress_line(node.status_fields(), node.cfg.run.env_steps,
-                                  node.cfg.sac.utd_ratio, time.monotonic() - started,
-                                  node.start_counts,
-                                  "policy" if node.warm_start_done else "pid warm-start")
+    return progress.progress_line(
+        node.status_fields(),
+        node.cfg.run.env_steps,
+        node.cfg.sac.utd_ratio,
+        time.monotonic() - started,
+        node.start_counts,
+        "policy" if node.warm_start_done else "pid warm-start",
+    )
 
 
-def run_serial(cfg: Config, run_dir: str | Path, *, resume: bool = False,
-               progress_every_s: float = 10.0, out=sys.stderr,
-               should_stop=lambda: False) -> LearnerNode:
+def run_serial(
+    cfg: Config,
+    run_dir: str | Path,
+    *,
+    resume: bool = False,
+    progress_every_s: float = 10.0,
+    out=sys.stderr,
+    should_stop=lambda: False,
+) -> LearnerNode:
     """Train to `cfg.run.env_steps` in this process; returns the closed learner node.
 
     `resume`: continue from the run directory's newest checkpoint and replay snapshot (weights,
@@ -46,17 +56,33 @@ def run_serial(cfg: Config, run_dir: str | Path, *, resume: bool = False,
     learner = wiring.make_learner(cfg)
     replay = wiring.make_replay(cfg, run_dir)
     counters = restore_learner(run_dir, cfg, learner, replay) if resume else None
-    node = LearnerNode(cfg, bus, learner, replay, wiring.make_limiter(cfg), run_dir,
-                       counters=counters,
-                       scalar_logger=wiring.make_scalar_logger(cfg, run_dir))
-    actor = ActorNode(cfg.run.run_id, bus,
-                      wiring.make_actor(cfg, actor_id=0, first_episode=node.episodes),
-                      status_every_s=cfg.transport.status_every_s,
-                      # One loop, no network: a long learner poll (a checkpoint) is not silence,
-                      # and waiting on the clock would make the run depend on the machine's speed.
-                      learner_silent_s=None)
-    wiring.append_run_log(run_dir, "start", mode="serial", resume=resume,
-                          env_steps=node.env_steps, updates=learner.updates)
+    node = LearnerNode(
+        cfg,
+        bus,
+        learner,
+        replay,
+        wiring.make_limiter(cfg),
+        run_dir,
+        counters=counters,
+        scalar_logger=wiring.make_scalar_logger(cfg, run_dir),
+    )
+    actor = ActorNode(
+        cfg.run.run_id,
+        bus,
+        wiring.make_actor(cfg, actor_id=0, first_episode=node.episodes),
+        status_every_s=cfg.transport.status_every_s,
+        # One loop, no network: a long learner poll (a checkpoint) is not silence,
+        # and waiting on the clock would make the run depend on the machine's speed.
+        learner_silent_s=None,
+    )
+    wiring.append_run_log(
+        run_dir,
+        "start",
+        mode="serial",
+        resume=resume,
+        env_steps=node.env_steps,
+        updates=learner.updates,
+    )
     started = last_progress = time.monotonic()
     try:
         while not node.finished and not should_stop():
@@ -70,8 +96,14 @@ def run_serial(cfg: Config, run_dir: str | Path, *, resume: bool = False,
         node.drain()
         node.close()
         bus.close()
-        wiring.append_run_log(run_dir, "failed" if node.failed else "stop", mode="serial",
-                              env_steps=node.env_steps, updates=learner.updates,
-                              wall_time_s=round(node.wall_time_s, 1), reason=node.failed)
+        wiring.append_run_log(
+            run_dir,
+            "failed" if node.failed else "stop",
+            mode="serial",
+            env_steps=node.env_steps,
+            updates=learner.updates,
+            wall_time_s=round(node.wall_time_s, 1),
+            reason=node.failed,
+        )
     print(progress_line(node, started), file=out, flush=True)
     return node

@@ -15,11 +15,27 @@ from typing import Any
 
 STATUS_SCHEMA = 1
 COMMON_FIELDS = ("schema", "run_id", "role", "id", "host", "pid", "time", "uptime_s")
-ACTOR_FIELDS = ("env_steps", "env_steps_per_s", "episodes", "policy_version", "transitions_sent",
-                "mode")
-LEARNER_FIELDS = ("updates", "updates_per_s", "env_steps", "transitions_per_s", "replay_size",
-                  "policy_version", "actors_alive", "transitions_lost", "messages_rejected",
-                  "utd_ratio", "policy_lag_mean")
+ACTOR_FIELDS = (
+    "env_steps",
+    "env_steps_per_s",
+    "episodes",
+    "policy_version",
+    "transitions_sent",
+    "mode",
+)
+LEARNER_FIELDS = (
+    "updates",
+    "updates_per_s",
+    "env_steps",
+    "transitions_per_s",
+    "replay_size",
+    "policy_version",
+    "actors_alive",
+    "transitions_lost",
+    "messages_rejected",
+    "utd_ratio",
+    "policy_lag_mean",
+)
 ROLE_FIELDS = {"actor": ACTOR_FIELDS, "learner": LEARNER_FIELDS}
 
 
@@ -56,9 +72,15 @@ class StatusPublisherState:
         if missing:
             raise ValueError(f"status message for {self.role} lacks {missing}")
         return {
-            "schema": STATUS_SCHEMA, "run_id": self.run_id, "role": self.role, "id": self.id,
-            "host": self.host, "pid": self.pid, "time": time.time(),
-            "uptime_s": time.monotonic() - self.started_monotonic, **fields,
+            "schema": STATUS_SCHEMA,
+            "run_id": self.run_id,
+            "role": self.role,
+            "id": self.id,
+            "host": self.host,
+            "pid": self.pid,
+            "time": time.time(),
+            "uptime_s": time.monotonic() - self.started_monotonic,
+            **fields,
         }
 
 
@@ -101,23 +123,44 @@ def format_table(messages: dict[str, dict[str, Any]], now: float | None = None) 
             f"  version {m['policy_version']}  actors_alive {m['actors_alive']}  "
             f"utd {m['utd_ratio']:.2f}  lag {m['policy_lag_mean']:.1f}  "
             f"lost {m['transitions_lost']}  rejected {m['messages_rejected']}  "
-            f"age {now - m['time']:.1f}s"
-            + ("  RUN FINISHED" if m.get("run_finished") else "")
+            f"age {now - m['time']:.1f}s" + ("  RUN FINISHED" if m.get("run_finished") else "")
         )
     if not learners:
         lines.append("learner: not seen")
-    header = ("actor", "host", "pid", "mode", "steps", "steps/s", "episodes", "version", "sent",
-              "age_s")
+    header = (
+        "actor",
+        "host",
+        "pid",
+        "mode",
+        "steps",
+        "steps/s",
+        "episodes",
+        "version",
+        "sent",
+        "age_s",
+    )
     widths = (5, 14, 7, 6, 9, 8, 8, 7, 9, 5)
     lines.append("  ".join(h.rjust(w) for h, w in zip(header, widths)))
     total_steps = total_rate = total_eps = 0.0
     for m in actors:
-        row = (m["id"], m["host"], m["pid"], m["mode"], m["env_steps"], m["env_steps_per_s"],
-               m["episodes"], m["policy_version"], m["transitions_sent"], now - m["time"])
+        row = (
+            m["id"],
+            m["host"],
+            m["pid"],
+            m["mode"],
+            m["env_steps"],
+            m["env_steps_per_s"],
+            m["episodes"],
+            m["policy_version"],
+            m["transitions_sent"],
+            now - m["time"],
+        )
         lines.append("  ".join(_fmt(v, w) for v, w in zip(row, widths)))
         total_steps += m["env_steps"]
         total_rate += m["env_steps_per_s"]
         total_eps += m["episodes"]
-    lines.append(f"total: {len(actors)} actors  env_steps {int(total_steps)}  "
-                 f"{total_rate:.1f} steps/s  episodes {int(total_eps)}")
+    lines.append(
+        f"total: {len(actors)} actors  env_steps {int(total_steps)}  "
+        f"{total_rate:.1f} steps/s  episodes {int(total_eps)}"
+    )
     return "\n".join(lines)

@@ -29,40 +29,62 @@ def format_view(messages: dict[str, dict[str, Any]], now: float | None = None) -
     return format_summary(messages, now)
 
 
-def format_summary(messages: dict[str, dict[str, Any]], now: float | None = None,
-                   host_rows: int = HOST_ROWS, slowest_rows: int = SLOWEST_ROWS) -> str:
+def format_summary(
+    messages: dict[str, dict[str, Any]],
+    now: float | None = None,
+    host_rows: int = HOST_ROWS,
+    slowest_rows: int = SLOWEST_ROWS,
+) -> str:
     """Learner line(s), per-host rows (most actors first), the slowest actors, then totals."""
     now = time.time() if now is None else now
     learners = {k: m for k, m in messages.items() if m["role"] == "learner"}
     actors = [m for m in messages.values() if m["role"] == "actor"]
-    lines = format_table(learners, now).splitlines()[:max(len(learners), 1)]
+    lines = format_table(learners, now).splitlines()[: max(len(learners), 1)]
     hosts: dict[str, list[dict[str, Any]]] = defaultdict(list)
     for m in actors:
         hosts[m["host"]].append(m)
-    header = ("host", "actors", "stale", "paused", "steps/s", "sent", "episodes", "versions",
-              "age_max_s")
+    header = (
+        "host",
+        "actors",
+        "stale",
+        "paused",
+        "steps/s",
+        "sent",
+        "episodes",
+        "versions",
+        "age_max_s",
+    )
     widths = (24, 6, 5, 6, 9, 11, 8, 11, 9)
     lines.append("  ".join(h.rjust(w) for h, w in zip(header, widths)))
     ordered = sorted(hosts.items(), key=lambda kv: (-len(kv[1]), kv[0]))
     for host, group in ordered[:host_rows]:
         versions = [m["policy_version"] for m in group]
-        row = (host, len(group), sum(now - m["time"] > STALE_S for m in group),
-               sum(bool(m.get("paused")) for m in group),
-               f"{sum(m['env_steps_per_s'] for m in group):.1f}",
-               sum(m["transitions_sent"] for m in group), sum(m["episodes"] for m in group),
-               f"{min(versions)}-{max(versions)}",
-               f"{max(now - m['time'] for m in group):.1f}")
+        row = (
+            host,
+            len(group),
+            sum(now - m["time"] > STALE_S for m in group),
+            sum(bool(m.get("paused")) for m in group),
+            f"{sum(m['env_steps_per_s'] for m in group):.1f}",
+            sum(m["transitions_sent"] for m in group),
+            sum(m["episodes"] for m in group),
+            f"{min(versions)}-{max(versions)}",
+            f"{max(now - m['time'] for m in group):.1f}",
+        )
         lines.append("  ".join(str(v)[-w:].rjust(w) for v, w in zip(row, widths)))
     if len(ordered) > host_rows:
         rest = [m for _, g in ordered[host_rows:] for m in g]
         lines.append(f"... and {len(ordered) - host_rows} more hosts ({len(rest)} actors)")
     slowest = sorted(actors, key=lambda m: (m["env_steps_per_s"], m["id"]))[:slowest_rows]
     if slowest:
-        lines.append("slowest: " + "  ".join(
-            f"{m['id']}@{m['host']} {m['env_steps_per_s']:.1f}/s" for m in slowest))
+        lines.append(
+            "slowest: "
+            + "  ".join(f"{m['id']}@{m['host']} {m['env_steps_per_s']:.1f}/s" for m in slowest)
+        )
     stale = sum(now - m["time"] > STALE_S for m in actors)
-    lines.append(f"total: {len(actors)} actors on {len(hosts)} hosts ({stale} stale)  "
-                 f"env_steps {sum(m['env_steps'] for m in actors)}  "
-                 f"{sum(m['env_steps_per_s'] for m in actors):.1f} steps/s  "
-                 f"episodes {sum(m['episodes'] for m in actors)}")
+    lines.append(
+        f"total: {len(actors)} actors on {len(hosts)} hosts ({stale} stale)  "
+        f"env_steps {sum(m['env_steps'] for m in actors)}  "
+        f"{sum(m['env_steps_per_s'] for m in actors):.1f} steps/s  "
+        f"episodes {sum(m['episodes'] for m in actors)}"
+    )
     return "\n".join(lines)

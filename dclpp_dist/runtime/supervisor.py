@@ -44,8 +44,12 @@ def check_listen_endpoint(listen: str) -> None:
     """A UserError unless `listen` is a well-formed endpoint whose TCP port is free here."""
     proto, sep, address = listen.partition("/")
     host, colon, port = address.rpartition(":")
-    if not sep or not colon or not port.isdigit() or proto not in ("tcp", "udp", "tls", "quic",
-                                                                  "ws", "unixsock-stream"):
+    if (
+        not sep
+        or not colon
+        or not port.isdigit()
+        or proto not in ("tcp", "udp", "tls", "quic", "ws", "unixsock-stream")
+    ):
         raise UserError(f"--listen {listen!r}: expected PROTO/HOST:PORT, e.g. tcp/127.0.0.1:7447")
     if proto != "tcp":
         return
@@ -57,8 +61,10 @@ def check_listen_endpoint(listen: str) -> None:
         try:
             s.bind((bind_host, int(port)))
         except OSError as exc:
-            raise UserError(f"--listen {listen}: cannot listen there ({exc.strerror}); "
-                            f"pick another port, e.g. --listen tcp/127.0.0.1:{int(port) + 1}") from None
+            raise UserError(
+                f"--listen {listen}: cannot listen there ({exc.strerror}); "
+                f"pick another port, e.g. --listen tcp/127.0.0.1:{int(port) + 1}"
+            ) from None
 
 
 SIGTERM_REPEAT_S = 2.0
@@ -135,8 +141,12 @@ class ActorPool:
 
     def _start(self, slot: ActorSlot) -> None:
         slot.process = self._ctx.Process(
-            target=actor_entry, args=(self._cfg_dict, slot.actor_id, self.endpoints),
-            kwargs={"secret": self.secret}, name=f"dclpp-actor-{slot.index}", daemon=False)
+            target=actor_entry,
+            args=(self._cfg_dict, slot.actor_id, self.endpoints),
+            kwargs={"secret": self.secret},
+            name=f"dclpp-actor-{slot.index}",
+            daemon=False,
+        )
         start_shielded(slot.process)
         slot.started = time.monotonic()
         slot.restart_at = None
@@ -161,13 +171,20 @@ class ActorPool:
                 continue
             if p is not None and not p.is_alive() and slot.restart_at is None:
                 ran_s = now - slot.started
-                slot.consecutive_failures = 1 if ran_s >= STABLE_AFTER_S else (
-                    slot.consecutive_failures + 1)
-                delay = RESTART_BACKOFF_S[min(slot.consecutive_failures - 1,
-                                              len(RESTART_BACKOFF_S) - 1)]
+                slot.consecutive_failures = (
+                    1 if ran_s >= STABLE_AFTER_S else (slot.consecutive_failures + 1)
+                )
+                delay = RESTART_BACKOFF_S[
+                    min(slot.consecutive_failures - 1, len(RESTART_BACKOFF_S) - 1)
+                ]
                 slot.restart_at = now + delay
-                log.warning("actor %s exited with code %s after %.1f s; restarting in %.1f s",
-                            slot.label, p.exitcode, ran_s, delay)
+                log.warning(
+                    "actor %s exited with code %s after %.1f s; restarting in %.1f s",
+                    slot.label,
+                    p.exitcode,
+                    ran_s,
+                    delay,
+                )
             if slot.restart_at is not None and now >= slot.restart_at:
                 slot.restarts += 1
                 self._start(slot)
@@ -189,25 +206,36 @@ class ActorPool:
             stop_process(p, max(0.0, deadline - time.monotonic()))
 
 
-def run_training(cfg: Config, run_dir: Path, listen: str, *, zenoh_config: str = "",
-                 resume: bool = False, secret: bytes | None = None,
-                 poll_s: float = 0.2) -> int:
+def run_training(
+    cfg: Config,
+    run_dir: Path,
+    listen: str,
+    *,
+    zenoh_config: str = "",
+    resume: bool = False,
+    secret: bytes | None = None,
+    poll_s: float = 0.2,
+) -> int:
     """Learner + `cfg.run.actors` local actors until the run ends or a signal arrives."""
     check_listen_endpoint(listen)
     ctx = mp.get_context("spawn")
     learner_endpoints = Endpoints(listen=(listen,), zenoh_config=zenoh_config)
-    actor_endpoints = Endpoints(connect=(local_connect_endpoint(listen),),
-                                zenoh_config=zenoh_config)
+    actor_endpoints = Endpoints(
+        connect=(local_connect_endpoint(listen),), zenoh_config=zenoh_config
+    )
     stop = StopFlag().install()
-    learner = ctx.Process(target=learner_main,
-                          args=(cfg.to_dict(), str(run_dir), learner_endpoints),
-                          kwargs={"resume": resume, "secret": secret,
-                                  "local_actors": cfg.run.actors}, name="dclpp-learner")
+    learner = ctx.Process(
+        target=learner_main,
+        args=(cfg.to_dict(), str(run_dir), learner_endpoints),
+        kwargs={"resume": resume, "secret": secret, "local_actors": cfg.run.actors},
+        name="dclpp-learner",
+    )
     pool = ActorPool(cfg, actor_endpoints, list(range(cfg.run.actors)), secret=secret)
     start_shielded(learner)
     pool.start()
-    log.info("started learner (pid %d) and %d actors; run dir %s", learner.pid,
-             cfg.run.actors, run_dir)
+    log.info(
+        "started learner (pid %d) and %d actors; run dir %s", learner.pid, cfg.run.actors, run_dir
+    )
     try:
         while learner.is_alive() and not stop():
             pool.check()
@@ -226,8 +254,14 @@ def run_training(cfg: Config, run_dir: Path, listen: str, *, zenoh_config: str =
     return 0
 
 
-def run_actors(cfg: Config, endpoints: Endpoints, actor_ids: list[int | None], *,
-               secret: bytes | None = None, poll_s: float = 0.2) -> int:
+def run_actors(
+    cfg: Config,
+    endpoints: Endpoints,
+    actor_ids: list[int | None],
+    *,
+    secret: bytes | None = None,
+    poll_s: float = 0.2,
+) -> int:
     """N actor processes on this machine, restarted when they die, until a signal arrives."""
     stop = StopFlag().install()
     pool = ActorPool(cfg, endpoints, actor_ids, secret=secret)

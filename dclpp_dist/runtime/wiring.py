@@ -20,8 +20,13 @@ def make_env(cfg: Config, actor_id: int, task_stream: int = 0, first_episode: in
     """Actor `actor_id`'s env; its task stream starts at episode `first_episode` (a resume)."""
     from dclpp_dist.sim.env import NavEnv
 
-    env = NavEnv(cfg.scenario, cfg.observation, run_seed=cfg.run.seed, actor_id=actor_id,
-                 task_stream=task_stream)
+    env = NavEnv(
+        cfg.scenario,
+        cfg.observation,
+        run_seed=cfg.run.seed,
+        actor_id=actor_id,
+        task_stream=task_stream,
+    )
     env.episode_index = int(first_episode)
     return env
 
@@ -38,11 +43,15 @@ def make_actor(cfg: Config, actor_id: int, task_stream: int = 0, first_episode: 
     from dclpp_dist.runtime.actor import Actor
     from dclpp_dist.sim.expert import PIDExpert
 
-    return Actor(make_env(cfg, actor_id, task_stream, first_episode), make_policy(cfg),
-                 PIDExpert(dt_s=cfg.scenario.step_time_s),
-                 actor_id=actor_id, chunk_transitions=cfg.transport.chunk_transitions,
-                 seed=(cfg.run.seed * 1_000_003 + actor_id + task_stream
-                       + 7_919 * int(first_episode)) % 2**63)
+    return Actor(
+        make_env(cfg, actor_id, task_stream, first_episode),
+        make_policy(cfg),
+        PIDExpert(dt_s=cfg.scenario.step_time_s),
+        actor_id=actor_id,
+        chunk_transitions=cfg.transport.chunk_transitions,
+        seed=(cfg.run.seed * 1_000_003 + actor_id + task_stream + 7_919 * int(first_episode))
+        % 2**63,
+    )
 
 
 def make_learner(cfg: Config):
@@ -52,8 +61,10 @@ def make_learner(cfg: Config):
 
     device = cfg.sac.device
     if device.startswith("cuda") and not torch.cuda.is_available():
-        raise UserError(f"--device {device}: CUDA is not available in this torch build "
-                        f"(torch {torch.__version__}); install a CUDA build or use --device cpu")
+        raise UserError(
+            f"--device {device}: CUDA is not available in this torch build "
+            f"(torch {torch.__version__}); install a CUDA build or use --device cpu"
+        )
     # Network initialisation, SAC noise and replay sampling follow the run seed.
     torch.manual_seed(cfg.run.seed)
     return Learner(cfg.model, cfg.sac, cfg.observation.variant, device=device)
@@ -68,8 +79,9 @@ def make_replay(cfg: Config, run_dir: Path):
 def make_limiter(cfg: Config):
     from dclpp_dist.learning.replay import UTDRateLimiter
 
-    return UTDRateLimiter(cfg.sac.utd_ratio, cfg.replay.utd_error_buffer_updates,
-                          cfg.sac.batch_size)
+    return UTDRateLimiter(
+        cfg.sac.utd_ratio, cfg.replay.utd_error_buffer_updates, cfg.sac.batch_size
+    )
 
 
 def make_scalar_logger(cfg: Config, run_dir: Path):
@@ -83,7 +95,9 @@ def make_scalar_logger(cfg: Config, run_dir: Path):
 
             return TensorboardLogger(exp_name="train", log_dir=log_dir)
         except Exception as exc:  # tensorboard is an optional extra
-            raise UserError(f"run.logger=tensorboard needs `pip install tensorboard` ({exc})") from None
+            raise UserError(
+                f"run.logger=tensorboard needs `pip install tensorboard` ({exc})"
+            ) from None
     return CSVLogger(exp_name="train", log_dir=log_dir)
 
 
@@ -98,15 +112,24 @@ def code_commit() -> str:
     if os.environ.get("DCLPP_GIT_COMMIT"):
         return os.environ["DCLPP_GIT_COMMIT"]
     try:
-        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).resolve().parent,
-                             capture_output=True, text=True, timeout=10)
+        out = subprocess.run(
+            ["git", "rev-parse", "HEAD"],
+            cwd=Path(__file__).resolve().parent,
+            capture_output=True,
+            text=True,
+            timeout=10,
+        )
     except (OSError, subprocess.SubprocessError):
         return "unknown"
     if out.returncode != 0:
         return "unknown"
-    dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
-                           cwd=Path(__file__).resolve().parent, capture_output=True, text=True,
-                           timeout=10).stdout.strip()
+    dirty = subprocess.run(
+        ["git", "status", "--porcelain", "--untracked-files=no"],
+        cwd=Path(__file__).resolve().parent,
+        capture_output=True,
+        text=True,
+        timeout=10,
+    ).stdout.strip()
     return out.stdout.strip() + ("-dirty" if dirty else "")
 
 
@@ -117,11 +140,16 @@ def append_run_log(run_dir: Path, event: str, **fields) -> None:
 
     from dclpp_dist import __version__
 
-    record = {"event": event,
-              "time": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-              "commit": code_commit(), "package_version": __version__,
-              "host": platform.node(), "machine": f"{platform.machine()}, {os.cpu_count()} CPUs",
-              "argv": sys.argv[1:], **fields}
+    record = {
+        "event": event,
+        "time": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "commit": code_commit(),
+        "package_version": __version__,
+        "host": platform.node(),
+        "machine": f"{platform.machine()}, {os.cpu_count()} CPUs",
+        "argv": sys.argv[1:],
+        **fields,
+    }
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     with open(run_dir / RUN_LOG, "a", encoding="utf-8") as f:
@@ -159,5 +187,8 @@ def set_actor_threads() -> None:
 
 
 def setup_logging(level: str = "INFO") -> None:
-    logging.basicConfig(stream=sys.stderr, level=getattr(logging, level.upper(), logging.INFO),
-                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    logging.basicConfig(
+        stream=sys.stderr,
+        level=getattr(logging, level.upper(), logging.INFO),
+        format="%(asctime)s %(name)s %(levelname)s %(message)s",
+    )

@@ -31,9 +31,11 @@ def polygon_area_perimeter(vertices: np.ndarray) -> tuple[float, float]:
 def field_density(world_size_m: float, shapes: list[np.ndarray]) -> dict[str, float]:
     """Area fraction and mean free path [m] of one layout of obstacle outlines."""
     areas, perimeters = zip(*(polygon_area_perimeter(s) for s in shapes)) if shapes else ((), ())
-    world = world_size_m ** 2
+    world = world_size_m**2
     total_area, total_perimeter = float(sum(areas)), float(sum(perimeters))
-    free_path = math.inf if total_perimeter == 0 else math.pi * (world - total_area) / total_perimeter
+    free_path = (
+        math.inf if total_perimeter == 0 else math.pi * (world - total_area) / total_perimeter
+    )
     return {"area_fraction": total_area / world, "mean_free_path_m": free_path}
 
 
@@ -41,10 +43,16 @@ def scenario_density(scenario: ScenarioConfig, n_tasks: int = 100) -> dict[str, 
     """Mean area fraction and mean free path over the first `n_tasks` validation layouts."""
     from dclpp_dist.sim.env import sample_task, validation_tasks
 
-    per_task = [field_density(scenario.world_size_m,
-                              [o.vertices for o in sample_task(scenario, task).obstacles])
-                for task in validation_tasks()[:n_tasks]]
-    return {"area_fraction": float(np.mean([d["area_fraction"] for d in per_task])),
-            "mean_free_path_m": float(np.mean([d["mean_free_path_m"] for d in per_task])),
-            "n_obstacles": scenario.n_obstacles, "world_size_m": scenario.world_size_m,
-            "n_tasks": len(per_task)}
+    per_task = [
+        field_density(
+            scenario.world_size_m, [o.vertices for o in sample_task(scenario, task).obstacles]
+        )
+        for task in validation_tasks()[:n_tasks]
+    ]
+    return {
+        "area_fraction": float(np.mean([d["area_fraction"] for d in per_task])),
+        "mean_free_path_m": float(np.mean([d["mean_free_path_m"] for d in per_task])),
+        "n_obstacles": scenario.n_obstacles,
+        "world_size_m": scenario.world_size_m,
+        "n_tasks": len(per_task),
+    }

@@ -46,8 +46,8 @@ from tensordict import TensorDict
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
-from dclpp_dist.sim import geometry, observation
 from dclpp_dist.config import STATE_DIM, VARIANT_CHANNELS, ObservationConfig, ScenarioConfig
+from dclpp_dist.sim import geometry, observation
 from dclpp_dist.sim.reward import step_events, step_reward
 
 # ---------------------------------------------------------------------------------------- tasks
@@ -73,8 +73,9 @@ class TaskSpec:
     speed_limit_mps: float | None = None
 
 
-def validation_tasks(speed_limits_mps: tuple[float, ...] = PAPER_SPEED_LIMITS_MPS,
-                     ) -> list[TaskSpec]:
+def validation_tasks(
+    speed_limits_mps: tuple[float, ...] = PAPER_SPEED_LIMITS_MPS,
+) -> list[TaskSpec]:
     """The 100 validation tasks: seeds 4,000,001-4,000,100 in consecutive near-equal L groups
     (33, 33, 34 for three limits; the last group takes the remainder)."""
     k = len(speed_limits_mps)
@@ -98,8 +99,9 @@ def task_for_seed(seed: int) -> TaskSpec:
     return TaskSpec(seed, None)
 
 
-def training_task_seed(run_seed: int, actor_id: int, episode_index: int,
-                       task_stream: int = 0) -> int:
+def training_task_seed(
+    run_seed: int, actor_id: int, episode_index: int, task_stream: int = 0
+) -> int:
     """Seed of an actor's `episode_index`-th training task; pure, in [2^32, 2^62).
 
     `task_stream` (0: serial mode's) tells apart processes of one actor id: a restarted actor
@@ -194,8 +196,14 @@ def _sample_shape(rng: np.random.Generator) -> tuple[np.ndarray, bool]:
 def robot_polygon(pose, half_length_m: float, half_width_m: float) -> shapely.Polygon:
     """The robot rectangle at pose (x, y, yaw), world frame."""
     x, y, yaw = (float(p) for p in pose)
-    corners = np.array([[half_length_m, half_width_m], [-half_length_m, half_width_m],
-                        [-half_length_m, -half_width_m], [half_length_m, -half_width_m]])
+    corners = np.array(
+        [
+            [half_length_m, half_width_m],
+            [-half_length_m, half_width_m],
+            [-half_length_m, -half_width_m],
+            [half_length_m, -half_width_m],
+        ]
+    )
     c, s = math.cos(yaw), math.sin(yaw)
     return shapely.Polygon(corners @ np.array([[c, s], [-s, c]]) + (x, y))
 
@@ -218,14 +226,23 @@ def sample_task(scenario: ScenarioConfig, task: TaskSpec) -> TaskLayout:
         lo, hi = min(radius, size / 2), max(size - radius, size / 2)
         for _try in range(_PLACEMENT_TRIES):
             p = rng.uniform(lo, hi, 2)
-            if all(np.hypot(*(p - o.position)) >= radius + o.radius_m + OBSTACLE_GAP_M
-                   for o in obstacles):
+            if all(
+                np.hypot(*(p - o.position)) >= radius + o.radius_m + OBSTACLE_GAP_M
+                for o in obstacles
+            ):
                 break
         goal = rng.uniform(margin, size - margin, 2)
         speed = rng.uniform(0.0, limit)
-        obstacles.append(ObstacleLayout(vertices=vertices, position=p, goal=goal,
-                                        speed_mps=float(speed), is_circle=is_circle,
-                                        radius_m=radius))
+        obstacles.append(
+            ObstacleLayout(
+                vertices=vertices,
+                position=p,
+                goal=goal,
+                speed_mps=float(speed),
+                is_circle=is_circle,
+                radius_m=radius,
+            )
+        )
 
     shapes = [shapely.Polygon(o.vertices + o.position) for o in obstacles]
     a, b = scenario.robot_half_length_m, scenario.robot_half_width_m
@@ -255,12 +272,19 @@ def sample_task(scenario: ScenarioConfig, task: TaskSpec) -> TaskLayout:
     else:
         raise RuntimeError(f"task {task.seed}: no goal {lo_d}-{hi_d or 'inf'} m from the start")
 
-    return TaskLayout(seed=int(task.seed), speed_limit_mps=limit, accel_v_mps2=float(accel_v),
-                      accel_omega_radps2=float(accel_w), start=start, goal=goal,
-                      obstacles=tuple(obstacles))
+    return TaskLayout(
+        seed=int(task.seed),
+        speed_limit_mps=limit,
+        accel_v_mps2=float(accel_v),
+        accel_omega_radps2=float(accel_w),
+        start=start,
+        goal=goal,
+        obstacles=tuple(obstacles),
+    )
 
 
 # ------------------------------------------------------------------------------- robot control
+
 
 def velocity_targets(action, v_max_mps: float, omega_max_radps: float) -> tuple[float, float]:
     """(a_v, a_ω) in [-1, 1]^2, clipped -> (v, ω) targets ((a_v + 1) v_max / 2, a_ω ω_max)."""
@@ -272,8 +296,9 @@ def velocity_targets(action, v_max_mps: float, omega_max_radps: float) -> tuple[
     return (a_v + 1.0) * v_max_mps / 2.0, a_w * omega_max_radps
 
 
-def accel_bounded(target: float, current: float, accel: float, dt: float, low: float,
-                  high: float) -> float:
+def accel_bounded(
+    target: float, current: float, accel: float, dt: float, low: float, high: float
+) -> float:
     """`target` moved at most accel * dt away from `current`, then clipped to [low, high]."""
     step = accel * dt
     return min(max(min(max(target, current - step), current + step), low), high)
@@ -284,9 +309,16 @@ def wrap_to_pi(angle: float) -> float:
     return (angle + math.pi) % (2 * math.pi) - math.pi
 
 
-def add_range_noise(ranges: np.ndarray, valid: np.ndarray, rng: np.random.Generator, *,
-                    uniform_m: float, relative_std: float, range_min_m: float,
-                    range_max_m: float) -> tuple[np.ndarray, np.ndarray]:
+def add_range_noise(
+    ranges: np.ndarray,
+    valid: np.ndarray,
+    rng: np.random.Generator,
+    *,
+    uniform_m: float,
+    relative_std: float,
+    range_min_m: float,
+    range_max_m: float,
+) -> tuple[np.ndarray, np.ndarray]:
     """Paper range noise U[-u, u] + N(0, (s r)^2) on valid beams (N,); a noisy return outside
     [range_min, range_max] is lost (read range_max, or range_min in the blind zone)."""
     n = ranges.shape[0]
@@ -301,44 +333,88 @@ def add_range_noise(ranges: np.ndarray, valid: np.ndarray, rng: np.random.Genera
 
 # ---------------------------------------------------------------------------------------- world
 
+
 def _structure(s: ScenarioConfig) -> tuple:
     """The ScenarioConfig fields fixed when the IR-SIM world is built (the rest are per episode)."""
-    return (s.world_size_m, s.step_time_s, s.n_obstacles, s.n_obstacles_consider_robot,
-            s.robot_half_length_m, s.robot_half_width_m, s.v_max_mps, s.omega_max_radps,
-            s.goal_threshold_m, s.lidar_beams, s.lidar_range_min_m, s.lidar_range_max_m)
+    return (
+        s.world_size_m,
+        s.step_time_s,
+        s.n_obstacles,
+        s.n_obstacles_consider_robot,
+        s.robot_half_length_m,
+        s.robot_half_width_m,
+        s.v_max_mps,
+        s.omega_max_radps,
+        s.goal_threshold_m,
+        s.lidar_beams,
+        s.lidar_range_min_m,
+        s.lidar_range_max_m,
+    )
 
 
 def world_config(s: ScenarioConfig) -> dict[str, Any]:
     """The IR-SIM YAML content of the scenario's world (obstacle shapes, states: placeholders)."""
     size = s.world_size_m
     margin = _interior_margin(size)
-    lidar = {"name": "fmcw_lidar2d", "number": s.lidar_beams, "range_min": s.lidar_range_min_m,
-             "range_max": s.lidar_range_max_m,
-             # The increment is range / (number - 1): a full 2π would duplicate a beam.
-             "angle_range": 2 * math.pi * (s.lidar_beams - 1) / s.lidar_beams,
-             "noise": False, "motion_compensate": False, "velocity_noise_std": 0.0}
-    robot = {"kinematics": {"name": "diff"},
-             "shape": {"name": "rectangle", "length": 2 * s.robot_half_length_m,
-                       "width": 2 * s.robot_half_width_m},
-             "state": [size / 2, size / 2, 0.0], "goal": [size / 2 + 1, size / 2, 0.0],
-             "vel_min": [0.0, -s.omega_max_radps], "vel_max": [s.v_max_mps, s.omega_max_radps],
-             "goal_threshold": s.goal_threshold_m, "sensors": [lidar]}
+    lidar = {
+        "name": "fmcw_lidar2d",
+        "number": s.lidar_beams,
+        "range_min": s.lidar_range_min_m,
+        "range_max": s.lidar_range_max_m,
+        # The increment is range / (number - 1): a full 2π would duplicate a beam.
+        "angle_range": 2 * math.pi * (s.lidar_beams - 1) / s.lidar_beams,
+        "noise": False,
+        "motion_compensate": False,
+        "velocity_noise_std": 0.0,
+    }
+    robot = {
+        "kinematics": {"name": "diff"},
+        "shape": {
+            "name": "rectangle",
+            "length": 2 * s.robot_half_length_m,
+            "width": 2 * s.robot_half_width_m,
+        },
+        "state": [size / 2, size / 2, 0.0],
+        "goal": [size / 2 + 1, size / 2, 0.0],
+        "vel_min": [0.0, -s.omega_max_radps],
+        "vel_max": [s.v_max_mps, s.omega_max_radps],
+        "goal_threshold": s.goal_threshold_m,
+        "sensors": [lidar],
+    }
     obstacles = []
     for i in range(s.n_obstacles):
         roles = "all" if i < s.n_obstacles_consider_robot else "obstacle"
-        obstacles.append({
-            "kinematics": {"name": "omni"},
-            "shape": {"name": "polygon", "vertices": [[-0.2, -0.2], [0.2, -0.2], [0.2, 0.2]]},
-            "state": [1.0 + i * 0.01, 1.0, 0.0], "goal": [size / 2, size / 2, 0.0],
-            "vel_min": [-1.0, -1.0], "vel_max": [1.0, 1.0],
-            "goal_threshold": OBSTACLE_GOAL_THRESHOLD_M,
-            "behavior": {"name": "rvo", "target_roles": roles, "vxmax": 1.0, "vymax": 1.0,
-                         "wander": True, "range_low": [margin, margin, -math.pi],
-                         "range_high": [size - margin, size - margin, math.pi]},
-        })
-    return {"world": {"height": size, "width": size, "step_time": s.step_time_s,
-                      "collision_mode": "unobstructed_obstacles", "control_mode": "auto"},
-            "robot": [robot], "obstacle": obstacles or None}
+        obstacles.append(
+            {
+                "kinematics": {"name": "omni"},
+                "shape": {"name": "polygon", "vertices": [[-0.2, -0.2], [0.2, -0.2], [0.2, 0.2]]},
+                "state": [1.0 + i * 0.01, 1.0, 0.0],
+                "goal": [size / 2, size / 2, 0.0],
+                "vel_min": [-1.0, -1.0],
+                "vel_max": [1.0, 1.0],
+                "goal_threshold": OBSTACLE_GOAL_THRESHOLD_M,
+                "behavior": {
+                    "name": "rvo",
+                    "target_roles": roles,
+                    "vxmax": 1.0,
+                    "vymax": 1.0,
+                    "wander": True,
+                    "range_low": [margin, margin, -math.pi],
+                    "range_high": [size - margin, size - margin, math.pi],
+                },
+            }
+        )
+    return {
+        "world": {
+            "height": size,
+            "width": size,
+            "step_time": s.step_time_s,
+            "collision_mode": "unobstructed_obstacles",
+            "control_mode": "auto",
+        },
+        "robot": [robot],
+        "obstacle": obstacles or None,
+    }
 
 
 def _make_irsim(config: dict[str, Any]):
@@ -351,8 +427,9 @@ def _make_irsim(config: dict[str, Any]):
         with open(path, "w") as f:
             yaml.safe_dump(config, f)
         # ERROR: IR-SIM's per-step warnings (velocity clipping, collisions) cost ~3 %.
-        return irsim.make(path, disable_all_plot=True, display=False, headless=True,
-                          log_level="ERROR")
+        return irsim.make(
+            path, disable_all_plot=True, display=False, headless=True, log_level="ERROR"
+        )
 
 
 class SimWorld:
@@ -487,15 +564,27 @@ def shared_world(scenario: ScenarioConfig) -> SimWorld:
 
 # ------------------------------------------------------------------------------------- TorchRL
 
-def state_vector(pose, velocity, goal, scenario: ScenarioConfig, accel_v_mps2: float,
-                 accel_omega_radps2: float) -> np.ndarray:
+
+def state_vector(
+    pose, velocity, goal, scenario: ScenarioConfig, accel_v_mps2: float, accel_omega_radps2: float
+) -> np.ndarray:
     """s of eq. (2): [d_g, φ_g, v, ω, v_max, ω_max, a_v,max, a_ω,max], (8,) float32; φ_g is the
     goal bearing in the body frame, wrapped to [-π, π)."""
     x, y, yaw = pose
     dx, dy = float(goal[0]) - x, float(goal[1]) - y
-    return np.array([math.hypot(dx, dy), wrap_to_pi(math.atan2(dy, dx) - yaw),
-                     velocity[0], velocity[1], scenario.v_max_mps, scenario.omega_max_radps,
-                     accel_v_mps2, accel_omega_radps2], dtype=np.float32)
+    return np.array(
+        [
+            math.hypot(dx, dy),
+            wrap_to_pi(math.atan2(dy, dx) - yaw),
+            velocity[0],
+            velocity[1],
+            scenario.v_max_mps,
+            scenario.omega_max_radps,
+            accel_v_mps2,
+            accel_omega_radps2,
+        ],
+        dtype=np.float32,
+    )
 
 
 _TRUE, _FALSE = torch.tensor([True]), torch.tensor([False])
@@ -509,8 +598,15 @@ def _flag(value: bool, device) -> torch.Tensor:
 class _Episode:
     """Per-episode counters, kept off the env: EnvBase/nn.Module attribute writes cost ~7 µs."""
 
-    __slots__ = ("steps", "path_length_m", "last_xy", "goal_distance_m", "events",
-                 "last_ranges", "last_valid")
+    __slots__ = (
+        "steps",
+        "path_length_m",
+        "last_xy",
+        "goal_distance_m",
+        "events",
+        "last_ranges",
+        "last_valid",
+    )
 
     def __init__(self) -> None:
         self.steps = 0
@@ -541,8 +637,16 @@ class NavEnv(EnvBase):
     rendering), `env.world` the `SimWorld`, `env.layout` the current `TaskLayout`.
     """
 
-    def __init__(self, scenario: ScenarioConfig, observation: ObservationConfig, *,
-                 run_seed: int = 0, actor_id: int = 0, task_stream: int = 0, device="cpu"):
+    def __init__(
+        self,
+        scenario: ScenarioConfig,
+        observation: ObservationConfig,
+        *,
+        run_seed: int = 0,
+        actor_id: int = 0,
+        task_stream: int = 0,
+        device="cpu",
+    ):
         super().__init__(device=device, batch_size=torch.Size([]))
         self.scenario_config = scenario
         self.obs_config = observation
@@ -552,8 +656,9 @@ class NavEnv(EnvBase):
         self.episode_index = 0
         self.world = shared_world(scenario)
         self._variant = observation.variant
-        self._footprint = geometry.Rectangle(scenario.robot_half_length_m,
-                                             scenario.robot_half_width_m)
+        self._footprint = geometry.Rectangle(
+            scenario.robot_half_length_m, scenario.robot_half_width_m
+        )
         self._angles = np.asarray(self.world.lidar.angle_list, dtype=np.float64).copy()
         self._make_specs(observation.n_bins, VARIANT_CHANNELS[observation.variant])
         self.layout: TaskLayout | None = None
@@ -568,11 +673,16 @@ class NavEnv(EnvBase):
         self.observation_spec = Composite(
             points=Unbounded(shape=(n_bins, channels), dtype=torch.float32, device=d),
             state=Unbounded(shape=(STATE_DIM,), dtype=torch.float32, device=d),
-            arrived=flag.clone(), collided=flag.clone(), left_world=flag.clone(), device=d)
+            arrived=flag.clone(),
+            collided=flag.clone(),
+            left_world=flag.clone(),
+            device=d,
+        )
         self.action_spec = Bounded(low=-1.0, high=1.0, shape=(2,), dtype=torch.float32, device=d)
         self.reward_spec = Unbounded(shape=(1,), dtype=torch.float32, device=d)
-        self.done_spec = Composite(done=flag.clone(), terminated=flag.clone(),
-                                   truncated=flag.clone(), device=d)
+        self.done_spec = Composite(
+            done=flag.clone(), terminated=flag.clone(), truncated=flag.clone(), device=d
+        )
 
     @property
     def sim(self):
@@ -605,8 +715,10 @@ class NavEnv(EnvBase):
     def reset_layout(self, layout: TaskLayout) -> TensorDict:
         """Reset to a hand-made layout (tests, replays); its `seed` seeds IR-SIM and the noise."""
         if len(layout.obstacles) != len(self.world.obstacles):
-            raise ValueError(f"layout has {len(layout.obstacles)} obstacles, the world "
-                             f"{len(self.world.obstacles)}")
+            raise ValueError(
+                f"layout has {len(layout.obstacles)} obstacles, the world "
+                f"{len(self.world.obstacles)}"
+            )
         self._pending_layout = layout
         try:
             return self.reset()
@@ -616,8 +728,11 @@ class NavEnv(EnvBase):
     def _next_task(self, tensordict: TensorDict | None) -> TaskSpec:
         seed = tensordict.get("task_seed", None) if tensordict is not None else None
         if seed is None:
-            task = TaskSpec(training_task_seed(self.run_seed, self.actor_id, self.episode_index,
-                                               self.task_stream))
+            task = TaskSpec(
+                training_task_seed(
+                    self.run_seed, self.actor_id, self.episode_index, self.task_stream
+                )
+            )
             self.episode_index += 1
             return task
         task = task_for_seed(int(seed))
@@ -639,16 +754,31 @@ class NavEnv(EnvBase):
         ep = self._episode = _Episode()
         pose = self.world.robot_pose
         ep.last_xy = pose[:2]
-        state = state_vector(pose, (0.0, 0.0), layout.goal, self.scenario_config,
-                             layout.accel_v_mps2, layout.accel_omega_radps2)
+        state = state_vector(
+            pose,
+            (0.0, 0.0),
+            layout.goal,
+            self.scenario_config,
+            layout.accel_v_mps2,
+            layout.accel_omega_radps2,
+        )
         ep.goal_distance_m = math.hypot(layout.goal[0] - pose[0], layout.goal[1] - pose[1])
         d = self.device
         no = _flag(False, d)
-        return TensorDict({"points": torch.from_numpy(self._observe(pose)).to(d),
-                           "state": torch.from_numpy(state).to(d),
-                           "arrived": no, "collided": no.clone(), "left_world": no.clone(),
-                           "done": no.clone(), "terminated": no.clone(),
-                           "truncated": no.clone()}, batch_size=[], device=d)
+        return TensorDict(
+            {
+                "points": torch.from_numpy(self._observe(pose)).to(d),
+                "state": torch.from_numpy(state).to(d),
+                "arrived": no,
+                "collided": no.clone(),
+                "left_world": no.clone(),
+                "done": no.clone(),
+                "terminated": no.clone(),
+                "truncated": no.clone(),
+            },
+            batch_size=[],
+            device=d,
+        )
 
     # -- step
     def _step(self, tensordict: TensorDict) -> TensorDict:
@@ -662,13 +792,21 @@ class NavEnv(EnvBase):
         here, see `sim_robot.py`)."""
         world, s = self.world, self.scenario_config
         if world.owner is not self:
-            raise RuntimeError("the shared IR-SIM world was reset by another NavEnv of this "
-                               "process; reset this env before stepping it")
+            raise RuntimeError(
+                "the shared IR-SIM world was reset by another NavEnv of this "
+                "process; reset this env before stepping it"
+            )
         layout = self.layout
         v_now, w_now = world.robot_velocity
         v = accel_bounded(v_t, v_now, layout.accel_v_mps2, s.step_time_s, 0.0, s.v_max_mps)
-        w = accel_bounded(w_t, w_now, layout.accel_omega_radps2, s.step_time_s,
-                          -s.omega_max_radps, s.omega_max_radps)
+        w = accel_bounded(
+            w_t,
+            w_now,
+            layout.accel_omega_radps2,
+            s.step_time_s,
+            -s.omega_max_radps,
+            s.omega_max_radps,
+        )
         world.step(v, w)
         ep = self._episode
         ep.steps += 1
@@ -678,45 +816,72 @@ class NavEnv(EnvBase):
         ep.last_xy = pose[:2]
         previous = ep.goal_distance_m
         ep.goal_distance_m = math.hypot(layout.goal[0] - pose[0], layout.goal[1] - pose[1])
-        events = step_events(ep.goal_distance_m, world.collided, pose[0], pose[1],
-                             world_size_m=s.world_size_m, goal_threshold_m=s.goal_threshold_m,
-                             step_count=ep.steps, max_steps=s.max_steps)
+        events = step_events(
+            ep.goal_distance_m,
+            world.collided,
+            pose[0],
+            pose[1],
+            world_size_m=s.world_size_m,
+            goal_threshold_m=s.goal_threshold_m,
+            step_count=ep.steps,
+            max_steps=s.max_steps,
+        )
         ep.events = (events.arrived, events.collided, events.left_world, events.truncated)
         r = step_reward(previous, ep.goal_distance_m, events)
-        state = state_vector(pose, world.robot_velocity, layout.goal, s, layout.accel_v_mps2,
-                             layout.accel_omega_radps2)
+        state = state_vector(
+            pose,
+            world.robot_velocity,
+            layout.goal,
+            s,
+            layout.accel_v_mps2,
+            layout.accel_omega_radps2,
+        )
         d = self.device
-        return TensorDict({"points": torch.from_numpy(self._observe(pose)).to(d),
-                           "state": torch.from_numpy(state).to(d),
-                           "reward": torch.from_numpy(np.array([r], np.float32)).to(d),
-                           "done": _flag(events.done, d),
-                           "terminated": _flag(events.terminated, d),
-                           "truncated": _flag(events.truncated, d),
-                           "arrived": _flag(events.arrived, d),
-                           "collided": _flag(events.collided, d),
-                           "left_world": _flag(events.left_world, d)},
-                          batch_size=[], device=d)
+        return TensorDict(
+            {
+                "points": torch.from_numpy(self._observe(pose)).to(d),
+                "state": torch.from_numpy(state).to(d),
+                "reward": torch.from_numpy(np.array([r], np.float32)).to(d),
+                "done": _flag(events.done, d),
+                "terminated": _flag(events.terminated, d),
+                "truncated": _flag(events.truncated, d),
+                "arrived": _flag(events.arrived, d),
+                "collided": _flag(events.collided, d),
+                "left_world": _flag(events.left_world, d),
+            },
+            batch_size=[],
+            device=d,
+        )
 
     def _observe(self, pose) -> np.ndarray:
         """Noisy scan -> the variant's (n_bins, C) float32 point features."""
         s, lidar = self.scenario_config, self.world.lidar
         ranges, valid = add_range_noise(
-            lidar.range_data, lidar.valid, self._noise_rng, uniform_m=s.range_noise_uniform_m,
-            relative_std=s.range_noise_relative_std, range_min_m=s.lidar_range_min_m,
-            range_max_m=s.lidar_range_max_m)
+            lidar.range_data,
+            lidar.valid,
+            self._noise_rng,
+            uniform_m=s.range_noise_uniform_m,
+            relative_std=s.range_noise_relative_std,
+            range_min_m=s.lidar_range_min_m,
+            range_max_m=s.lidar_range_max_m,
+        )
         self._episode.last_ranges, self._episode.last_valid = ranges, valid
         radial = relative = None
         if self._variant == "f1":
             radial = np.where(valid, lidar.radial_velocity, 0.0)
         elif self._variant == "g2":
             relative = self.relative_velocity_body(pose, valid)
-        return observation.observe(self._variant, ranges, self._angles, valid, radial, relative,
-                                   **self._pooling())
+        return observation.observe(
+            self._variant, ranges, self._angles, valid, radial, relative, **self._pooling()
+        )
 
     def _pooling(self) -> dict[str, Any]:
-        return {"n_bins": self.obs_config.n_bins,
-                "range_max": self.scenario_config.lidar_range_max_m,
-                "footprint": self._footprint, "rule": self.obs_config.pooling_rule}
+        return {
+            "n_bins": self.obs_config.n_bins,
+            "range_max": self.scenario_config.lidar_range_max_m,
+            "footprint": self._footprint,
+            "rule": self.obs_config.pooling_rule,
+        }
 
     def empty_points(self) -> np.ndarray:
         """The (n_bins, C) "points" of a scan with every bin empty (no obstacle in range)."""
@@ -739,14 +904,34 @@ class NavEnv(EnvBase):
         """The current (or just ended) episode, for the evaluator and the actor's statistics."""
         ep = self._episode
         arrived, collided, left, truncated = ep.events
-        return {"task_seed": int(self._task.seed),
-                "speed_limit_mps": float(self.layout.speed_limit_mps) if self.layout else None,
-                "steps": ep.steps, "time_s": ep.steps * self.scenario_config.step_time_s,
-                "path_length_m": ep.path_length_m, "arrived": arrived, "collided": collided,
-                "left_world": left, "truncated": truncated}
+        return {
+            "task_seed": int(self._task.seed),
+            "speed_limit_mps": float(self.layout.speed_limit_mps) if self.layout else None,
+            "steps": ep.steps,
+            "time_s": ep.steps * self.scenario_config.step_time_s,
+            "path_length_m": ep.path_length_m,
+            "arrived": arrived,
+            "collided": collided,
+            "left_world": left,
+            "truncated": truncated,
+        }
 
 
-__all__ = ["NavEnv", "ObstacleLayout", "SimWorld", "TaskLayout", "TaskSpec", "accel_bounded",
-           "add_range_noise", "is_validation_seed", "sample_task", "shared_world", "state_vector",
-           "task_for_seed", "training_task_seed", "validation_tasks", "velocity_targets",
-           "world_config"]
+__all__ = [
+    "NavEnv",
+    "ObstacleLayout",
+    "SimWorld",
+    "TaskLayout",
+    "TaskSpec",
+    "accel_bounded",
+    "add_range_noise",
+    "is_validation_seed",
+    "sample_task",
+    "shared_world",
+    "state_vector",
+    "task_for_seed",
+    "training_task_seed",
+    "validation_tasks",
+    "velocity_targets",
+    "world_config",
+]

@@ -22,8 +22,15 @@ import numpy as np
 class PIDExpert:
     """Goal-seeking PID controller on the state vector; `act(state (8,)) -> action (2,)`."""
 
-    def __init__(self, kp: float = 2.5, ki: float = 0.05, kd: float = 0.2, dt_s: float = 0.1,
-                 drive_bearing_rad: float = math.pi / 3, integral_limit: float = 1.0):
+    def __init__(
+        self,
+        kp: float = 2.5,
+        ki: float = 0.05,
+        kd: float = 0.2,
+        dt_s: float = 0.1,
+        drive_bearing_rad: float = math.pi / 3,
+        integral_limit: float = 1.0,
+    ):
         self.kp, self.ki, self.kd = kp, ki, kd
         self.dt_s = dt_s
         self.drive_bearing_rad = drive_bearing_rad
@@ -39,8 +46,9 @@ class PIDExpert:
     def act(self, state: np.ndarray) -> np.ndarray:
         """Normalised (a_v, a_ω) in [-1, 1]^2, float32 (2,), for the state s of eq. (2)."""
         d, phi, _v, _w, v_max, w_max, a_v, a_w = (float(x) for x in np.asarray(state)[:8])
-        self._integral = min(max(self._integral + phi * self.dt_s, -self.integral_limit),
-                             self.integral_limit)
+        self._integral = min(
+            max(self._integral + phi * self.dt_s, -self.integral_limit), self.integral_limit
+        )
         derivative = 0.0 if self._previous is None else (phi - self._previous) / self.dt_s
         self._previous = phi
         w_cmd = self.kp * phi + self.ki * self._integral + self.kd * derivative

@@ -7,7 +7,6 @@ region B, and `clearance` is the unsigned distance dist(p, B) of eq. (3): zero o
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Union
 
 import numpy as np
 
@@ -74,7 +73,7 @@ class Polygon:
         return hash(self.vertices.tobytes())
 
 
-Footprint = Union[Rectangle, Circle, Polygon]
+Footprint = Rectangle | Circle | Polygon
 
 
 def _rectangle_clearance(x: np.ndarray, y: np.ndarray, a: float, b: float) -> np.ndarray:
@@ -159,8 +158,9 @@ def scan_to_points(ranges, angles, sensor_pose=(0.0, 0.0, 0.0)) -> np.ndarray:
     return out
 
 
-def rollout_clearance(points, velocity, footprint: Footprint, step_s: float,
-                      n_steps: int) -> np.ndarray:
+def rollout_clearance(
+    points, velocity, footprint: Footprint, step_s: float, n_steps: int
+) -> np.ndarray:
     """Eq. (6): δ(τ_k) = dist(p + u τ_k, B) for τ_k = k·step_s, k = 1..n_steps.
 
     points, velocity (..., 2) body frame [m], [m/s] -> (..., n_steps) [m]. Fixed orientation:
@@ -174,5 +174,13 @@ def rollout_clearance(points, velocity, footprint: Footprint, step_s: float,
     return clearance_xy(x, y, footprint)
 
 
-__all__ = ["Circle", "Footprint", "Polygon", "Rectangle", "clearance", "clearance_xy",
-           "rollout_clearance", "scan_to_points"]
+__all__ = [
+    "Circle",
+    "Footprint",
+    "Polygon",
+    "Rectangle",
+    "clearance",
+    "clearance_xy",
+    "rollout_clearance",
+    "scan_to_points",
+]

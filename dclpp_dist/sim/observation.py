@@ -81,9 +81,16 @@ def _mean_bin_angles(angles_binned: np.ndarray) -> np.ndarray:
     return first[:, 0] + offset.sum(axis=1) / angles_binned.shape[1]
 
 
-def pool_scan(ranges, angles, valid, n_bins: int = 90, range_max: float = 15.0,
-              sensor_pose=(0.0, 0.0, 0.0), footprint: Footprint = PAPER_FOOTPRINT,
-              rule: str = "range") -> PooledScan:
+def pool_scan(
+    ranges,
+    angles,
+    valid,
+    n_bins: int = 90,
+    range_max: float = 15.0,
+    sensor_pose=(0.0, 0.0, 0.0),
+    footprint: Footprint = PAPER_FOOTPRINT,
+    rule: str = "range",
+) -> PooledScan:
     """Pool N beams into `n_bins` points (§III-B, eqs. 1 and 3); see the module docstring.
 
     ranges [m], angles [rad] (sensor frame) and valid (bool) are each (N,), N a multiple of
@@ -94,8 +101,10 @@ def pool_scan(ranges, angles, valid, n_bins: int = 90, range_max: float = 15.0,
     ok = np.asarray(valid, dtype=bool)
     n_beams = r.shape[0] if r.ndim == 1 else -1
     if r.ndim != 1 or theta.shape != r.shape or ok.shape != r.shape:
-        raise ValueError(f"ranges, angles and valid must all have shape (N,), got "
-                         f"{r.shape}, {theta.shape}, {ok.shape}")
+        raise ValueError(
+            f"ranges, angles and valid must all have shape (N,), got "
+            f"{r.shape}, {theta.shape}, {ok.shape}"
+        )
     if n_bins < 1 or n_beams % n_bins != 0 or n_beams == 0:
         raise ValueError(f"{n_beams} beams cannot be split into {n_bins} equal bins")
     if rule not in ("range", "clearance"):
@@ -147,17 +156,27 @@ def pool_scan(ranges, angles, valid, n_bins: int = 90, range_max: float = 15.0,
     else:
         clr = sel_key
         clr[empty] = range_max
-    return PooledScan(points=points, bearing=bearing, bearing_unit=bearing_unit, range=sel_range,
-                      clearance=clr, beam=beam, empty=empty, direction=direction,
-                      footprint=footprint, n_beams=n_beams)
+    return PooledScan(
+        points=points,
+        bearing=bearing,
+        bearing_unit=bearing_unit,
+        range=sel_range,
+        clearance=clr,
+        beam=beam,
+        empty=empty,
+        direction=direction,
+        footprint=footprint,
+        n_beams=n_beams,
+    )
 
 
 def _select(per_beam, pooled: PooledScan, trailing: tuple, name: str) -> np.ndarray:
     """Per-beam values (N, *trailing) at the selected beams; zero for empty bins."""
     values = np.asarray(per_beam, dtype=np.float64)
     if values.shape != (pooled.n_beams, *trailing):
-        raise ValueError(f"{name} must have shape {(pooled.n_beams, *trailing)}, "
-                         f"got {values.shape}")
+        raise ValueError(
+            f"{name} must have shape {(pooled.n_beams, *trailing)}, got {values.shape}"
+        )
     selected = values[pooled.beam]  # beam -1 reads the last beam; zeroed just below
     selected[pooled.empty] = 0.0
     return selected
@@ -228,10 +247,20 @@ def g2_features(pooled: PooledScan, relative_velocity_body) -> np.ndarray:
     return out
 
 
-def observe(variant: str, ranges, angles, valid, radial_velocity=None,
-            relative_velocity_body=None, *, n_bins: int = 90, range_max: float = 15.0,
-            sensor_pose=(0.0, 0.0, 0.0), footprint: Footprint = PAPER_FOOTPRINT,
-            rule: str = "range") -> np.ndarray:
+def observe(
+    variant: str,
+    ranges,
+    angles,
+    valid,
+    radial_velocity=None,
+    relative_velocity_body=None,
+    *,
+    n_bins: int = 90,
+    range_max: float = 15.0,
+    sensor_pose=(0.0, 0.0, 0.0),
+    footprint: Footprint = PAPER_FOOTPRINT,
+    rule: str = "range",
+) -> np.ndarray:
     """One scan -> the (n_bins, C) float32 raw point features of `variant` (e3/b0/b0_prec/f1/g2)."""
     if variant not in ("e3", "b0", "b0_prec", "f1", "g2"):
         raise ValueError(f"unknown variant {variant!r} (use e3, b0, b0_prec, f1 or g2)")
@@ -239,8 +268,16 @@ def observe(variant: str, ranges, angles, valid, radial_velocity=None,
         raise ValueError("variant f1 needs radial_velocity (N,)")
     if variant == "g2" and relative_velocity_body is None:
         raise ValueError("variant g2 needs relative_velocity_body (N, 2)")
-    pooled = pool_scan(ranges, angles, valid, n_bins=n_bins, range_max=range_max,
-                       sensor_pose=sensor_pose, footprint=footprint, rule=rule)
+    pooled = pool_scan(
+        ranges,
+        angles,
+        valid,
+        n_bins=n_bins,
+        range_max=range_max,
+        sensor_pose=sensor_pose,
+        footprint=footprint,
+        rule=rule,
+    )
     if variant == "e3":
         return e3_features(pooled)
     if variant == "f1":
@@ -250,9 +287,16 @@ def observe(variant: str, ranges, angles, valid, radial_velocity=None,
     return b0_features(pooled)
 
 
-def empty_scan(variant: str, angles, *, n_bins: int = 90, range_max: float = 15.0,
-               sensor_pose=(0.0, 0.0, 0.0), footprint: Footprint = PAPER_FOOTPRINT,
-               rule: str = "range") -> np.ndarray:
+def empty_scan(
+    variant: str,
+    angles,
+    *,
+    n_bins: int = 90,
+    range_max: float = 15.0,
+    sensor_pose=(0.0, 0.0, 0.0),
+    footprint: Footprint = PAPER_FOOTPRINT,
+    rule: str = "range",
+) -> np.ndarray:
     """The (n_bins, C) features of a scan with no valid beam: every bin empty (nothing in range).
 
     What `observe` returns when no obstacle lies within `range_max`: each bin's virtual point at
@@ -260,10 +304,30 @@ def empty_scan(variant: str, angles, *, n_bins: int = 90, range_max: float = 15.
     """
     n = np.asarray(angles).shape[0]
     zeros = np.zeros(n)
-    return observe(variant, np.full(n, range_max), angles, np.zeros(n, dtype=bool), zeros,
-                   np.zeros((n, 2)), n_bins=n_bins, range_max=range_max, sensor_pose=sensor_pose,
-                   footprint=footprint, rule=rule)
+    return observe(
+        variant,
+        np.full(n, range_max),
+        angles,
+        np.zeros(n, dtype=bool),
+        zeros,
+        np.zeros((n, 2)),
+        n_bins=n_bins,
+        range_max=range_max,
+        sensor_pose=sensor_pose,
+        footprint=footprint,
+        rule=rule,
+    )
 
 
-__all__ = ["PAPER_FOOTPRINT", "PooledScan", "b0_features", "b0_prec_features", "e3_features",
-           "empty_scan", "f1_features", "g2_features", "observe", "pool_scan"]
+__all__ = [
+    "PAPER_FOOTPRINT",
+    "PooledScan",
+    "b0_features",
+    "b0_prec_features",
+    "e3_features",
+    "empty_scan",
+    "f1_features",
+    "g2_features",
+    "observe",
+    "pool_scan",
+]

@@ -44,16 +44,25 @@ def inside_world(x: float, y: float, world_size_m: float) -> bool:
     return 0.0 <= x <= world_size_m and 0.0 <= y <= world_size_m
 
 
-def step_events(goal_distance_m: float, collided: bool, x: float, y: float, *,
-                world_size_m: float, goal_threshold_m: float, step_count: int,
-                max_steps: int) -> StepEvents:
+def step_events(
+    goal_distance_m: float,
+    collided: bool,
+    x: float,
+    y: float,
+    *,
+    world_size_m: float,
+    goal_threshold_m: float,
+    step_count: int,
+    max_steps: int,
+) -> StepEvents:
     """The events after a step that left the robot at (x, y), `step_count` steps in."""
     left = not inside_world(x, y, world_size_m)
     arrived = goal_distance_m < goal_threshold_m and not collided
     terminated = arrived or collided or left
     truncated = (not terminated) and step_count >= max_steps
-    return StepEvents(arrived=arrived, collided=bool(collided), left_world=left,
-                      truncated=truncated)
+    return StepEvents(
+        arrived=arrived, collided=bool(collided), left_world=left, truncated=truncated
+    )
 
 
 def progress_reward(previous_goal_distance_m: float, goal_distance_m: float) -> float:
@@ -61,8 +70,9 @@ def progress_reward(previous_goal_distance_m: float, goal_distance_m: float) -> 
     return PROGRESS_GAIN * (previous_goal_distance_m - goal_distance_m)
 
 
-def step_reward(previous_goal_distance_m: float, goal_distance_m: float,
-                events: StepEvents) -> float:
+def step_reward(
+    previous_goal_distance_m: float, goal_distance_m: float, events: StepEvents
+) -> float:
     """Reward of one step: the terminal reward on a terminal step, else the progress reward."""
     if events.collided or events.left_world:
         return FAILURE_REWARD
@@ -71,5 +81,13 @@ def step_reward(previous_goal_distance_m: float, goal_distance_m: float,
     return progress_reward(previous_goal_distance_m, goal_distance_m)
 
 
-__all__ = ["ARRIVAL_REWARD", "FAILURE_REWARD", "PROGRESS_GAIN", "StepEvents", "inside_world",
-           "progress_reward", "step_events", "step_reward"]
+__all__ = [
+    "ARRIVAL_REWARD",
+    "FAILURE_REWARD",
+    "PROGRESS_GAIN",
+    "StepEvents",
+    "inside_world",
+    "progress_reward",
+    "step_events",
+    "step_reward",
+]

@@ -28,7 +28,8 @@ Example (learner and one actor):
 
 from __future__ import annotations
 
-from typing import Callable, Protocol
+from collections.abc import Callable
+from typing import Protocol
 
 
 class BusError(RuntimeError):

@@ -33,8 +33,9 @@ import hmac
 import json
 import math
 import struct
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
 
@@ -55,14 +56,30 @@ MAX_ARRAYS = 1024
 MAX_NDIM = 8
 MAX_DIM = 2**40
 MAX_NAME_CHARS = 256
-DTYPES = {name: np.dtype(name).newbyteorder("<") for name in
-          ("float32", "float64", "int64", "int32", "uint8", "bool")}
+DTYPES = {
+    name: np.dtype(name).newbyteorder("<")
+    for name in ("float32", "float64", "int64", "int32", "uint8", "bool")
+}
 """The allow-list of array dtypes on the wire, little-endian."""
 
 REASONS = (
-    "not_bytes", "oversized", "truncated", "bad_magic", "unknown_schema", "bad_flags",
-    "bad_length", "missing_tag", "unexpected_tag", "bad_tag", "bad_json", "bad_meta",
-    "bad_name", "bad_dtype", "bad_shape", "bad_layout", "bad_value",
+    "not_bytes",
+    "oversized",
+    "truncated",
+    "bad_magic",
+    "unknown_schema",
+    "bad_flags",
+    "bad_length",
+    "missing_tag",
+    "unexpected_tag",
+    "bad_tag",
+    "bad_json",
+    "bad_meta",
+    "bad_name",
+    "bad_dtype",
+    "bad_shape",
+    "bad_layout",
+    "bad_value",
 )
 """Every `CodecError.reason` this module raises."""
 
@@ -100,8 +117,12 @@ def _reject_constant(name: str) -> Any:
     raise CodecError("bad_json", f"non-finite number {name} in metadata")
 
 
-def encode(kind: int, meta: Mapping[str, Any], arrays: Mapping[str, np.ndarray] | None = None,
-           secret: bytes | str | None = None) -> bytes:
+def encode(
+    kind: int,
+    meta: Mapping[str, Any],
+    arrays: Mapping[str, np.ndarray] | None = None,
+    secret: bytes | str | None = None,
+) -> bytes:
     """One frame of `kind` with JSON `meta` and `arrays`; tagged with HMAC-SHA256 if `secret`."""
     if isinstance(kind, bool) or not isinstance(kind, int) or not 0 <= kind <= 255:
         raise CodecError("bad_meta", f"kind must be an integer in [0, 255], got {kind!r}")
@@ -122,23 +143,30 @@ def encode(kind: int, meta: Mapping[str, Any], arrays: Mapping[str, np.ndarray] 
             raise CodecError("bad_shape", f"{name}: more than {MAX_NDIM} dimensions")
         array = np.asarray(array, dtype=wire, order="C")  # ascontiguousarray would make 0-d 1-d
         offset += _pad(offset)
-        descriptors.append({"name": name, "dtype": wire.name, "shape": list(array.shape),
-                            "offset": offset})
+        descriptors.append(
+            {"name": name, "dtype": wire.name, "shape": list(array.shape), "offset": offset}
+        )
         buffers.append((offset, array))
         offset += array.nbytes
     data_len = offset
     try:
-        text = json.dumps({"meta": dict(meta), "arrays": descriptors}, allow_nan=False,
-                          separators=(",", ":"), ensure_ascii=False)
+        text = json.dumps(
+            {"meta": dict(meta), "arrays": descriptors},
+            allow_nan=False,
+            separators=(",", ":"),
+            ensure_ascii=False,
+        )
     except (TypeError, ValueError) as exc:
         raise CodecError("bad_meta", str(exc)) from None
     meta_bytes = text.encode("utf-8")
     if len(meta_bytes) > MAX_META_BYTES:
         raise CodecError("oversized", f"metadata of {len(meta_bytes)} bytes")
     flags = FLAG_TAG if secret is not None else 0
-    parts: list[Any] = [HEADER.pack(MAGIC, SCHEMA_VERSION, kind, flags, len(meta_bytes), 0,
-                                    data_len), meta_bytes,
-                        bytes(_pad(HEADER_BYTES + len(meta_bytes)))]
+    parts: list[Any] = [
+        HEADER.pack(MAGIC, SCHEMA_VERSION, kind, flags, len(meta_bytes), 0, data_len),
+        meta_bytes,
+        bytes(_pad(HEADER_BYTES + len(meta_bytes))),
+    ]
     position = 0
     for array_offset, array in buffers:
         parts.append(bytes(array_offset - position))
@@ -151,8 +179,12 @@ def encode(kind: int, meta: Mapping[str, Any], arrays: Mapping[str, np.ndarray] 
     return frame
 
 
-def decode(payload: bytes | bytearray | memoryview, secret: bytes | str | None = None,
-           max_bytes: int = MAX_BYTES, writable: bool = False) -> Message:
+def decode(
+    payload: bytes | bytearray | memoryview,
+    secret: bytes | str | None = None,
+    max_bytes: int = MAX_BYTES,
+    writable: bool = False,
+) -> Message:
     """The Message in `payload`, or CodecError; arrays view `payload` unless `writable`."""
     if not isinstance(payload, (bytes, bytearray, memoryview)):
         raise CodecError("not_bytes", f"payload is a {type(payload).__name__}")
@@ -191,7 +223,7 @@ def decode(payload: bytes | bytearray | memoryview, secret: bytes | str | None =
     elif has_tag:
         # A sender with a secret talking to a receiver without one is a misconfiguration.
         raise CodecError("unexpected_tag", "frame is authenticated but no secret was given")
-    meta, descriptors = _read_json(view[HEADER_BYTES:HEADER_BYTES + meta_len])
+    meta, descriptors = _read_json(view[HEADER_BYTES : HEADER_BYTES + meta_len])
     arrays = _read_arrays(view, data_start, data_len, descriptors, writable)
     return Message(kind=kind, meta=meta, arrays=arrays)
 
@@ -217,8 +249,9 @@ def _is_count(value: Any) -> bool:
     return isinstance(value, int) and not isinstance(value, bool) and value >= 0
 
 
-def _read_arrays(view: memoryview, data_start: int, data_len: int, descriptors: list[Any],
-                 writable: bool) -> dict[str, np.ndarray]:
+def _read_arrays(
+    view: memoryview, data_start: int, data_len: int, descriptors: list[Any], writable: bool
+) -> dict[str, np.ndarray]:
     arrays: dict[str, np.ndarray] = {}
     position = 0
     for d in descriptors:
@@ -230,8 +263,11 @@ def _read_arrays(view: memoryview, data_start: int, data_len: int, descriptors: 
         dtype = DTYPES.get(dtype_name) if isinstance(dtype_name, str) else None
         if dtype is None:
             raise CodecError("bad_dtype", f"{name}: dtype {dtype_name!r} is not allowed")
-        if (not isinstance(shape, list) or len(shape) > MAX_NDIM
-                or not all(_is_count(n) and n <= MAX_DIM for n in shape)):
+        if (
+            not isinstance(shape, list)
+            or len(shape) > MAX_NDIM
+            or not all(_is_count(n) and n <= MAX_DIM for n in shape)
+        ):
             raise CodecError("bad_shape", f"{name}: shape {shape!r}")
         count = math.prod(shape)
         nbytes = count * dtype.itemsize

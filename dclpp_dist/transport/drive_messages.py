@@ -32,8 +32,9 @@ from __future__ import annotations
 
 import enum
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
 
@@ -181,8 +182,9 @@ def decode_scan(payload: bytes) -> Scan:
             optional[name] = None
             continue
         if value.dtype.kind != "f" or value.shape != (n, *trailing):
-            raise _fail("bad_shape", f"{name} {value.dtype} {value.shape}, expected float "
-                                     f"{(n, *trailing)}")
+            raise _fail(
+                "bad_shape", f"{name} {value.dtype} {value.shape}, expected float {(n, *trailing)}"
+            )
         value = value.astype(np.float64)
         if not np.isfinite(value).all():
             raise _fail("non_finite", f"{name} is not finite")
@@ -196,15 +198,16 @@ _ODOMETRY_FLOATS = ("stamp_s", "x_m", "y_m", "yaw_rad", "v_mps", "omega_radps")
 
 
 def encode_odometry(odom: Odometry) -> bytes:
-    return encode(DriveKind.ODOMETRY, {"seq": odom.seq,
-                                       **{k: float(getattr(odom, k)) for k in _ODOMETRY_FLOATS}})
+    return encode(
+        DriveKind.ODOMETRY,
+        {"seq": odom.seq, **{k: float(getattr(odom, k)) for k in _ODOMETRY_FLOATS}},
+    )
 
 
 def decode_odometry(payload: bytes) -> Odometry:
     msg = _message(payload, DriveKind.ODOMETRY)
     _no_arrays(msg)
-    return Odometry(seq=_int(msg.meta, "seq"),
-                    **{k: _float(msg.meta, k) for k in _ODOMETRY_FLOATS})
+    return Odometry(seq=_int(msg.meta, "seq"), **{k: _float(msg.meta, k) for k in _ODOMETRY_FLOATS})
 
 
 def encode_goal(goal: Goal) -> bytes:
@@ -218,18 +221,29 @@ def encode_goal(goal: Goal) -> bytes:
 def decode_goal(payload: bytes) -> Goal:
     msg = _message(payload, DriveKind.GOAL)
     _no_arrays(msg)
-    accel = {name: (_float(msg.meta, name, positive=True) if name in msg.meta else None)
-             for name in ("accel_v_max_mps2", "accel_omega_max_radps2")}
+    accel = {
+        name: (_float(msg.meta, name, positive=True) if name in msg.meta else None)
+        for name in ("accel_v_max_mps2", "accel_omega_max_radps2")
+    }
     return Goal(x_m=_float(msg.meta, "x_m"), y_m=_float(msg.meta, "y_m"), **accel)
 
 
 # ---- command, status -------------------------------------------------------------------------
 
+
 def encode_command(cmd: Command) -> bytes:
-    return encode(DriveKind.COMMAND, {"seq": cmd.seq, "scan_seq": cmd.scan_seq,
-                                      "stamp_s": float(cmd.stamp_s), "v_mps": float(cmd.v_mps),
-                                      "omega_radps": float(cmd.omega_radps), "stop": cmd.stop,
-                                      "reason": cmd.reason})
+    return encode(
+        DriveKind.COMMAND,
+        {
+            "seq": cmd.seq,
+            "scan_seq": cmd.scan_seq,
+            "stamp_s": float(cmd.stamp_s),
+            "v_mps": float(cmd.v_mps),
+            "omega_radps": float(cmd.omega_radps),
+            "stop": cmd.stop,
+            "reason": cmd.reason,
+        },
+    )
 
 
 def decode_command(payload: bytes) -> Command:
@@ -238,9 +252,15 @@ def decode_command(payload: bytes) -> Command:
     stop, reason = msg.meta.get("stop"), msg.meta.get("reason")
     if not isinstance(stop, bool) or not (reason is None or isinstance(reason, str)):
         raise _fail("bad_meta", f"stop {stop!r}, reason {reason!r}")
-    return Command(seq=_int(msg.meta, "seq"), scan_seq=_int(msg.meta, "scan_seq", low=-1),
-                   stamp_s=_float(msg.meta, "stamp_s"), v_mps=_float(msg.meta, "v_mps"),
-                   omega_radps=_float(msg.meta, "omega_radps"), stop=stop, reason=reason)
+    return Command(
+        seq=_int(msg.meta, "seq"),
+        scan_seq=_int(msg.meta, "scan_seq", low=-1),
+        stamp_s=_float(msg.meta, "stamp_s"),
+        v_mps=_float(msg.meta, "v_mps"),
+        omega_radps=_float(msg.meta, "omega_radps"),
+        stop=stop,
+        reason=reason,
+    )
 
 
 def encode_drive_status(status: Mapping[str, Any]) -> bytes:
@@ -253,7 +273,21 @@ def decode_drive_status(payload: bytes) -> dict[str, Any]:
     return dict(msg.meta)
 
 
-__all__ = ["Command", "DriveKind", "Goal", "MAX_DRIVE_BYTES", "Odometry", "Scan",
-           "decode_command", "decode_drive_status", "decode_goal", "decode_odometry",
-           "decode_scan", "encode_command", "encode_drive_status", "encode_goal",
-           "encode_odometry", "encode_scan"]
+__all__ = [
+    "Command",
+    "DriveKind",
+    "Goal",
+    "MAX_DRIVE_BYTES",
+    "Odometry",
+    "Scan",
+    "decode_command",
+    "decode_drive_status",
+    "decode_goal",
+    "decode_odometry",
+    "decode_scan",
+    "encode_command",
+    "encode_drive_status",
+    "encode_goal",
+    "encode_odometry",
+    "encode_scan",
+]

@@ -31,8 +31,12 @@ class KeyFormatError(ValueError):
 
 def valid_run_id(run_id: str) -> bool:
     """True for a non-empty run id of ASCII letters, digits, '-' and '_'."""
-    return (isinstance(run_id, str) and bool(run_id) and run_id.isascii()
-            and all(ch.isalnum() or ch in "-_" for ch in run_id))
+    return (
+        isinstance(run_id, str)
+        and bool(run_id)
+        and run_id.isascii()
+        and all(ch.isalnum() or ch in "-_" for ch in run_id)
+    )
 
 
 def _parse_id(text: str, key: str) -> int:
@@ -76,7 +80,8 @@ class Keys:
     def __post_init__(self) -> None:
         if not valid_run_id(self.run_id):
             raise KeyFormatError(
-                f"run id must be non-empty letters, digits, '-' or '_', got {self.run_id!r}")
+                f"run id must be non-empty letters, digits, '-' or '_', got {self.run_id!r}"
+            )
 
     @property
     def prefix(self) -> str:
@@ -138,7 +143,7 @@ class Keys:
         if not isinstance(key, str):
             raise KeyFormatError(f"key must be a string, got {type(key).__name__}")
         head = f"{self.prefix}/{channel}/"
-        parts = key[len(head):].split("/") if key.startswith(head) else []
+        parts = key[len(head) :].split("/") if key.startswith(head) else []
         if len(parts) != n or not all(parts):
             raise KeyFormatError(f"not a {channel} key of run {self.run_id!r}: {key!r}")
         return parts
@@ -152,8 +157,9 @@ DRIVE_PREFIX = "dclpp/robot"
 
 def valid_prefix(prefix: str) -> bool:
     """True for '/'-separated chunks of ASCII letters, digits, '-' and '_' (no wildcards)."""
-    return isinstance(prefix, str) and bool(prefix) and all(valid_run_id(c)
-                                                             for c in prefix.split("/"))
+    return (
+        isinstance(prefix, str) and bool(prefix) and all(valid_run_id(c) for c in prefix.split("/"))
+    )
 
 
 @dataclass(frozen=True)
@@ -174,8 +180,9 @@ class DriveKeys:
 
     def __post_init__(self) -> None:
         if not valid_prefix(self.prefix):
-            raise KeyFormatError(f"prefix must be '/'-separated letters, digits, '-' or '_', "
-                                 f"got {self.prefix!r}")
+            raise KeyFormatError(
+                f"prefix must be '/'-separated letters, digits, '-' or '_', got {self.prefix!r}"
+            )
 
     @property
     def scan(self) -> str:

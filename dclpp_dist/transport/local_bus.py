@@ -21,7 +21,7 @@ from __future__ import annotations
 import collections
 import threading
 import time
-from typing import Callable
+from collections.abc import Callable
 
 from dclpp_dist.transport.bus import BusClosed
 from dclpp_dist.transport.keys import matches
@@ -42,7 +42,7 @@ class _Network:
 class LocalSubscription:
     """A bounded deque of (key, payload); FIFO with backpressure or newest-only ring."""
 
-    def __init__(self, owner: "LocalBus", key_expr: str, capacity: int, newest_only: bool):
+    def __init__(self, owner: LocalBus, key_expr: str, capacity: int, newest_only: bool):
         if capacity < 1:
             raise ValueError(f"capacity must be >= 1, got {capacity}")
         self.key_expr = key_expr
@@ -68,7 +68,8 @@ class LocalSubscription:
                         left = deadline - time.monotonic()
                         if left <= 0:
                             raise TimeoutError(
-                                f"subscriber of {self.key_expr!r} stalled for {timeout_s} s")
+                                f"subscriber of {self.key_expr!r} stalled for {timeout_s} s"
+                            )
                         self._cond.wait(left)
                     if self._closed:
                         return
@@ -106,7 +107,7 @@ class LocalSubscription:
 
 
 class _Server:
-    def __init__(self, owner: "LocalBus", key: str, get_payload: Callable[[], bytes | None]):
+    def __init__(self, owner: LocalBus, key: str, get_payload: Callable[[], bytes | None]):
         self.key, self.get_payload, self._owner = key, get_payload, owner
 
     def close(self) -> None:
@@ -114,7 +115,7 @@ class _Server:
 
 
 class _Token:
-    def __init__(self, owner: "LocalBus", key: str):
+    def __init__(self, owner: LocalBus, key: str):
         self.key, self._owner = key, owner
 
     def close(self) -> None:
@@ -150,7 +151,7 @@ class LocalBus:
         self._block_timeout_s = block_timeout_s
         self._closed = False
 
-    def connect(self) -> "LocalBus":
+    def connect(self) -> LocalBus:
         """Another session on this bus's in-process network."""
         return LocalBus(self._block_timeout_s, self._network)
 
@@ -164,8 +165,9 @@ class LocalBus:
         with self._network.lock:
             return any(matches(s.key_expr, key) for s in self._network.subscriptions)
 
-    def subscribe(self, key_expr: str, capacity: int,
-                  newest_only: bool = False) -> LocalSubscription:
+    def subscribe(
+        self, key_expr: str, capacity: int, newest_only: bool = False
+    ) -> LocalSubscription:
         self._check_open()
         sub = LocalSubscription(self, key_expr, capacity, newest_only)
         with self._network.lock:
@@ -182,8 +184,9 @@ class LocalBus:
     def query(self, key: str, timeout_s: float) -> bytes | None:
         self._check_open()
         with self._network.lock:
-            servers = [s for s in self._network.servers
-                       if matches(s.key, key) or matches(key, s.key)]
+            servers = [
+                s for s in self._network.servers if matches(s.key, key) or matches(key, s.key)
+            ]
         for server in servers:
             payload = server.get_payload()
             if payload is not None:
@@ -224,8 +227,11 @@ class LocalBus:
 
     def _forget(self, item: object) -> None:
         with self._network.lock:
-            for registry in (self._network.subscriptions, self._network.servers,
-                             self._network.tokens):
+            for registry in (
+                self._network.subscriptions,
+                self._network.servers,
+                self._network.tokens,
+            ):
                 if item in registry:
                     registry.remove(item)
                     if registry is self._network.tokens:

@@ -19,8 +19,9 @@ from __future__ import annotations
 import enum
 import secrets
 from collections import OrderedDict
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any, Mapping, NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -40,15 +41,30 @@ class MessageError(CodecError):
 
 
 MESSAGE_REASONS = (
-    "wrong_kind", "bad_meta", "missing_array", "unexpected_array", "bad_dtype", "bad_shape",
-    "chunk_length", "non_finite", "action_out_of_range", "bad_version", "actor_id_mismatch",
+    "wrong_kind",
+    "bad_meta",
+    "missing_array",
+    "unexpected_array",
+    "bad_dtype",
+    "bad_shape",
+    "chunk_length",
+    "non_finite",
+    "action_out_of_range",
+    "bad_version",
+    "actor_id_mismatch",
 )
 """Every `MessageError.reason` this module raises (on top of codec.REASONS)."""
 
 TRANSITION_ARRAYS = {
-    "policy_version": np.int64, "points": np.float32, "state": np.float32,
-    "action": np.float32, "next_points": np.float32, "next_state": np.float32,
-    "reward": np.float32, "terminated": np.bool_, "truncated": np.bool_,
+    "policy_version": np.int64,
+    "points": np.float32,
+    "state": np.float32,
+    "action": np.float32,
+    "next_points": np.float32,
+    "next_state": np.float32,
+    "reward": np.float32,
+    "terminated": np.bool_,
+    "truncated": np.bool_,
 }
 """Array name -> wire dtype of a transition chunk; every array has T rows."""
 MAX_INCARNATION = 2**64 - 1
@@ -117,16 +133,29 @@ class TransitionChunk:
         return {name: getattr(self, name) for name in TRANSITION_ARRAYS}
 
     @classmethod
-    def from_arrays(cls, actor_id: int, incarnation: int, seq: int, first_transition_index: int,
-                    arrays: Mapping[str, np.ndarray],
-                    episodes: Any = (), policy_epoch: int = 0) -> "TransitionChunk":
+    def from_arrays(
+        cls,
+        actor_id: int,
+        incarnation: int,
+        seq: int,
+        first_transition_index: int,
+        arrays: Mapping[str, np.ndarray],
+        episodes: Any = (),
+        policy_epoch: int = 0,
+    ) -> TransitionChunk:
         """A chunk from a dict holding every name of TRANSITION_ARRAYS (cast to wire dtypes)."""
         missing = [n for n in TRANSITION_ARRAYS if n not in arrays]
         if missing:
             raise _fail("missing_array", ", ".join(missing))
-        return cls(actor_id=actor_id, incarnation=incarnation, seq=seq,
-                   first_transition_index=first_transition_index, episodes=tuple(episodes),
-                   policy_epoch=policy_epoch, **{n: np.asarray(arrays[n], dtype=d) for n, d in TRANSITION_ARRAYS.items()})
+        return cls(
+            actor_id=actor_id,
+            incarnation=incarnation,
+            seq=seq,
+            first_transition_index=first_transition_index,
+            episodes=tuple(episodes),
+            policy_epoch=policy_epoch,
+            **{n: np.asarray(arrays[n], dtype=d) for n, d in TRANSITION_ARRAYS.items()},
+        )
 
 
 @dataclass(frozen=True)
@@ -178,8 +207,12 @@ def _message(payload: bytes, kind: Kind, secret, max_bytes: int) -> Message:
 
 def _int(meta: Mapping[str, Any], name: str, low: int = 0, high: int | None = None) -> int:
     value = meta.get(name)
-    if (isinstance(value, bool) or not isinstance(value, int) or value < low
-            or (high is not None and value > high)):
+    if (
+        isinstance(value, bool)
+        or not isinstance(value, int)
+        or value < low
+        or (high is not None and value > high)
+    ):
         raise _fail("bad_meta", f"{name} must be an integer in [{low}, {high}], got {value!r}")
     return value
 
@@ -193,19 +226,32 @@ def _bool(meta: Mapping[str, Any], name: str) -> bool:
 
 # ---- transitions -------------------------------------------------------------------------------
 
+
 def encode_transitions(chunk: TransitionChunk, secret: bytes | str | None = None) -> bytes:
     """The frame of `chunk`, arrays cast to their wire dtypes (no validation: the learner does)."""
-    meta = {"actor_id": chunk.actor_id, "incarnation": chunk.incarnation, "seq": chunk.seq,
-            "first_transition_index": chunk.first_transition_index,
-            "episodes": list(chunk.episodes), "policy_epoch": chunk.policy_epoch}
-    arrays = {name: np.asarray(getattr(chunk, name), dtype=dtype)
-              for name, dtype in TRANSITION_ARRAYS.items()}
+    meta = {
+        "actor_id": chunk.actor_id,
+        "incarnation": chunk.incarnation,
+        "seq": chunk.seq,
+        "first_transition_index": chunk.first_transition_index,
+        "episodes": list(chunk.episodes),
+        "policy_epoch": chunk.policy_epoch,
+    }
+    arrays = {
+        name: np.asarray(getattr(chunk, name), dtype=dtype)
+        for name, dtype in TRANSITION_ARRAYS.items()
+    }
     return encode(Kind.TRANSITIONS, meta, arrays, secret=secret)
 
 
-def decode_transitions(payload: bytes, spec: TransitionSpec, *, key_actor_id: int | None = None,
-                       secret: bytes | str | None = None,
-                       max_bytes: int = MAX_BYTES) -> TransitionChunk:
+def decode_transitions(
+    payload: bytes,
+    spec: TransitionSpec,
+    *,
+    key_actor_id: int | None = None,
+    secret: bytes | str | None = None,
+    max_bytes: int = MAX_BYTES,
+) -> TransitionChunk:
     """The validated chunk in `payload`; `key_actor_id` is the id parsed from the sample's key."""
     msg = _message(payload, Kind.TRANSITIONS, secret, max_bytes)
     meta = msg.meta
@@ -216,10 +262,14 @@ def decode_transitions(payload: bytes, spec: TransitionSpec, *, key_actor_id: in
     if not isinstance(episodes, list) or not all(isinstance(e, dict) for e in episodes):
         raise _fail("bad_meta", "episodes must be a list of objects")
     chunk = TransitionChunk(
-        actor_id=actor_id, incarnation=_int(meta, "incarnation", high=MAX_INCARNATION), seq=seq,
-        first_transition_index=first, episodes=tuple(episodes),
+        actor_id=actor_id,
+        incarnation=_int(meta, "incarnation", high=MAX_INCARNATION),
+        seq=seq,
+        first_transition_index=first,
+        episodes=tuple(episodes),
         policy_epoch=_int(meta, "policy_epoch", high=MAX_EPOCH),
-        **_arrays(msg.arrays, TRANSITION_ARRAYS))
+        **_arrays(msg.arrays, TRANSITION_ARRAYS),
+    )
     validate_transitions(chunk, spec, key_actor_id=key_actor_id)
     return chunk
 
@@ -234,8 +284,9 @@ def _arrays(arrays: Mapping[str, np.ndarray], dtypes: Mapping[str, Any]) -> dict
     return {n: arrays[n] for n in dtypes}
 
 
-def validate_transitions(chunk: TransitionChunk, spec: TransitionSpec, *,
-                         key_actor_id: int | None = None) -> None:
+def validate_transitions(
+    chunk: TransitionChunk, spec: TransitionSpec, *, key_actor_id: int | None = None
+) -> None:
     """None, or MessageError naming the first problem of `chunk` against `spec`."""
     if key_actor_id is not None and chunk.actor_id != key_actor_id:
         raise _fail("actor_id_mismatch", f"meta says {chunk.actor_id}, key says {key_actor_id}")
@@ -249,10 +300,15 @@ def validate_transitions(chunk: TransitionChunk, spec: TransitionSpec, *,
     if not 1 <= n <= spec.max_transitions:
         raise _fail("chunk_length", f"T = {n}, expected 1..{spec.max_transitions}")
     expected = {
-        "policy_version": (n,), "points": (n, spec.n_bins, spec.channels),
-        "state": (n, spec.state_dim), "action": (n, spec.action_dim),
-        "next_points": (n, spec.n_bins, spec.channels), "next_state": (n, spec.state_dim),
-        "reward": (n,), "terminated": (n,), "truncated": (n,),
+        "policy_version": (n,),
+        "points": (n, spec.n_bins, spec.channels),
+        "state": (n, spec.state_dim),
+        "action": (n, spec.action_dim),
+        "next_points": (n, spec.n_bins, spec.channels),
+        "next_state": (n, spec.state_dim),
+        "reward": (n,),
+        "terminated": (n,),
+        "truncated": (n,),
     }
     for name, shape in expected.items():
         if getattr(chunk, name).shape != shape:
@@ -268,34 +324,52 @@ def validate_transitions(chunk: TransitionChunk, spec: TransitionSpec, *,
 
 # ---- weights -----------------------------------------------------------------------------------
 
+
 def encode_weights(weights: Weights, secret: bytes | str | None = None) -> bytes:
     """The frame of `weights`, parameters cast to float32."""
-    meta = {"version": weights.version, "motion_lambda": float(weights.motion_lambda),
-            "warm_start_done": bool(weights.warm_start_done), "epoch": weights.epoch}
+    meta = {
+        "version": weights.version,
+        "motion_lambda": float(weights.motion_lambda),
+        "warm_start_done": bool(weights.warm_start_done),
+        "epoch": weights.epoch,
+    }
     arrays = {name: np.asarray(a, dtype=np.float32) for name, a in weights.arrays.items()}
     return encode(Kind.WEIGHTS, meta, arrays, secret=secret)
 
 
-def decode_weights(payload: bytes, expected_shapes: Mapping[str, tuple[int, ...]] | None = None,
-                   *, secret: bytes | str | None = None, max_bytes: int = MAX_BYTES) -> Weights:
+def decode_weights(
+    payload: bytes,
+    expected_shapes: Mapping[str, tuple[int, ...]] | None = None,
+    *,
+    secret: bytes | str | None = None,
+    max_bytes: int = MAX_BYTES,
+) -> Weights:
     """The validated weights in `payload`; names and shapes checked if `expected_shapes`."""
     msg = _message(payload, Kind.WEIGHTS, secret, max_bytes)
     version = msg.meta.get("version")
     if isinstance(version, bool) or not isinstance(version, int) or version < 0:
         raise _fail("bad_version", f"version must be an integer >= 0, got {version!r}")
     motion_lambda = msg.meta.get("motion_lambda")
-    if (isinstance(motion_lambda, bool) or not isinstance(motion_lambda, (int, float))
-            or not 0.0 <= motion_lambda <= 1.0):
+    if (
+        isinstance(motion_lambda, bool)
+        or not isinstance(motion_lambda, (int, float))
+        or not 0.0 <= motion_lambda <= 1.0
+    ):
         raise _fail("bad_meta", f"motion_lambda must be in [0, 1], got {motion_lambda!r}")
-    weights = Weights(version=version, motion_lambda=float(motion_lambda),
-                      warm_start_done=_bool(msg.meta, "warm_start_done"), arrays=msg.arrays,
-                      epoch=_int(msg.meta, "epoch", high=MAX_EPOCH))
+    weights = Weights(
+        version=version,
+        motion_lambda=float(motion_lambda),
+        warm_start_done=_bool(msg.meta, "warm_start_done"),
+        arrays=msg.arrays,
+        epoch=_int(msg.meta, "epoch", high=MAX_EPOCH),
+    )
     validate_weights(weights, expected_shapes)
     return weights
 
 
-def validate_weights(weights: Weights,
-                     expected_shapes: Mapping[str, tuple[int, ...]] | None = None) -> None:
+def validate_weights(
+    weights: Weights, expected_shapes: Mapping[str, tuple[int, ...]] | None = None
+) -> None:
     """None, or MessageError naming the first problem of `weights`."""
     if expected_shapes is not None:
         missing = [n for n in expected_shapes if n not in weights.arrays]
@@ -315,10 +389,14 @@ def validate_weights(weights: Weights,
 
 # ---- control --------------------------------------------------------------------------------
 
+
 def encode_control(control: Control, secret: bytes | str | None = None) -> bytes:
-    meta = {"pause": bool(control.pause), "learner_updates": control.learner_updates,
-            "learner_inserts": control.learner_inserts,
-            "run_finished": bool(control.run_finished)}
+    meta = {
+        "pause": bool(control.pause),
+        "learner_updates": control.learner_updates,
+        "learner_inserts": control.learner_inserts,
+        "run_finished": bool(control.run_finished),
+    }
     return encode(Kind.CONTROL, meta, {}, secret=secret)
 
 
@@ -326,13 +404,16 @@ def decode_control(payload: bytes, *, secret: bytes | str | None = None) -> Cont
     msg = _message(payload, Kind.CONTROL, secret, MAX_BYTES)
     if msg.arrays:
         raise _fail("unexpected_array", ", ".join(msg.arrays))
-    return Control(pause=_bool(msg.meta, "pause"),
-                   learner_updates=_int(msg.meta, "learner_updates"),
-                   learner_inserts=_int(msg.meta, "learner_inserts"),
-                   run_finished=_bool(msg.meta, "run_finished"))
+    return Control(
+        pause=_bool(msg.meta, "pause"),
+        learner_updates=_int(msg.meta, "learner_updates"),
+        learner_inserts=_int(msg.meta, "learner_inserts"),
+        run_finished=_bool(msg.meta, "run_finished"),
+    )
 
 
 # ---- sequence tracking -------------------------------------------------------------------------
+
 
 class SeqVerdict(NamedTuple):
     """What `SequenceTracker.observe` decided about one chunk."""
@@ -360,8 +441,14 @@ class SequenceTracker:
         self.lost_chunks = 0
         self.rejected = 0
 
-    def observe(self, actor_id: int, incarnation: int, seq: int, first_transition_index: int,
-                n_transitions: int) -> SeqVerdict:
+    def observe(
+        self,
+        actor_id: int,
+        incarnation: int,
+        seq: int,
+        first_transition_index: int,
+        n_transitions: int,
+    ) -> SeqVerdict:
         """The verdict on one chunk; updates the expected seq and index when accepted."""
         stream = (actor_id, incarnation)
         expected = self._next.get(stream)
@@ -396,4 +483,3 @@ class SequenceTracker:
         self._next.move_to_end(stream)
         while len(self._next) > self._max_streams:
             self._next.popitem(last=False)
-

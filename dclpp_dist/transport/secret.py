@@ -18,8 +18,8 @@ import logging
 import os
 import stat
 import threading
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Mapping
 
 from dclpp_dist.errors import UserError
 
@@ -52,13 +52,15 @@ def _read_file(path: Path) -> bytes:
         raise UserError(f"secret file {path} is longer than {MAX_SECRET_BYTES} bytes")
     # Docker secrets are often mounted 0444: readable by others is a warning, not a refusal.
     if info.st_mode & (stat.S_IRGRP | stat.S_IROTH):
-        _log.warning("secret file %s is readable by group or others (mode %o); "
-                     "chmod 600 it", path, stat.S_IMODE(info.st_mode))
+        _log.warning(
+            "secret file %s is readable by group or others (mode %o); chmod 600 it",
+            path,
+            stat.S_IMODE(info.st_mode),
+        )
     return data
 
 
-def load_secret(secret_file: str | None,
-                environ: Mapping[str, str] | None = None) -> bytes | None:
+def load_secret(secret_file: str | None, environ: Mapping[str, str] | None = None) -> bytes | None:
     """The run secret from `$DCLPP_SECRET` or `secret_file`, or None when neither is set.
 
     Surrounding whitespace (the newline `echo` adds) is stripped. A missing, unreadable or empty
@@ -76,12 +78,17 @@ def load_secret(secret_file: str | None,
         if not from_file:
             raise UserError(f"secret file {secret_file} is empty")
         if secret is not None and secret != from_file:
-            raise UserError(f"{ENV_VAR} and secret file {secret_file} hold different secrets; "
-                            "set only one")
+            raise UserError(
+                f"{ENV_VAR} and secret file {secret_file} hold different secrets; set only one"
+            )
         secret = from_file
     if secret is not None and len(secret) < MIN_SECRET_BYTES:
-        _log.warning("the run secret is only %d bytes; use at least %d random bytes "
-                     "(e.g. `openssl rand -hex 32`)", len(secret), MIN_SECRET_BYTES)
+        _log.warning(
+            "the run secret is only %d bytes; use at least %d random bytes "
+            "(e.g. `openssl rand -hex 32`)",
+            len(secret),
+            MIN_SECRET_BYTES,
+        )
     return secret
 
 
@@ -92,9 +99,12 @@ def warn_unauthenticated_once(logger: logging.Logger) -> bool:
         if _warned:
             return False
         _warned = True
-    logger.warning("no run secret (%s or transport.secret_file): messages are not "
-                   "authenticated, so anyone who can reach the endpoint can inject transitions "
-                   "or weights", ENV_VAR)
+    logger.warning(
+        "no run secret (%s or transport.secret_file): messages are not "
+        "authenticated, so anyone who can reach the endpoint can inject transitions "
+        "or weights",
+        ENV_VAR,
+    )
     return True
 
 

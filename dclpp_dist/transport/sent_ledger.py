@@ -19,7 +19,7 @@ whose status it then publishes; the streams of a restarted actor's dead incarnat
 from __future__ import annotations
 
 from collections import OrderedDict
-from typing import Callable
+from collections.abc import Callable
 
 Stream = tuple[int, int]
 """(actor_id, incarnation)."""

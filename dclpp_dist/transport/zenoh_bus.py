@@ -29,8 +29,9 @@ import json
 import re
 import threading
 import time
+from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
-from typing import Any, Callable, Iterable, Sequence
+from typing import Any
 
 import zenoh
 from zenoh.handlers import FifoChannel, RingChannel
@@ -60,8 +61,14 @@ def _file_keys(path: str | None) -> set[str]:
     return set(re.findall(r"""["']?([A-Za-z_][A-Za-z0-9_]*)["']?\s*:""", text))
 
 
-def _set_unless_file_set(config: zenoh.Config, pristine: zenoh.Config, key: str, value: Any,
-                         file_keys: set[str], marker: str | None = None) -> None:
+def _set_unless_file_set(
+    config: zenoh.Config,
+    pristine: zenoh.Config,
+    key: str,
+    value: Any,
+    file_keys: set[str],
+    marker: str | None = None,
+) -> None:
     """Insert our `value` at `key` unless the file set it: a value other than Zenoh's default,
     or a `marker` key named in the file (a file may repeat a default, e.g. shared memory on)."""
     if marker in file_keys or _json(config, key) != _json(pristine, key):
@@ -69,9 +76,15 @@ def _set_unless_file_set(config: zenoh.Config, pristine: zenoh.Config, key: str,
     config.insert_json5(key, json.dumps(value))
 
 
-def make_config(mode: str, listen: Sequence[str] = (), connect: Sequence[str] = (),
-                config_file: str | None = None, wait_before_close_ms: int = 20_000,
-                shared_memory: bool = False, connect_timeout_ms: int = -1) -> zenoh.Config:
+def make_config(
+    mode: str,
+    listen: Sequence[str] = (),
+    connect: Sequence[str] = (),
+    config_file: str | None = None,
+    wait_before_close_ms: int = 20_000,
+    shared_memory: bool = False,
+    connect_timeout_ms: int = -1,
+) -> zenoh.Config:
     """The session config: `config_file` (JSON5) if any, our safety keys on top where unset."""
     if mode not in MODES:
         raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
@@ -87,21 +100,32 @@ def make_config(mode: str, listen: Sequence[str] = (), connect: Sequence[str] = 
             try:
                 config.insert_json5(f"{name}/endpoints", json.dumps(list(endpoints)))
             except zenoh.ZError:
-                raise BusError(f"bad {name} endpoint in {list(endpoints)}: expected "
-                               "<protocol>/<address>, e.g. tcp/127.0.0.1:7447") from None
+                raise BusError(
+                    f"bad {name} endpoint in {list(endpoints)}: expected "
+                    "<protocol>/<address>, e.g. tcp/127.0.0.1:7447"
+                ) from None
     if not listen:  # a default peer listens on every interface
         _set_unless_file_set(config, pristine, "listen/endpoints", [], file_keys)
     # Zenoh's defaults of these two are null / per-mode: any value in the file differs.
     _set_unless_file_set(config, pristine, "scouting/multicast/enabled", False, file_keys)
-    _set_unless_file_set(config, pristine,
-                         "transport/link/tx/queue/congestion_control/block/wait_before_close",
-                         int(wait_before_close_ms) * 1000,  # Zenoh counts it in microseconds
-                         file_keys, "wait_before_close")
-    _set_unless_file_set(config, pristine, "transport/shared_memory/enabled", shared_memory,
-                         file_keys, "shared_memory")
+    _set_unless_file_set(
+        config,
+        pristine,
+        "transport/link/tx/queue/congestion_control/block/wait_before_close",
+        int(wait_before_close_ms) * 1000,  # Zenoh counts it in microseconds
+        file_keys,
+        "wait_before_close",
+    )
+    _set_unless_file_set(
+        config,
+        pristine,
+        "transport/shared_memory/enabled",
+        shared_memory,
+        file_keys,
+        "shared_memory",
+    )
     if mode == "client":
-        _set_unless_file_set(config, pristine, "connect/timeout_ms", connect_timeout_ms,
-                             file_keys)
+        _set_unless_file_set(config, pristine, "connect/timeout_ms", connect_timeout_ms, file_keys)
         _set_unless_file_set(config, pristine, "connect/retry", CLIENT_RETRY, file_keys)
     return config
 
@@ -126,7 +150,7 @@ class _Declared:
     """Something declared on a ZenohBus; the bus holds it (Zenoh undeclares what is dropped)
     until `close()` or the bus closes, so a caller may ignore the returned handle."""
 
-    def __init__(self, bus: "ZenohBus", entity: Any):
+    def __init__(self, bus: ZenohBus, entity: Any):
         self._bus, self._entity = bus, entity
         self._closed = False
         bus._keep(self)
@@ -141,7 +165,7 @@ class _Declared:
 class ZenohSubscription(_Declared):
     """A subscriber with a FifoChannel (backpressure) or RingChannel (newest only)."""
 
-    def __init__(self, bus: "ZenohBus", subscriber: zenoh.Subscriber):
+    def __init__(self, bus: ZenohBus, subscriber: zenoh.Subscriber):
         super().__init__(bus, subscriber)
         self._subscriber = subscriber
 
@@ -182,8 +206,9 @@ def _undeclare(entity: Any) -> None:
 class ZenohAliveWatcher(_Declared):
     """Liveliness tokens under a key expression, kept current by liveliness events."""
 
-    def __init__(self, bus: "ZenohBus", session: zenoh.Session, key_expr: str,
-                 initial_timeout_s: float):
+    def __init__(
+        self, bus: ZenohBus, session: zenoh.Session, key_expr: str, initial_timeout_s: float
+    ):
         self.key_expr = key_expr
         self._lock = threading.Lock()
         self._changed = threading.Condition(self._lock)
@@ -249,8 +274,7 @@ class ZenohAliveWatcher(_Declared):
                 return set(self._alive)
         answered = set()
         try:
-            for reply in self._session.liveliness().get(self.key_expr,
-                                                        timeout=RECHECK_TIMEOUT_S):
+            for reply in self._session.liveliness().get(self.key_expr, timeout=RECHECK_TIMEOUT_S):
                 if reply.ok is not None:
                     answered.add(str(reply.ok.key_expr))
         except zenoh.ZError:
@@ -277,18 +301,33 @@ class ZenohBus:
         self._closed = False
 
     @classmethod
-    def open(cls, mode: str, listen: Iterable[str] = (), connect: Iterable[str] = (),
-             config_file: str | None = None, wait_before_close_ms: int = 20_000,
-             shared_memory: bool = False, connect_timeout_ms: int = -1) -> "ZenohBus":
+    def open(
+        cls,
+        mode: str,
+        listen: Iterable[str] = (),
+        connect: Iterable[str] = (),
+        config_file: str | None = None,
+        wait_before_close_ms: int = 20_000,
+        shared_memory: bool = False,
+        connect_timeout_ms: int = -1,
+    ) -> ZenohBus:
         """A session; a client waits until it reaches `connect` (forever by default)."""
         listen, connect = list(listen), list(connect)
-        config = make_config(mode, listen, connect, config_file, wait_before_close_ms,
-                             shared_memory, connect_timeout_ms)
+        config = make_config(
+            mode,
+            listen,
+            connect,
+            config_file,
+            wait_before_close_ms,
+            shared_memory,
+            connect_timeout_ms,
+        )
         try:
             session = zenoh.open(config)
         except zenoh.ZError as exc:
-            raise BusError(f"cannot open a zenoh {mode} session (listen={listen}, "
-                           f"connect={connect}): {exc}") from None
+            raise BusError(
+                f"cannot open a zenoh {mode} session (listen={listen}, connect={connect}): {exc}"
+            ) from None
         return cls(session)
 
     def put(self, key: str, payload: bytes) -> None:
@@ -300,13 +339,15 @@ class ZenohBus:
     def has_subscribers(self, key: str) -> bool:
         return _matching(self._publisher(key, block=True))
 
-    def subscribe(self, key_expr: str, capacity: int,
-                  newest_only: bool = False) -> ZenohSubscription:
+    def subscribe(
+        self, key_expr: str, capacity: int, newest_only: bool = False
+    ) -> ZenohSubscription:
         if capacity < 1:
             raise ValueError(f"capacity must be >= 1, got {capacity}")
         channel = RingChannel(capacity) if newest_only else FifoChannel(capacity)
-        return ZenohSubscription(self, self._call(self._session.declare_subscriber, key_expr,
-                                                  channel))
+        return ZenohSubscription(
+            self, self._call(self._session.declare_subscriber, key_expr, channel)
+        )
 
     def serve(self, key: str, get_payload: Callable[[], bytes | None]) -> _Declared:
         def on_query(query: zenoh.Query) -> None:
@@ -317,8 +358,9 @@ class ZenohBus:
             finally:
                 query.drop()  # the final reply: the querier stops waiting now
 
-        return _Declared(self, self._call(self._session.declare_queryable, key, on_query,
-                                          complete=True))
+        return _Declared(
+            self, self._call(self._session.declare_queryable, key, on_query, complete=True)
+        )
 
     def query(self, key: str, timeout_s: float) -> bytes | None:
         replies = self._call(self._session.get, key, timeout=timeout_s)
@@ -370,10 +412,12 @@ class ZenohBus:
             self._check_open()
             publisher = self._publishers.get((key, block))
             if publisher is None:
-                congestion = (zenoh.CongestionControl.BLOCK if block
-                              else zenoh.CongestionControl.DROP)
-                publisher = self._call(self._session.declare_publisher, key,
-                                       congestion_control=congestion)
+                congestion = (
+                    zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
+                )
+                publisher = self._call(
+                    self._session.declare_publisher, key, congestion_control=congestion
+                )
                 self._publishers[(key, block)] = publisher
             return publisher
 

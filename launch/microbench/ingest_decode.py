@@ -13,8 +13,12 @@ import torch
 
 from dclpp_dist.benchmarks.synthetic_actor import make_transition_pool
 from dclpp_dist.runtime.learner_node import chunk_to_tensordict
-from dclpp_dist.transport.messages import (TransitionChunk, TransitionSpec, decode_transitions,
-                                           encode_transitions)
+from dclpp_dist.transport.messages import (
+    TransitionChunk,
+    TransitionSpec,
+    decode_transitions,
+    encode_transitions,
+)
 
 CHUNKS, ROWS = 200, 50
 SPEC = TransitionSpec(n_bins=90, channels=2, state_dim=8)
@@ -25,8 +29,12 @@ def main() -> None:
     pool = make_transition_pool(SPEC)
     arrays = {k: v[:ROWS] for k, v in pool.items()}
     for secret in (None, b"k" * 32):
-        frames = [encode_transitions(TransitionChunk.from_arrays(3, 1, i, i * ROWS, arrays),
-                                     secret=secret) for i in range(CHUNKS)]
+        frames = [
+            encode_transitions(
+                TransitionChunk.from_arrays(3, 1, i, i * ROWS, arrays), secret=secret
+            )
+            for i in range(CHUNKS)
+        ]
         t0 = time.perf_counter()
         chunks = [decode_transitions(f, SPEC, key_actor_id=3, secret=secret) for f in frames]
         t1 = time.perf_counter()
@@ -34,9 +42,11 @@ def main() -> None:
             chunk_to_tensordict(c)
         t2 = time.perf_counter()
         per_chunk_us = (t2 - t0) / CHUNKS * 1e6
-        print(f"HMAC {'on ' if secret else 'off'}: frame {len(frames[0])} B, decode+validate "
-              f"{(t1 - t0) / CHUNKS * 1e6:.0f} us, TensorDict {(t2 - t1) / CHUNKS * 1e6:.0f} us "
-              f"per {ROWS}-row chunk: {per_chunk_us / ROWS:.1f} us per transition")
+        print(
+            f"HMAC {'on ' if secret else 'off'}: frame {len(frames[0])} B, decode+validate "
+            f"{(t1 - t0) / CHUNKS * 1e6:.0f} us, TensorDict {(t2 - t1) / CHUNKS * 1e6:.0f} us "
+            f"per {ROWS}-row chunk: {per_chunk_us / ROWS:.1f} us per transition"
+        )
 
 
 if __name__ == "__main__":

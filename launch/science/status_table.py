@@ -1,6 +1,6 @@
 """Print results/README.md's "What was run" table from the collected run directories.
 
-    python launch/science/status_table.py results/e3_s1 results/b0_s1 results/b0floor_s1
+python launch/science/status_table.py results/e3_s1 results/b0_s1 results/b0floor_s1
 """
 
 import json
@@ -16,14 +16,18 @@ def row(run_dir: Path) -> str:
     curve = ", ".join(f"{s:.0f} % at {n // 1000}k" for n, s in run.success_curve()) or "—"
     verdict = run.verdict.describe() or "—"
     wall = info["wall_time_s"]
-    return (f"| `{run_dir.name}` | {run.label} | {info['run_seed']} | {info['status']} | "
-            f"{info['env_steps']:,} | {'?' if wall is None else f'{wall / 3600:.2f} h'} | "
-            f"{curve} | {verdict} |")
+    return (
+        f"| `{run_dir.name}` | {run.label} | {info['run_seed']} | {info['status']} | "
+        f"{info['env_steps']:,} | {'?' if wall is None else f'{wall / 3600:.2f} h'} | "
+        f"{curve} | {verdict} |"
+    )
 
 
 if __name__ == "__main__":
-    print("| run | arm | seed | status (newest checkpoint) | env steps | wall | success on the "
-          "100 tasks | collapse rule |")
+    print(
+        "| run | arm | seed | status (newest checkpoint) | env steps | wall | success on the "
+        "100 tasks | collapse rule |"
+    )
     print("|---|---|---:|---|---:|---:|---|---|")
     for d in sys.argv[1:]:
         print(row(Path(d)))

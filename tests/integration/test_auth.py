@@ -8,19 +8,30 @@ from __future__ import annotations
 import collections
 import json
 import os
-import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import pytest
 
 from dclpp_dist.transport import codec
-from dclpp_dist.transport.messages import (Control, TransitionSpec, Weights, decode_control,
-                                           decode_transitions, decode_weights, encode_control,
-                                           encode_transitions, encode_weights)
-from tests.integration.test_forged_weights import (FORGED_VERSION, actor_has_weights, deliver,
-                                                   rejections)
+from dclpp_dist.transport.messages import (
+    Control,
+    TransitionSpec,
+    Weights,
+    decode_control,
+    decode_transitions,
+    decode_weights,
+    encode_control,
+    encode_transitions,
+    encode_weights,
+)
 from tests.conftest import _free_port
+from tests.integration.test_forged_weights import (
+    FORGED_VERSION,
+    actor_has_weights,
+    deliver,
+    rejections,
+)
 from tests.integration.test_hostile import REJECTED_LINE, make_chunk
 from tests.runtime_helpers import SMALL_MODEL, TINY, StatusWatcher, kill_group, spawn_cli
 
@@ -49,14 +60,42 @@ def run(tmp_path_factory):
     secret_file.write_bytes(SECRET + b"\n")
     os.chmod(secret_file, 0o600)
     endpoint = f"tcp/127.0.0.1:{_free_port()}"
-    common = ["--run-id", RUN_ID, *TINY, *SMALL_MODEL,  # see test_forged_weights
-              "--set", "sac.utd_ratio=0.1"]
-    learner = spawn_cli(["learner", "--listen", endpoint, "--run-dir", str(tmp / "run"),
-                         "--env-steps", "1000000", *common], tmp / "learner.log",
-                        ["env", f"DCLPP_SECRET={SECRET.decode()}"])
-    actor = spawn_cli(["actor", "--connect", endpoint, "--actors", "1", *common,
-                       "--set", f"transport.secret_file={secret_file}"], tmp / "actor.log",
-                      ["env", "-u", "DCLPP_SECRET"])
+    common = [
+        "--run-id",
+        RUN_ID,
+        *TINY,
+        *SMALL_MODEL,  # see test_forged_weights
+        "--set",
+        "sac.utd_ratio=0.1",
+    ]
+    learner = spawn_cli(
+        [
+            "learner",
+            "--listen",
+            endpoint,
+            "--run-dir",
+            str(tmp / "run"),
+            "--env-steps",
+            "1000000",
+            *common,
+        ],
+        tmp / "learner.log",
+        ["env", f"DCLPP_SECRET={SECRET.decode()}"],
+    )
+    actor = spawn_cli(
+        [
+            "actor",
+            "--connect",
+            endpoint,
+            "--actors",
+            "1",
+            *common,
+            "--set",
+            f"transport.secret_file={secret_file}",
+        ],
+        tmp / "actor.log",
+        ["env", "-u", "DCLPP_SECRET"],
+    )
     watcher = StatusWatcher(endpoint, RUN_ID)
     try:
         yield AuthRun(learner, actor, watcher, tmp / "learner.log", tmp / "actor.log")
@@ -69,10 +108,12 @@ def run(tmp_path_factory):
 def test_authenticated_run_trains_and_tags_its_frames(run):
     w = run.watcher
     assert w.wait_for(lambda w: actor_has_weights(w) and w.learner["env_steps"] > 0, 120), (
-        json.dumps(w.latest)[-2000:] + run.actor_log.read_text()[-2000:])
+        json.dumps(w.latest)[-2000:] + run.actor_log.read_text()[-2000:]
+    )
     steps, updates = w.learner["env_steps"], w.learner["updates"]
-    assert w.wait_for(lambda w: w.learner["env_steps"] > steps
-                      and w.learner["updates"] > updates, 60), w.learner
+    assert w.wait_for(
+        lambda w: w.learner["env_steps"] > steps and w.learner["updates"] > updates, 60
+    ), w.learner
     # Every real frame verified: the only rejections are the ones the tests injected.
     assert w.learner["rejected_by_reason"] == dict(run.injected), w.learner
 
@@ -105,11 +146,15 @@ def test_transitions_without_the_runs_tag_are_rejected(run):
     signed = encode_transitions(chunk, secret=SECRET)
     tampered = bytearray(signed)
     tampered[-40] ^= 0x01  # the last data byte: the tag no longer matches
-    frames = [(encode_transitions(chunk), "missing_tag"),
-              (encode_transitions(chunk, secret=WRONG), "bad_tag"),
-              (bytes(tampered), "bad_tag"),
-              (encode_transitions(replace(chunk, seq=1, first_transition_index=10),
-                                  secret=WRONG), "bad_tag")]
+    frames = [
+        (encode_transitions(chunk), "missing_tag"),
+        (encode_transitions(chunk, secret=WRONG), "bad_tag"),
+        (bytes(tampered), "bad_tag"),
+        (
+            encode_transitions(replace(chunk, seq=1, first_transition_index=10), secret=WRONG),
+            "bad_tag",
+        ),
+    ]
     for payload, reason in frames:  # the frames are what they claim
         with pytest.raises(codec.CodecError) as err:
             decode_transitions(payload, TransitionSpec(), key_actor_id=0, secret=SECRET)
@@ -136,21 +181,27 @@ def test_actor_refuses_forged_weights_and_control(run):
     forged = Weights(FORGED_VERSION, 0.5, True, dict(real.arrays), epoch=real.epoch)
     tampered = bytearray(encode_weights(forged, secret=SECRET))
     tampered[-40] ^= 0x01
-    for payload, reason in ((encode_weights(forged), "missing_tag"),
-                            (encode_weights(forged, secret=WRONG), "bad_tag"),
-                            (bytes(tampered), "bad_tag")):
+    for payload, reason in (
+        (encode_weights(forged), "missing_tag"),
+        (encode_weights(forged, secret=WRONG), "bad_tag"),
+        (bytes(tampered), "bad_tag"),
+    ):
         deliver(w, w.keys.weights(), payload, run.actor_log, "weights", reason)
     pause = Control(pause=True, learner_updates=0, learner_inserts=0)
-    for payload, reason in ((encode_control(pause), "missing_tag"),
-                            (encode_control(pause, secret=WRONG), "bad_tag")):
+    for payload, reason in (
+        (encode_control(pause), "missing_tag"),
+        (encode_control(pause, secret=WRONG), "bad_tag"),
+    ):
         deliver(w, w.keys.control(), payload, run.actor_log, "control", reason)
     n_weights = rejections(run.actor_log, "weights")
     n_control = rejections(run.actor_log, "control")
 
     def counted(w):
         actors = w.actors()
-        return bool(actors) and (actors[0]["weights_rejected"], actors[0]["control_rejected"]) \
-            == (n_weights, n_control)
+        return bool(actors) and (actors[0]["weights_rejected"], actors[0]["control_rejected"]) == (
+            n_weights,
+            n_control,
+        )
 
     assert w.wait_for(counted, 10), w.actors()
     a = w.actors()[0]
@@ -159,7 +210,8 @@ def test_actor_refuses_forged_weights_and_control(run):
 
     # Control: the same weights with the run's tag are adopted, so the tag made the difference.
     w.bus.put(w.keys.weights(), encode_weights(forged, secret=SECRET))
-    assert w.wait_for(lambda w: w.actors()
-                      and w.actors()[0]["policy_version"] == FORGED_VERSION, 10), w.actors()
+    assert w.wait_for(
+        lambda w: w.actors() and w.actors()[0]["policy_version"] == FORGED_VERSION, 10
+    ), w.actors()
     assert w.actors()[0]["weights_rejected"] == n_weights
     assert "Traceback" not in run.actor_log.read_text()

@@ -17,17 +17,32 @@ def test_the_same_command_starts_then_continues_a_run(tmp_path, free_port):
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     run_dir = tmp_path / "run"
     common = ["--run-id", "auto", *TINY, "--set", "run.checkpoint_every_env_steps=150"]
-    learner_argv = ["learner", "--auto-resume", "--listen", endpoint, "--run-dir", str(run_dir),
-                    "--env-steps", "1000000", *common]
+    learner_argv = [
+        "learner",
+        "--auto-resume",
+        "--listen",
+        endpoint,
+        "--run-dir",
+        str(run_dir),
+        "--env-steps",
+        "1000000",
+        *common,
+    ]
     learner = spawn_cli(learner_argv, tmp_path / "learner1.log")
-    actor = spawn_cli(["actor", "--connect", endpoint, "--actors", "1", *common],
-                      tmp_path / "actor.log")
+    actor = spawn_cli(
+        ["actor", "--connect", endpoint, "--actors", "1", *common], tmp_path / "actor.log"
+    )
     w = StatusWatcher(endpoint, "auto")
     learner2 = None
     try:
-        assert w.wait_for(lambda w: w.learner is not None and w.learner["updates"] > 0
-                          and latest_checkpoint(run_dir) is not None, 240), (
-            (tmp_path / "learner1.log").read_text()[-2000:])
+        assert w.wait_for(
+            lambda w: (
+                w.learner is not None
+                and w.learner["updates"] > 0
+                and latest_checkpoint(run_dir) is not None
+            ),
+            240,
+        ), (tmp_path / "learner1.log").read_text()[-2000:]
         learner.send_signal(signal.SIGTERM)
         assert learner.wait(timeout=120) == 0
         saved = load_checkpoint(latest_checkpoint(run_dir))

@@ -19,9 +19,14 @@ def run_bench(args: list[str], tmp_path, timeout_s: float = 150.0) -> dict:
     """`python -m dclpp_dist bench ARGS` in its own process group; the last stdout line as JSON."""
     err_path = tmp_path / "stderr.log"
     with open(err_path, "w") as err:
-        proc = subprocess.Popen([sys.executable, "-m", "dclpp_dist", "bench", *args],
-                                stdout=subprocess.PIPE, stderr=err, text=True, env=child_env(),
-                                start_new_session=True)
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "dclpp_dist", "bench", *args],
+            stdout=subprocess.PIPE,
+            stderr=err,
+            text=True,
+            env=child_env(),
+            start_new_session=True,
+        )
     try:
         out, _ = proc.communicate(timeout=timeout_s)
     finally:
@@ -35,10 +40,19 @@ def run_bench(args: list[str], tmp_path, timeout_s: float = 150.0) -> dict:
 
 
 def test_scaling_reports_the_collection_rate_of_one_actor(tmp_path):
-    result = run_bench(["scaling", "--actors", "1", "--seconds", "5", "--warmup", "2", *TINY],
-                       tmp_path)
-    for key in ("actors", "env_steps_per_s", "per_actor_steps_per_s", "efficiency",
-                "free_cores", "goal", "variant", "seconds"):
+    result = run_bench(
+        ["scaling", "--actors", "1", "--seconds", "5", "--warmup", "2", *TINY], tmp_path
+    )
+    for key in (
+        "actors",
+        "env_steps_per_s",
+        "per_actor_steps_per_s",
+        "efficiency",
+        "free_cores",
+        "goal",
+        "variant",
+        "seconds",
+    ):
         assert key in result
     assert result["actors"] == [1] and result["seconds"] == 5.0
     assert result["env_steps_per_s"]["1"] > 0
@@ -54,8 +68,11 @@ of what one SAC update allocates (graphs, batch copies: MBs) breaks it within th
 
 
 def test_soak_bounds_the_memory_growth_of_learner_and_actor(tmp_path):
-    result = run_bench(["soak", "--minutes", "1.5", "--warmup-s", "30", "--actors", "1", *TINY,
-                        *SMALL_MODEL], tmp_path, timeout_s=1200.0)
+    result = run_bench(
+        ["soak", "--minutes", "1.5", "--warmup-s", "30", "--actors", "1", *TINY, *SMALL_MODEL],
+        tmp_path,
+        timeout_s=1200.0,
+    )
     processes = result["processes"]
     assert set(processes) == {"learner", "actor-0"}
     for p in processes.values():

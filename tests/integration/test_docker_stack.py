@@ -56,15 +56,19 @@ def compose_command() -> list[str] | None:
 
 
 REASON = docker_unavailable()
-pytestmark = [pytest.mark.docker, pytest.mark.slow,
-              pytest.mark.skipif(REASON is not None, reason=f"docker: {REASON}")]
+pytestmark = [
+    pytest.mark.docker,
+    pytest.mark.slow,
+    pytest.mark.skipif(REASON is not None, reason=f"docker: {REASON}"),
+]
 
 
 def run(argv, timeout_s=STEP_TIMEOUT_S, env=None, check=True) -> subprocess.CompletedProcess:
     r = subprocess.run(argv, cwd=ROOT, capture_output=True, text=True, timeout=timeout_s, env=env)
     if check and r.returncode != 0:
-        raise AssertionError(f"`{' '.join(argv)}` exited {r.returncode}:\n{r.stdout[-3000:]}\n"
-                             f"{r.stderr[-3000:]}")
+        raise AssertionError(
+            f"`{' '.join(argv)}` exited {r.returncode}:\n{r.stdout[-3000:]}\n{r.stderr[-3000:]}"
+        )
     return r
 
 
@@ -86,21 +90,38 @@ class Stack:
 
     def cleanup(self) -> subprocess.CompletedProcess:
         """`down -v`, with its own time: it runs after any failure, budget spent or not."""
-        return run([*self.base, "down", "-v", "--timeout", "60"], CLEANUP_TIMEOUT_S, self.env,
-                   check=False)
+        return run(
+            [*self.base, "down", "-v", "--timeout", "60"], CLEANUP_TIMEOUT_S, self.env, check=False
+        )
 
     def container_ids(self, service: str) -> list[str]:
         return self("ps", "-q", service).stdout.split()
 
     def logs(self) -> str:
-        return run([*self.base, "logs", "--no-color", "--tail", "40"], 120, self.env,
-                   check=False).stdout
+        return run(
+            [*self.base, "logs", "--no-color", "--tail", "40"], 120, self.env, check=False
+        ).stdout
 
     def status(self) -> list[dict]:
         """The run's status objects via `dclpp-dist status --once --json` at the router's port."""
-        r = subprocess.run([sys.executable, "-m", "dclpp_dist", "status", "--connect",
-                            f"tcp/127.0.0.1:{self.port}", "--once", "--json", "--timeout", "15"],
-                           cwd=ROOT, capture_output=True, text=True, timeout=120)
+        r = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "dclpp_dist",
+                "status",
+                "--connect",
+                f"tcp/127.0.0.1:{self.port}",
+                "--once",
+                "--json",
+                "--timeout",
+                "15",
+            ],
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
         if r.returncode != 0:
             return []
         return [json.loads(line) for line in r.stdout.splitlines() if line.startswith("{")]
@@ -115,20 +136,28 @@ class Stack:
                 if predicate(seen):
                     return seen
             time.sleep(1.0)
-        pytest.fail(f"{what}: not within {timeout_s:.0f} s (or the stack's budget of "
-                    f"{STACK_BUDGET_S} s); last learner status {seen}\n{self.logs()[-6000:]}")
+        pytest.fail(
+            f"{what}: not within {timeout_s:.0f} s (or the stack's budget of "
+            f"{STACK_BUDGET_S} s); last learner status {seen}\n{self.logs()[-6000:]}"
+        )
 
 
 @pytest.fixture(scope="module")
 def image():
     """docker/build.sh --local-base --offline: its wall time and the image size."""
     t0 = time.monotonic()
-    r = run(["bash", "docker/build.sh", "--local-base", "--offline"], BUILD_TIMEOUT_S,
-            dict(os.environ, PYTHON=os.environ.get("PYTHON", sys.executable)))
+    r = run(
+        ["bash", "docker/build.sh", "--local-base", "--offline"],
+        BUILD_TIMEOUT_S,
+        dict(os.environ, PYTHON=os.environ.get("PYTHON", sys.executable)),
+    )
     took = time.monotonic() - t0
     size = int(run(["docker", "image", "inspect", "-f", "{{.Size}}", IMAGE]).stdout)
-    return {"build_s": round(took, 1), "image_mb": round(size / 1e6),
-            "build_steps": [ln for ln in r.stdout.splitlines() if ln.startswith("build.sh:")]}
+    return {
+        "build_s": round(took, 1),
+        "image_mb": round(size / 1e6),
+        "build_steps": [ln for ln in r.stdout.splitlines() if ln.startswith("build.sh:")],
+    }
 
 
 def test_stack_trains_survives_an_actor_kill_and_resumes_after_down_up(image, free_port):
@@ -138,15 +167,23 @@ def test_stack_trains_survives_an_actor_kill_and_resumes_after_down_up(image, fr
     try:
         t0 = time.monotonic()
         stack("up", "-d", "--scale", "actor=3")
-        three = stack.wait_for_learner(lambda m: m["actors_alive"] == 3, 600,
-                                       "learner actors_alive 3")
+        three = stack.wait_for_learner(
+            lambda m: m["actors_alive"] == 3, 600, "learner actors_alive 3"
+        )
         figures["first_3_alive_s"] = round(time.monotonic() - t0, 1)
         rising = stack.wait_for_learner(
-            lambda m: m["actors_alive"] == 3 and m["updates"] > three["updates"]
-            and m["env_steps"] > three["env_steps"] and m["updates"] > 0, 600,
-            "updates and env steps rising with 3 actors")
-        figures["up"] = {k: rising[k] for k in ("actors_alive", "updates", "env_steps",
-                                                "policy_version")}
+            lambda m: (
+                m["actors_alive"] == 3
+                and m["updates"] > three["updates"]
+                and m["env_steps"] > three["env_steps"]
+                and m["updates"] > 0
+            ),
+            600,
+            "updates and env steps rising with 3 actors",
+        )
+        figures["up"] = {
+            k: rising[k] for k in ("actors_alive", "updates", "env_steps", "policy_version")
+        }
         actors = stack.container_ids("actor")
         assert len(actors) == 3
         ids = {m["id"] for m in stack.status() if m["role"] == "actor"}
@@ -173,8 +210,9 @@ def test_stack_trains_survives_an_actor_kill_and_resumes_after_down_up(image, fr
         figures["after_kill"] = {k: back[k] for k in ("actors_alive", "updates", "env_steps")}
         figures["killed_actor_restarts"] = restarts
 
-        before_down = stack.wait_for_learner(lambda m: m["updates"] > back["updates"], 600,
-                                             "updates still rising")["updates"]
+        before_down = stack.wait_for_learner(
+            lambda m: m["updates"] > back["updates"], 600, "updates still rising"
+        )["updates"]
         t_down = time.monotonic()
         stack("down", timeout_s=300)  # the volume stays: the learner's final checkpoint in it
         figures["down_s"] = round(time.monotonic() - t_down, 1)
@@ -183,21 +221,34 @@ def test_stack_trains_survives_an_actor_kill_and_resumes_after_down_up(image, fr
         resumed = stack.wait_for_learner(lambda m: True, 600, "a learner status after up")
         assert resumed["updates"] >= before_down > 0, (
             f"the learner restarted from {resumed['updates']} updates, not from its checkpoint "
-            f"(>= {before_down})")
+            f"(>= {before_down})"
+        )
         later = stack.wait_for_learner(
-            lambda m: m["updates"] > resumed["updates"] and m["actors_alive"] == 3, 600,
-            "updates rising after the resume")
-        figures["resume"] = {"updates_before_down": before_down,
-                             "first_updates_after_up": resumed["updates"],
-                             "updates_later": later["updates"],
-                             "env_steps_later": later["env_steps"],
-                             "up_to_rising_s": round(time.monotonic() - t_up, 1)}
+            lambda m: m["updates"] > resumed["updates"] and m["actors_alive"] == 3,
+            600,
+            "updates rising after the resume",
+        )
+        figures["resume"] = {
+            "updates_before_down": before_down,
+            "first_updates_after_up": resumed["updates"],
+            "updates_later": later["updates"],
+            "env_steps_later": later["env_steps"],
+            "up_to_rising_s": round(time.monotonic() - t_up, 1),
+        }
         learner_log = stack("logs", "--no-color", "learner", timeout_s=120).stdout
         assert "--auto-resume: continuing the run in /runs/default" in learner_log
     finally:
         down = stack.cleanup()
-        left = run(["docker", "ps", "-aq", "--filter", f"label=com.docker.compose.project="
-                    f"{stack.project}"], check=False).stdout.split()
+        left = run(
+            [
+                "docker",
+                "ps",
+                "-aq",
+                "--filter",
+                f"label=com.docker.compose.project={stack.project}",
+            ],
+            check=False,
+        ).stdout.split()
         volumes_left = set(run(["docker", "volume", "ls", "-q"], check=False).stdout.split())
         print("docker stack figures: " + json.dumps(figures), flush=True)
     assert down.returncode == 0 and not left, f"`down -v` left {left}: {down.stderr[-2000:]}"

@@ -6,12 +6,23 @@ import time
 import numpy as np
 import pytest
 
-from dclpp_dist.sim.env import NavEnv, validation_tasks
-from dclpp_dist.evaluation.evaluate import PolicyAgent, load_for_evaluation, make_policy, run_episode
+from dclpp_dist.deploy.closed_loop import (
+    play_lockstep,
+    play_realtime,
+    publish_step,
+    spawn_drive,
+    stop_drive,
+    wait_for_drive,
+)
 from dclpp_dist.deploy.export import export_checkpoint
-from dclpp_dist.deploy.closed_loop import (publish_step, play_lockstep, play_realtime,
-                                           spawn_drive, stop_drive, wait_for_drive)
 from dclpp_dist.deploy.sim_robot import SimRobot
+from dclpp_dist.evaluation.evaluate import (
+    PolicyAgent,
+    load_for_evaluation,
+    make_policy,
+    run_episode,
+)
+from dclpp_dist.sim.env import NavEnv, validation_tasks
 from dclpp_dist.transport.drive_messages import decode_command, decode_drive_status, encode_goal
 from dclpp_dist.transport.keys import DriveKeys
 from tests.deploy_helpers import write_policy_checkpoint
@@ -34,14 +45,17 @@ def _reference_paths(loaded):
     paths = []
     for task in TASKS:
         path = []
-        run_episode(env, policy, task, on_step=lambda e: path.append(e.world.robot_pose[:2]))
+        run_episode(
+            env, policy, task, on_step=lambda e, path=path: path.append(e.world.robot_pose[:2])
+        )
         paths.append(path)
     return env, paths
 
 
 @pytest.mark.parametrize("variant,seed", [("b0", 0), ("g2", 1)])
-def test_lockstep_episodes_equal_evaluate_and_the_node_stops_safely(tmp_path, free_port, variant,
-                                                                    seed, one_torch_thread):
+def test_lockstep_episodes_equal_evaluate_and_the_node_stops_safely(
+    tmp_path, free_port, variant, seed, one_torch_thread
+):
     """Lock-step episodes equal evaluate's (outcome, steps, path); then, on the same live node:
     malformed frames on every input key are counted, a scan without goal gets a stop, and when
     scans cease the node publishes zero commands and says why on the status key."""
@@ -63,7 +77,7 @@ def test_lockstep_episodes_equal_evaluate_and_the_node_stops_safely(tmp_path, fr
         got = play_lockstep(bus, keys, robot, TASKS, drive=drive)
         realtime = play_realtime(bus, keys, robot, TASKS, n_scans=20, rate_hz=20.0)
         _check_safety(bus, keys, robot)
-        assert drive.poll() is None                      # alive after the bad frames
+        assert drive.poll() is None  # alive after the bad frames
     finally:
         code = stop_drive(drive)
         bus.close()
@@ -81,10 +95,11 @@ def test_lockstep_episodes_equal_evaluate_and_the_node_stops_safely(tmp_path, fr
         assert episode["stops"] == 0
         assert len(episode["path_xy"]) == len(path) == episode["steps"] + 1
         assert np.abs(np.asarray(episode["path_xy"]) - np.asarray(path)).max() <= PATH_TOLERANCE_M
-        outcomes.add(next(k for k in ("arrived", "collided", "left_world", "truncated")
-                          if episode[k]))
-    assert len(outcomes) >= 2, outcomes                  # the episodes are not all alike
-    assert all(e["path_length_m"] > 1.0 for e in got)    # the robot moved
+        outcomes.add(
+            next(k for k in ("arrived", "collided", "left_world", "truncated") if episode[k])
+        )
+    assert len(outcomes) >= 2, outcomes  # the episodes are not all alike
+    assert all(e["path_length_m"] > 1.0 for e in got)  # the robot moved
 
 
 def _evaluate_in_process(loaded):
@@ -96,8 +111,9 @@ def _evaluate_in_process(loaded):
     out = []
     for task in TASKS:
         path = []
-        summary = run_episode(env, agent, task,
-                              on_step=lambda e: path.append(e.world.robot_pose[:2]))
+        summary = run_episode(
+            env, agent, task, on_step=lambda e, path=path: path.append(e.world.robot_pose[:2])
+        )
         out.append((summary, path))
     return env, out
 
@@ -108,12 +124,12 @@ def _check_safety(bus, keys, robot):
     for key in (keys.scan, keys.odom, keys.goal):
         bus.put(key, b"not a frame")
     robot.start(TASKS[1])
-    bus.put(keys.goal, b"DCLP")                                   # truncated: ignored
+    bus.put(keys.goal, b"DCLP")  # truncated: ignored
     bus.put(keys.goal, encode_goal(robot.goal()))
     publish_step(bus, keys, robot, 10_000, time.monotonic())
     driving = _wait(commands, lambda c: c.scan_seq == 10_000)
     assert not driving.stop
-    stop = _wait(commands, lambda c: c.scan_seq == -1)          # nothing more: scan timeout
+    stop = _wait(commands, lambda c: c.scan_seq == -1)  # nothing more: scan timeout
     assert stop.stop and stop.reason == "scan_timeout" and stop.v_mps == stop.omega_radps == 0
     status = _wait(statuses, lambda s: s["reason"] == "scan_timeout", decode_drive_status)
     assert status["state"] == "stopped" and status["malformed"] == 4

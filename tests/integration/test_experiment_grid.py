@@ -13,19 +13,53 @@ from tests.runtime_helpers import child_env
 pytestmark = pytest.mark.slow
 
 TINY_GRID = [
-    "--set", "scenario.n_obstacles=4", "--set", "scenario.n_obstacles_consider_robot=2",
-    "--set", "scenario.max_steps=30", "--set", "run.warmup_episodes=1",
-    "--set", "replay.capacity=5000", "--set", "transport.chunk_transitions=10",
-    "--set", "run.checkpoint_every_env_steps=40", "--set", "sac.utd_ratio=0.2",
+    "--set",
+    "scenario.n_obstacles=4",
+    "--set",
+    "scenario.n_obstacles_consider_robot=2",
+    "--set",
+    "scenario.max_steps=30",
+    "--set",
+    "run.warmup_episodes=1",
+    "--set",
+    "replay.capacity=5000",
+    "--set",
+    "transport.chunk_transitions=10",
+    "--set",
+    "run.checkpoint_every_env_steps=40",
+    "--set",
+    "sac.utd_ratio=0.2",
 ]
 
 
 def run_grid(root):
     return subprocess.run(
-        [sys.executable, "-m", "dclpp_dist", "experiment", "--variants", "b0", "--seeds", "1,2",
-         "--actors", "1", "--env-steps", "80", "--root", str(root), "--tasks", "2",
-         "--workers", "1", *TINY_GRID],
-        capture_output=True, text=True, timeout=600, env=child_env())
+        [
+            sys.executable,
+            "-m",
+            "dclpp_dist",
+            "experiment",
+            "--variants",
+            "b0",
+            "--seeds",
+            "1,2",
+            "--actors",
+            "1",
+            "--env-steps",
+            "80",
+            "--root",
+            str(root),
+            "--tasks",
+            "2",
+            "--workers",
+            "1",
+            *TINY_GRID,
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        env=child_env(),
+    )
 
 
 def test_tiny_grid_trains_evaluates_reports_and_resumes(tmp_path):

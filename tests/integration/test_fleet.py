@@ -24,9 +24,17 @@ def _config(tmp_path):
     from dclpp_dist.benchmarks.fleet import make_config
 
     args = argparse.Namespace(
-        actors=N, variant="b0", run_id="fleet-test", collect_only=True, config=[],
-        overrides=["transport.chunk_transitions=25", "transport.weights_every_s=1",
-                   "replay.capacity=50000"])
+        actors=N,
+        variant="b0",
+        run_id="fleet-test",
+        collect_only=True,
+        config=[],
+        overrides=[
+            "transport.chunk_transitions=25",
+            "transport.weights_every_s=1",
+            "replay.capacity=50000",
+        ],
+    )
     return make_config(args, tmp_path / "run")
 
 
@@ -37,16 +45,27 @@ def observed(tmp_path_factory):
 
     tmp = tmp_path_factory.mktemp("fleet")
     seen: dict = {}
-    with FleetRun(_config(tmp), tmp / "run", n_actors=N, processes=K, rate_steps_per_s=RATE,
-                  listen=free_endpoint(), secret=b"fleet-test-secret-0123") as fleet:
+    with FleetRun(
+        _config(tmp),
+        tmp / "run",
+        n_actors=N,
+        processes=K,
+        rate_steps_per_s=RATE,
+        listen=free_endpoint(),
+        secret=b"fleet-test-secret-0123",
+    ) as fleet:
         fleet.start_fleet()
-        fleet.wait_for(lambda f: f.learner["actors_alive"] == N and len(f.actors()) == N,
-                       90.0, f"{N} actors alive")
+        fleet.wait_for(
+            lambda f: f.learner["actors_alive"] == N and len(f.actors()) == N,
+            90.0,
+            f"{N} actors alive",
+        )
         joined = time.time()
         seen["version_at_join"] = fleet.learner["policy_version"]
         fleet.pump(10.0)
-        seen["alive_after_join"] = [m["actors_alive"] for m in fleet.learner_history
-                                    if m["time"] > joined]
+        seen["alive_after_join"] = [
+            m["actors_alive"] for m in fleet.learner_history if m["time"] > joined
+        ]
         # Phase 1: hold the fleet; everything sent must arrive, and the weights reach everyone.
         fleet.set_hold(True)
         sent = fleet.sent_total()
@@ -58,9 +77,14 @@ def observed(tmp_path_factory):
         seen["rejected_phase1"] = fleet.learner["messages_rejected"]
         v_ref = fleet.learner["policy_version"]
         seen["version_ref"] = v_ref
-        fleet.wait_for(lambda f: len(f.actors()) == N and all(
-            a["policy_version"] >= v_ref for a in f.actors().values()), 30.0,
-            "every actor to adopt the learner's weights")
+        fleet.wait_for(
+            lambda f: (
+                len(f.actors()) == N
+                and all(a["policy_version"] >= v_ref for a in f.actors().values())
+            ),
+            30.0,
+            "every actor to adopt the learner's weights",
+        )
         seen["actor_versions"] = {i: a["policy_version"] for i, a in fleet.actors().items()}
         killed_at_hold = fleet.sent_total([0])
         # Phase 2: resume, then SIGKILL the process holding group 0 while it sends.
@@ -68,24 +92,36 @@ def observed(tmp_path_factory):
         fleet.pump(2.0)
         n_killed = fleet.kill_group(0)
         t_kill = time.time()
-        fleet.wait_for(lambda f: f.learner["actors_alive"] == N - n_killed
-                       and f.learner["time"] > t_kill, KILL_DETECT_BOUND_S,
-                       "actors_alive to drop")
+        fleet.wait_for(
+            lambda f: f.learner["actors_alive"] == N - n_killed and f.learner["time"] > t_kill,
+            KILL_DETECT_BOUND_S,
+            "actors_alive to drop",
+        )
         seen["kill_detect_s"] = time.time() - t_kill
         seen["n_killed"] = n_killed
         fleet.pump(4.0)
-        seen["alive_after_kill"] = [m["actors_alive"] for m in fleet.learner_history
-                                    if m["time"] > t_kill + seen["kill_detect_s"]]
+        seen["alive_after_kill"] = [
+            m["actors_alive"]
+            for m in fleet.learner_history
+            if m["time"] > t_kill + seen["kill_detect_s"]
+        ]
         fleet.set_hold(True)
         survivors = fleet.sent_total(list(range(1, K)))
         killed_final = fleet.sent_total([0])
-        fleet.wait_for(lambda f: f.learner["env_steps"] >= survivors + killed_at_hold,
-                       DRAIN_TIMEOUT_S, "ingest after the kill")
+        fleet.wait_for(
+            lambda f: f.learner["env_steps"] >= survivors + killed_at_hold,
+            DRAIN_TIMEOUT_S,
+            "ingest after the kill",
+        )
         fleet.pump(2.0)
-        seen.update(survivors=survivors, killed_at_hold=killed_at_hold,
-                    killed_final=killed_final, ingested_phase2=fleet.learner["env_steps"],
-                    lost_phase2=fleet.learner["transitions_lost"],
-                    rejected_phase2=fleet.learner["messages_rejected"])
+        seen.update(
+            survivors=survivors,
+            killed_at_hold=killed_at_hold,
+            killed_final=killed_final,
+            ingested_phase2=fleet.learner["env_steps"],
+            lost_phase2=fleet.learner["transitions_lost"],
+            rejected_phase2=fleet.learner["messages_rejected"],
+        )
         results = fleet.stop_fleet()
         seen["results"] = results
     print({k: v for k, v in seen.items() if k not in ("results", "actor_versions")})

@@ -10,8 +10,13 @@ import numpy as np
 import pytest
 
 from dclpp_dist.transport import codec
-from dclpp_dist.transport.messages import (Kind, Weights, decode_weights, encode_transitions,
-                                           encode_weights)
+from dclpp_dist.transport.messages import (
+    Kind,
+    Weights,
+    decode_weights,
+    encode_transitions,
+    encode_weights,
+)
 from tests.conftest import _free_port
 from tests.integration.test_hostile import make_chunk
 from tests.runtime_helpers import SMALL_MODEL, TINY, StatusWatcher, kill_group, spawn_cli
@@ -27,8 +32,12 @@ def weights_cases(real: Weights) -> list[tuple[str, bytes, str]]:
     """(case, payload, the actor's expected reason) of every broken weights frame."""
     names = sorted(real.arrays)
     first = names[0]
-    meta = {"version": FORGED_VERSION, "motion_lambda": 0.5, "warm_start_done": True,
-            "epoch": real.epoch}
+    meta = {
+        "version": FORGED_VERSION,
+        "motion_lambda": 0.5,
+        "warm_start_done": True,
+        "epoch": real.epoch,
+    }
 
     def forged(**arrays) -> dict:
         return {**real.arrays, **arrays}
@@ -54,15 +63,23 @@ def weights_cases(real: Weights) -> list[tuple[str, bytes, str]]:
         ("motion_lambda 2", weights(forged(), motion_lambda=2.0), "bad_meta"),
         ("NaN parameter", weights(forged(**{first: nan})), "non_finite"),
         ("-Inf parameter", weights(forged(**{names[-1]: inf})), "non_finite"),
-        ("wrong shape", weights(forged(**{first: np.zeros(
-            (*real.arrays[first].shape, 2), np.float32)})), "bad_shape"),
-        ("float64 parameter", weights(forged(**{first: real.arrays[first].astype(
-            np.float64)})), "bad_dtype"),
+        (
+            "wrong shape",
+            weights(forged(**{first: np.zeros((*real.arrays[first].shape, 2), np.float32)})),
+            "bad_shape",
+        ),
+        (
+            "float64 parameter",
+            weights(forged(**{first: real.arrays[first].astype(np.float64)})),
+            "bad_dtype",
+        ),
         ("a parameter missing", weights(missing), "missing_array"),
-        ("an extra parameter", weights(forged(evil=np.zeros(4, np.float32))),
-         "unexpected_array"),
-        ("tagged, but the run has no secret", encode_weights(Weights(
-            FORGED_VERSION, 0.5, True, dict(real.arrays)), secret=b"x" * 32), "unexpected_tag"),
+        ("an extra parameter", weights(forged(evil=np.zeros(4, np.float32))), "unexpected_array"),
+        (
+            "tagged, but the run has no secret",
+            encode_weights(Weights(FORGED_VERSION, 0.5, True, dict(real.arrays)), secret=b"x" * 32),
+            "unexpected_tag",
+        ),
         ("oversized", codec.MAGIC + bytes(codec.MAX_BYTES), "oversized"),
     ]
 
@@ -73,8 +90,16 @@ def rejections(log_path: Path, what: str, reason: str | None = None) -> int:
     return log_path.read_text().count(tail)
 
 
-def deliver(w: StatusWatcher, key: str, payload: bytes, log_path: Path, what: str,
-            reason: str, tries: int = 3, wait_s: float = 3.0) -> None:
+def deliver(
+    w: StatusWatcher,
+    key: str,
+    payload: bytes,
+    log_path: Path,
+    what: str,
+    reason: str,
+    tries: int = 3,
+    wait_s: float = 3.0,
+) -> None:
     """Put `payload` until the actor logs one more rejection for `reason` (the weights channel
     keeps only the newest frame, so a learner publish may displace a forged one)."""
     before = rejections(log_path, what, reason)
@@ -85,8 +110,9 @@ def deliver(w: StatusWatcher, key: str, payload: bytes, log_path: Path, what: st
             if rejections(log_path, what, reason) > before:
                 return
             time.sleep(0.05)
-    raise AssertionError(f"the actor never logged 'rejected {what}: {reason}':\n"
-                         + log_path.read_text()[-3000:])
+    raise AssertionError(
+        f"the actor never logged 'rejected {what}: {reason}':\n" + log_path.read_text()[-3000:]
+    )
 
 
 def start_run(tmp: Path, run_id: str, prefix: list[str]):
@@ -95,17 +121,34 @@ def start_run(tmp: Path, run_id: str, prefix: list[str]):
     # A small learner at a low update-to-data ratio: one slowed by a busy machine does not hold
     # inserts and pause collection (the paper's networks at 0.5 updates/s on a loaded box did).
     common = ["--run-id", run_id, *TINY, *SMALL_MODEL, "--set", "sac.utd_ratio=0.1"]
-    learner = spawn_cli(["learner", "--listen", endpoint, "--run-dir", str(tmp / "run"),
-                         "--env-steps", "1000000", *common], tmp / "learner.log", prefix)
-    actor = spawn_cli(["actor", "--connect", endpoint, "--actors", "1", *common],
-                      tmp / "actor.log", prefix)
+    learner = spawn_cli(
+        [
+            "learner",
+            "--listen",
+            endpoint,
+            "--run-dir",
+            str(tmp / "run"),
+            "--env-steps",
+            "1000000",
+            *common,
+        ],
+        tmp / "learner.log",
+        prefix,
+    )
+    actor = spawn_cli(
+        ["actor", "--connect", endpoint, "--actors", "1", *common], tmp / "actor.log", prefix
+    )
     return endpoint, learner, actor
 
 
 def actor_has_weights(w: StatusWatcher) -> bool:
     actors = w.actors()
-    return (w.learner is not None and len(actors) == 1 and actors[0]["policy_version"] >= 0
-            and actors[0]["env_steps"] > 0)
+    return (
+        w.learner is not None
+        and len(actors) == 1
+        and actors[0]["policy_version"] >= 0
+        and actors[0]["env_steps"] > 0
+    )
 
 
 def test_actor_rejects_broken_weights_and_keeps_its_policy(tmp_path):
@@ -114,7 +157,8 @@ def test_actor_rejects_broken_weights_and_keeps_its_policy(tmp_path):
     w = StatusWatcher(endpoint, RUN_ID)
     try:
         assert w.wait_for(actor_has_weights, 120), (
-            json.dumps(w.latest)[-2000:] + actor_log.read_text()[-2000:])
+            json.dumps(w.latest)[-2000:] + actor_log.read_text()[-2000:]
+        )
         pid = w.actors()[0]["pid"]
         real = decode_weights(w.bus.query(w.keys.weights_latest(), timeout_s=5.0))
         cases = weights_cases(real)
@@ -122,13 +166,14 @@ def test_actor_rejects_broken_weights_and_keeps_its_policy(tmp_path):
             with pytest.raises(codec.CodecError) as err:  # the frames are what they claim
                 decode_weights(payload, {n: a.shape for n, a in real.arrays.items()})
             assert err.value.reason == reason, case
-        for case, payload, reason in cases:
+        for _case, payload, reason in cases:
             deliver(w, w.keys.weights(), payload, actor_log, "weights", reason)
         logged = rejections(actor_log, "weights")
         assert logged >= len(cases)
 
-        assert w.wait_for(lambda w: w.actors() and w.actors()[0]["weights_rejected"] >= logged,
-                          10), json.dumps(w.actors())
+        assert w.wait_for(
+            lambda w: w.actors() and w.actors()[0]["weights_rejected"] >= logged, 10
+        ), json.dumps(w.actors())
         a = w.actors()[0]
         assert a["weights_rejected"] == logged, a
         assert 0 <= a["policy_version"] < FORGED_VERSION, a
@@ -137,10 +182,15 @@ def test_actor_rejects_broken_weights_and_keeps_its_policy(tmp_path):
 
         # Control: the same path with well-formed weights is adopted (an unauthenticated run
         # trusts anyone who can reach it), so the rejections above were about the defects.
-        w.bus.put(w.keys.weights(), encode_weights(Weights(FORGED_VERSION, 0.5, False,
-                                                           dict(real.arrays), epoch=real.epoch)))
-        assert w.wait_for(lambda w: w.actors()
-                          and w.actors()[0]["policy_version"] == FORGED_VERSION, 10), w.actors()
+        w.bus.put(
+            w.keys.weights(),
+            encode_weights(
+                Weights(FORGED_VERSION, 0.5, False, dict(real.arrays), epoch=real.epoch)
+            ),
+        )
+        assert w.wait_for(
+            lambda w: w.actors() and w.actors()[0]["policy_version"] == FORGED_VERSION, 10
+        ), w.actors()
         assert w.actors()[0]["pid"] == pid
     finally:
         w.close()

@@ -15,9 +15,15 @@ import numpy as np
 import pytest
 
 from dclpp_dist.transport import codec
-from dclpp_dist.transport.messages import (Kind, MessageError, TransitionChunk, TransitionSpec,
-                                           Weights, decode_transitions, encode_transitions,
-                                           encode_weights)
+from dclpp_dist.transport.messages import (
+    Kind,
+    TransitionChunk,
+    TransitionSpec,
+    Weights,
+    decode_transitions,
+    encode_transitions,
+    encode_weights,
+)
 from tests.conftest import _free_port
 from tests.runtime_helpers import TINY, StatusWatcher, kill_group, spawn_cli
 
@@ -35,19 +41,32 @@ def make_chunk(seq: int, actor_id: int = 0, incarnation: int = 12345) -> Transit
     points = rng.uniform(0.0, 1.0, (T, SPEC.n_bins, SPEC.channels)).astype(np.float32)
     state = rng.uniform(-1.0, 1.0, (T, SPEC.state_dim)).astype(np.float32)
     return TransitionChunk(
-        actor_id=actor_id, incarnation=incarnation, seq=seq, first_transition_index=seq * T,
-        policy_version=np.full(T, -1, np.int64), points=points, state=state,
+        actor_id=actor_id,
+        incarnation=incarnation,
+        seq=seq,
+        first_transition_index=seq * T,
+        policy_version=np.full(T, -1, np.int64),
+        points=points,
+        state=state,
         action=rng.uniform(-1.0, 1.0, (T, 2)).astype(np.float32),
-        next_points=points[::-1].copy(), next_state=state[::-1].copy(),
-        reward=rng.normal(size=T).astype(np.float32), terminated=np.zeros(T, bool),
-        truncated=np.zeros(T, bool))
+        next_points=points[::-1].copy(),
+        next_state=state[::-1].copy(),
+        reward=rng.normal(size=T).astype(np.float32),
+        terminated=np.zeros(T, bool),
+        truncated=np.zeros(T, bool),
+    )
 
 
 def raw_frame(chunk: TransitionChunk, **arrays: np.ndarray) -> bytes:
     """The frame of `chunk` with some arrays replaced as they are (dtype kept, unlike encode_*)."""
-    meta = {"actor_id": chunk.actor_id, "incarnation": chunk.incarnation, "seq": chunk.seq,
-            "first_transition_index": chunk.first_transition_index, "episodes": [],
-            "policy_epoch": 0}
+    meta = {
+        "actor_id": chunk.actor_id,
+        "incarnation": chunk.incarnation,
+        "seq": chunk.seq,
+        "first_transition_index": chunk.first_transition_index,
+        "episodes": [],
+        "policy_epoch": 0,
+    }
     return codec.encode(Kind.TRANSITIONS, meta, {**chunk.arrays(), **arrays})
 
 
@@ -70,33 +89,79 @@ def hostile_frames() -> list[tuple[str, str, bytes, str]]:
         ("truncated header", "0", good[:10], "truncated"),
         ("truncated data", "0", good[: len(good) // 2], "truncated"),
         ("random bytes", "0", rng.bytes(512), "bad_magic"),
-        ("garbage after a valid header", "0", good[:codec.HEADER_BYTES]
-         + rng.bytes(len(good) - codec.HEADER_BYTES), "bad_json"),
+        (
+            "garbage after a valid header",
+            "0",
+            good[: codec.HEADER_BYTES] + rng.bytes(len(good) - codec.HEADER_BYTES),
+            "bad_json",
+        ),
         ("unknown schema version", "0", bytes(patched_schema), "unknown_schema"),
-        ("weights on the transitions key", "0", encode_weights(Weights(
-            version=1, motion_lambda=0.5, warm_start_done=False,
-            arrays={"w": np.zeros(3, np.float32)})), "wrong_kind"),
-        ("negative seq", "0", codec.encode(Kind.TRANSITIONS, {
-            "actor_id": 0, "incarnation": 1, "seq": -1, "first_transition_index": 0,
-            "episodes": []}, bad.arrays()), "bad_meta"),
+        (
+            "weights on the transitions key",
+            "0",
+            encode_weights(
+                Weights(
+                    version=1,
+                    motion_lambda=0.5,
+                    warm_start_done=False,
+                    arrays={"w": np.zeros(3, np.float32)},
+                )
+            ),
+            "wrong_kind",
+        ),
+        (
+            "negative seq",
+            "0",
+            codec.encode(
+                Kind.TRANSITIONS,
+                {
+                    "actor_id": 0,
+                    "incarnation": 1,
+                    "seq": -1,
+                    "first_transition_index": 0,
+                    "episodes": [],
+                },
+                bad.arrays(),
+            ),
+            "bad_meta",
+        ),
         ("points of 45 bins", "0", raw_frame(bad, points=bad.points[:, ::2]), "bad_shape"),
-        ("points of 4 channels", "0", raw_frame(bad, next_points=np.zeros(
-            (T, SPEC.n_bins, 4), np.float32)), "bad_shape"),
-        ("state as float64", "0", raw_frame(bad, state=bad.state.astype(np.float64)),
-         "bad_dtype"),
-        ("terminated as uint8", "0", raw_frame(bad, terminated=np.zeros(T, np.uint8)),
-         "bad_dtype"),
-        ("an extra array", "0", raw_frame(bad, evil=np.zeros(T, np.float32)),
-         "unexpected_array"),
-        ("NaN reward", "0", encode_transitions(with_array(
-            bad, "reward", lambda a: a.__setitem__(3, np.nan))), "non_finite"),
-        ("Inf in next_points", "0", encode_transitions(with_array(
-            bad, "next_points", lambda a: a.__setitem__((0, 5, 1), np.inf))), "non_finite"),
-        ("action outside [-1, 1]", "0", encode_transitions(with_array(
-            bad, "action", lambda a: a.__setitem__((2, 0), 3.0))), "action_out_of_range"),
+        (
+            "points of 4 channels",
+            "0",
+            raw_frame(bad, next_points=np.zeros((T, SPEC.n_bins, 4), np.float32)),
+            "bad_shape",
+        ),
+        ("state as float64", "0", raw_frame(bad, state=bad.state.astype(np.float64)), "bad_dtype"),
+        ("terminated as uint8", "0", raw_frame(bad, terminated=np.zeros(T, np.uint8)), "bad_dtype"),
+        ("an extra array", "0", raw_frame(bad, evil=np.zeros(T, np.float32)), "unexpected_array"),
+        (
+            "NaN reward",
+            "0",
+            encode_transitions(with_array(bad, "reward", lambda a: a.__setitem__(3, np.nan))),
+            "non_finite",
+        ),
+        (
+            "Inf in next_points",
+            "0",
+            encode_transitions(
+                with_array(bad, "next_points", lambda a: a.__setitem__((0, 5, 1), np.inf))
+            ),
+            "non_finite",
+        ),
+        (
+            "action outside [-1, 1]",
+            "0",
+            encode_transitions(with_array(bad, "action", lambda a: a.__setitem__((2, 0), 3.0))),
+            "action_out_of_range",
+        ),
         ("oversized", "0", codec.MAGIC + bytes(codec.MAX_BYTES), "oversized"),
-        ("another actor's id", "0", encode_transitions(replace(bad, actor_id=1)),
-         "actor_id_mismatch"),
+        (
+            "another actor's id",
+            "0",
+            encode_transitions(replace(bad, actor_id=1)),
+            "actor_id_mismatch",
+        ),
         ("tagged, but the learner has no secret", "0", tagged, "unexpected_tag"),
         ("non-numeric key", "abc", good, "bad_key"),
         ("non-canonical key", "07", good, "bad_key"),
@@ -109,9 +174,22 @@ def learner(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("hostile")
     endpoint = f"tcp/127.0.0.1:{_free_port()}"
     log_path = tmp / "learner.log"
-    proc = spawn_cli(["learner", "--listen", endpoint, "--run-dir", str(tmp / "run"),
-                      "--run-id", RUN_ID, "--env-steps", "1000000", *TINY],
-                     log_path, prefix=["env", "-u", "DCLPP_SECRET"])
+    proc = spawn_cli(
+        [
+            "learner",
+            "--listen",
+            endpoint,
+            "--run-dir",
+            str(tmp / "run"),
+            "--run-id",
+            RUN_ID,
+            "--env-steps",
+            "1000000",
+            *TINY,
+        ],
+        log_path,
+        prefix=["env", "-u", "DCLPP_SECRET"],
+    )
     watcher = StatusWatcher(endpoint, RUN_ID)
     try:
         assert watcher.wait_for(lambda w: w.learner is not None, 90), log_path.read_text()
@@ -141,11 +219,15 @@ def test_hostile_transitions_are_rejected_counted_and_never_stored(learner):
     # Valid chunks interleaved with the bad ones; two replays of already accepted seqs.
     sends = [("0", encode_transitions(valid[0]), None)]
     sends += [(s, p, r) for _, s, p, r in cases[:10]]
-    sends += [("0", encode_transitions(valid[1]), None),
-              ("0", encode_transitions(valid[1]), "replayed_seq")]
+    sends += [
+        ("0", encode_transitions(valid[1]), None),
+        ("0", encode_transitions(valid[1]), "replayed_seq"),
+    ]
     sends += [(s, p, r) for _, s, p, r in cases[10:]]
-    sends += [("0", encode_transitions(valid[2]), None),
-              ("0", encode_transitions(valid[0]), "replayed_seq")]
+    sends += [
+        ("0", encode_transitions(valid[2]), None),
+        ("0", encode_transitions(valid[0]), "replayed_seq"),
+    ]
     for suffix, payload, _ in sends:
         put(w, suffix, payload)
     expected = collections.Counter(r for _, _, r in sends if r is not None)

@@ -28,26 +28,42 @@ import numpy as np
 import pytest
 import torch
 
-from dclpp_dist.learning.checkpoint import list_checkpoints
 from dclpp_dist.config import load_config
-from dclpp_dist.sim.env import NavEnv, TaskSpec
-from dclpp_dist.evaluation.evaluate import evaluate_checkpoint, play_tasks, run_episode, select_tasks
-from dclpp_dist.sim.expert import PIDExpert
-from dclpp_dist.runtime.serial import run_serial
+from dclpp_dist.evaluation.evaluate import (
+    evaluate_checkpoint,
+    play_tasks,
+    run_episode,
+    select_tasks,
+)
 from dclpp_dist.evaluation.metrics import OUTCOMES, outcome
+from dclpp_dist.learning.checkpoint import list_checkpoints
+from dclpp_dist.runtime.serial import run_serial
+from dclpp_dist.sim.env import NavEnv, TaskSpec
+from dclpp_dist.sim.expert import PIDExpert
 
 pytestmark = pytest.mark.slow
 
 N_TASKS = 20
 RUN_SEED = 1
-SCENARIO = ["scenario.n_obstacles=0", "scenario.n_obstacles_consider_robot=0",
-            "scenario.min_start_goal_distance_m=2", "scenario.max_start_goal_distance_m=4",
-            "scenario.max_steps=80"]
-BUDGET = ["run.env_steps=6000", "run.warmup_episodes=20", "sac.utd_ratio=0.5",
-          "run.checkpoint_every_env_steps=6000", "replay.capacity=10000",
-          # Publish by update count only, so that a run does not depend on the machine's speed.
-          "transport.weights_every_updates=50", "transport.weights_every_s=1000000",
-          f"run.seed={RUN_SEED}", "run.run_id=learning"]
+SCENARIO = [
+    "scenario.n_obstacles=0",
+    "scenario.n_obstacles_consider_robot=0",
+    "scenario.min_start_goal_distance_m=2",
+    "scenario.max_start_goal_distance_m=4",
+    "scenario.max_steps=80",
+]
+BUDGET = [
+    "run.env_steps=6000",
+    "run.warmup_episodes=20",
+    "sac.utd_ratio=0.5",
+    "run.checkpoint_every_env_steps=6000",
+    "replay.capacity=10000",
+    # Publish by update count only, so that a run does not depend on the machine's speed.
+    "transport.weights_every_updates=50",
+    "transport.weights_every_s=1000000",
+    f"run.seed={RUN_SEED}",
+    "run.run_id=learning",
+]
 
 
 class RandomExpert:
@@ -81,10 +97,12 @@ def test_serial_trainer_learns_to_reach_goals_in_an_empty_world(tmp_path, one_to
     tasks = select_tasks(N_TASKS)
 
     env = NavEnv(cfg.scenario, cfg.observation, run_seed=cfg.run.seed)
-    random_rate = success_rate([run_episode(env, RandomExpert(seed=i), t)
-                                for i, t in enumerate(tasks)])
-    expert_rate = success_rate([run_episode(env, PIDExpert(dt_s=cfg.scenario.step_time_s), t)
-                                for t in tasks])
+    random_rate = success_rate(
+        [run_episode(env, RandomExpert(seed=i), t) for i, t in enumerate(tasks)]
+    )
+    expert_rate = success_rate(
+        [run_episode(env, PIDExpert(dt_s=cfg.scenario.step_time_s), t) for t in tasks]
+    )
     assert random_rate <= 0.2, f"random actions reach {random_rate:.0%}: the task is too easy"
     assert expert_rate >= 0.9, f"the PID expert reaches only {expert_rate:.0%}: tasks unsolvable?"
 
@@ -99,25 +117,42 @@ def test_serial_trainer_learns_to_reach_goals_in_an_empty_world(tmp_path, one_to
     doc = evaluate_checkpoint(final, tasks=N_TASKS, workers=2, write=False)
     greedy_rate = success_rate(doc["episodes"])
     steps = [e["steps"] for e in doc["episodes"]]
-    print(f"greedy {greedy_rate:.0%}, random {random_rate:.0%}, PID {expert_rate:.0%} on {N_TASKS} "
-          f"tasks after {node.env_steps} env steps, {node.learner.updates} updates; steps {steps}")
-    assert greedy_rate >= 0.7, (f"greedy policy reaches {greedy_rate:.0%} of {N_TASKS} tasks "
-                                f"(random {random_rate:.0%}, PID {expert_rate:.0%}); steps {steps}")
+    print(
+        f"greedy {greedy_rate:.0%}, random {random_rate:.0%}, PID {expert_rate:.0%} on {N_TASKS} "
+        f"tasks after {node.env_steps} env steps, {node.learner.updates} updates; steps {steps}"
+    )
+    assert greedy_rate >= 0.7, (
+        f"greedy policy reaches {greedy_rate:.0%} of {N_TASKS} tasks "
+        f"(random {random_rate:.0%}, PID {expert_rate:.0%}); steps {steps}"
+    )
 
 
 OBSTACLE_SEED = 1
 OBSTACLE_TASKS = 30
 OBSTACLE_SCENARIO = [
-    "scenario.world_size_m=8", "scenario.n_obstacles=8", "scenario.n_obstacles_consider_robot=8",
-    "scenario.speed_limits_mps=[0]", "scenario.min_start_goal_distance_m=2.5",
-    "scenario.max_start_goal_distance_m=4", "scenario.min_start_clearance_m=0.3",
-    "scenario.max_steps=80", "scenario.accel_v_min_mps2=2", "scenario.accel_omega_min_radps2=3.14",
-    "observation.variant=e3"]
+    "scenario.world_size_m=8",
+    "scenario.n_obstacles=8",
+    "scenario.n_obstacles_consider_robot=8",
+    "scenario.speed_limits_mps=[0]",
+    "scenario.min_start_goal_distance_m=2.5",
+    "scenario.max_start_goal_distance_m=4",
+    "scenario.min_start_clearance_m=0.3",
+    "scenario.max_steps=80",
+    "scenario.accel_v_min_mps2=2",
+    "scenario.accel_omega_min_radps2=3.14",
+    "observation.variant=e3",
+]
 OBSTACLE_BUDGET = [
-    "run.env_steps=6000", "run.warmup_episodes=30", "sac.utd_ratio=0.5",
-    "run.checkpoint_every_env_steps=6000", "replay.capacity=10000",
-    "transport.weights_every_updates=50", "transport.weights_every_s=1000000",
-    f"run.seed={OBSTACLE_SEED}", "run.run_id=learning_obstacles"]
+    "run.env_steps=6000",
+    "run.warmup_episodes=30",
+    "sac.utd_ratio=0.5",
+    "run.checkpoint_every_env_steps=6000",
+    "replay.capacity=10000",
+    "transport.weights_every_updates=50",
+    "transport.weights_every_s=1000000",
+    f"run.seed={OBSTACLE_SEED}",
+    "run.run_id=learning_obstacles",
+]
 
 
 def rate(summaries, name: str) -> float:
@@ -166,8 +201,10 @@ def test_serial_trainer_learns_to_use_its_scan_among_obstacles(tmp_path, one_tor
     env = NavEnv(cfg.scenario, cfg.observation, run_seed=cfg.run.seed)
     expert = [run_episode(env, PIDExpert(dt_s=cfg.scenario.step_time_s), t) for t in tasks]
     expert_collisions = rate(expert, "collision")
-    assert expert_collisions >= 0.3, (f"the PID expert, blind to obstacles, collides on only "
-                                      f"{expert_collisions:.0%}: the scan hardly matters")
+    assert expert_collisions >= 0.3, (
+        f"the PID expert, blind to obstacles, collides on only "
+        f"{expert_collisions:.0%}: the scan hardly matters"
+    )
 
     torch.manual_seed(OBSTACLE_SEED)
     node = run_serial(cfg, tmp_path / "run", progress_every_s=30.0)
@@ -177,9 +214,10 @@ def test_serial_trainer_learns_to_use_its_scan_among_obstacles(tmp_path, one_tor
     final = list_checkpoints(tmp_path / "run")[-1]
     with_scan = play_tasks(cfg, final, tasks, workers=2)
     blind = play_tasks(cfg, final, tasks, workers=2, empty_scan=True)
-    figures = "; ".join(f"{name}: " + ", ".join(f"{k} {rate(s, k):.0%}" for k in OUTCOMES)
-                        for name, s in (("scan", with_scan), ("empty bins", blind),
-                                        ("PID", expert)))
+    figures = "; ".join(
+        f"{name}: " + ", ".join(f"{k} {rate(s, k):.0%}" for k in OUTCOMES)
+        for name, s in (("scan", with_scan), ("empty bins", blind), ("PID", expert))
+    )
     print(f"after {node.env_steps} env steps, {node.learner.updates} updates: {figures}")
     scan_collisions, blind_collisions = rate(with_scan, "collision"), rate(blind, "collision")
     assert scan_collisions <= 0.15, f"the policy collides on {scan_collisions:.0%}: {figures}"

@@ -107,8 +107,9 @@ class Proc:
 
     def __init__(self, argv):
         self.events = []
-        self.proc = subprocess.Popen(argv, cwd=REPO, stdout=subprocess.PIPE,
-                                     stderr=subprocess.PIPE, text=True)
+        self.proc = subprocess.Popen(
+            argv, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+        )
         self._reader = threading.Thread(target=self._read, daemon=True)
         self._reader.start()
 
@@ -164,16 +165,18 @@ def test_two_hosts_cut_heal_and_teardown_even_on_failure():
     ok, why = netns.netns_available()
     if not ok:
         pytest.skip(why)
-    listen = ("import socket, time\n"
-              "s = socket.socket(); s.bind((__import__('sys').argv[1], 7447)); s.listen(8)\n"
-              "time.sleep(60)\n")
+    listen = (
+        "import socket, time\n"
+        "s = socket.socket(); s.bind((__import__('sys').argv[1], 7447)); s.listen(8)\n"
+        "time.sleep(60)\n"
+    )
     with pytest.raises(RuntimeError, match="test failed here"):
         with netns.two_hosts() as pair:
             made = (pair.learner_ns, pair.actor_ns)
-            server = subprocess.Popen(pair.exec_argv(pair.learner_ns, [
-                sys.executable, "-c", listen, pair.learner_ip]))
-            assert wait_until(lambda: pair.can_connect(pair.actor_ns, pair.learner_ip, 7447),
-                              10)
+            server = subprocess.Popen(
+                pair.exec_argv(pair.learner_ns, [sys.executable, "-c", listen, pair.learner_ip])
+            )
+            assert wait_until(lambda: pair.can_connect(pair.actor_ns, pair.learner_ip, 7447), 10)
             for how in ("drop", "down"):
                 pair.cut(how)
                 assert pair.is_cut
@@ -199,8 +202,9 @@ def test_stream_survives_a_10s_partition(hosts):
         time.sleep(CUT_S)
         hosts.heal()
         healed_at = time.time()
-        assert wait_until(lambda: any(e["t"] > healed_at for e in learner.of("msg")), 20), \
+        assert wait_until(lambda: any(e["t"] > healed_at for e in learner.of("msg")), 20), (
             "the stream did not resume within 20 s of the heal"
+        )
         time.sleep(1.0)
         assert learner.proc.poll() is None and actor.proc.poll() is None, "a process died"
     finally:
@@ -213,20 +217,25 @@ def test_stream_survives_a_10s_partition(hosts):
     missing = sorted(set(range(seqs[0], seqs[-1] + 1)) - set(seqs))
     gaps = sum(1 for a, b in zip(seqs, seqs[1:]) if b > a + 1)
     actor_token = "dclpp/netns/alive/actor/0"
-    alive = [(round(e["t"] - cut_at, 1), actor_token in e["keys"]) for e in learner.of("alive")
-             if e["t"] > cut_at]
+    alive = [
+        (round(e["t"] - cut_at, 1), actor_token in e["keys"])
+        for e in learner.of("alive")
+        if e["t"] > cut_at
+    ]
     session_lost = any(not present for _, present in alive)
     summary = {
         "cut_s": CUT_S,
         "last_seq_before_cut": before[-1]["seq"],
         "first_seq_after_heal": after[0]["seq"],
         "resumed_s_after_heal": round(after[0]["t"] - healed_at, 2),
-        "missing": len(missing), "gaps": gaps,
+        "missing": len(missing),
+        "gaps": gaps,
         "missing_range": [missing[0], missing[-1]] if missing else None,
         "session": "re-established" if session_lost else "kept",
         "learner_alive_events_s_from_cut": alive,
-        "actor_link_events": [(round(e["t"] - cut_at, 1), e["matching"], e["learner_alive"])
-                              for e in actor.of("link")],
+        "actor_link_events": [
+            (round(e["t"] - cut_at, 1), e["matching"], e["learner_alive"]) for e in actor.of("link")
+        ],
         "actor_put_blocked": actor.of("put_blocked")[:5],
     }
     print("\nnetns partition:", json.dumps(summary))

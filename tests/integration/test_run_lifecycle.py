@@ -17,14 +17,27 @@ pytestmark = pytest.mark.slow
 def test_remote_actors_exit_0_when_the_run_finishes(tmp_path, free_port):
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     common = ["--run-id", "ends", *TINY, *SMALL_MODEL]
-    learner = spawn_cli(["learner", "--listen", endpoint, "--run-dir", str(tmp_path / "run"),
-                         "--env-steps", "300", *common], tmp_path / "learner.log")
-    actors = spawn_cli(["actor", "--connect", endpoint, "--actors", "2", *common],
-                       tmp_path / "actors.log")
+    learner = spawn_cli(
+        [
+            "learner",
+            "--listen",
+            endpoint,
+            "--run-dir",
+            str(tmp_path / "run"),
+            "--env-steps",
+            "300",
+            *common,
+        ],
+        tmp_path / "learner.log",
+    )
+    actors = spawn_cli(
+        ["actor", "--connect", endpoint, "--actors", "2", *common], tmp_path / "actors.log"
+    )
     w = StatusWatcher(endpoint, "ends")
     try:
-        assert w.wait_for(lambda w: w.learner is not None and w.learner.get("run_finished"),
-                          240), (tmp_path / "learner.log").read_text()[-3000:]
+        assert w.wait_for(lambda w: w.learner is not None and w.learner.get("run_finished"), 240), (
+            tmp_path / "learner.log"
+        ).read_text()[-3000:]
         assert learner.wait(timeout=60) == 0
         finished_at = time.monotonic()
         # The remote actor command (2 processes) sees the run finished and exits by itself.
@@ -42,15 +55,33 @@ def test_remote_actors_exit_0_when_the_run_finishes(tmp_path, free_port):
 @pytest.mark.parametrize("after", ["startup", "training"])
 def test_ctrl_c_of_train_logs_no_error(tmp_path, free_port, after):
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    proc = spawn_cli(["train", "--actors", "2", "--env-steps", "1000000", "--run-dir",
-                      str(tmp_path / "run"), "--run-id", "ctrlc", "--listen", endpoint, *TINY,
-                      *SMALL_MODEL], tmp_path / "train.log")
+    proc = spawn_cli(
+        [
+            "train",
+            "--actors",
+            "2",
+            "--env-steps",
+            "1000000",
+            "--run-dir",
+            str(tmp_path / "run"),
+            "--run-id",
+            "ctrlc",
+            "--listen",
+            endpoint,
+            *TINY,
+            *SMALL_MODEL,
+        ],
+        tmp_path / "train.log",
+    )
     w = StatusWatcher(endpoint, "ctrlc")
     try:
         if after == "training":
-            assert w.wait_for(lambda w: w.learner is not None and w.learner["updates"] > 5
-                              and len(w.actors()) == 2, 180), \
-                (tmp_path / "train.log").read_text()[-3000:]
+            assert w.wait_for(
+                lambda w: (
+                    w.learner is not None and w.learner["updates"] > 5 and len(w.actors()) == 2
+                ),
+                180,
+            ), (tmp_path / "train.log").read_text()[-3000:]
         else:
             # The learner and actor processes have just been started: they are importing torch.
             log = tmp_path / "train.log"

@@ -14,10 +14,10 @@ import time
 
 import pytest
 
-from dclpp_dist.learning.checkpoint import latest_checkpoint, list_checkpoints, load_checkpoint
 from dclpp_dist.config import load_config
-from dclpp_dist.sim.env import training_task_seed
+from dclpp_dist.learning.checkpoint import latest_checkpoint, list_checkpoints, load_checkpoint
 from dclpp_dist.runtime import wiring
+from dclpp_dist.sim.env import training_task_seed
 from tests.runtime_helpers import SMALL_MODEL, TINY, child_env, spawn_cli
 
 pytestmark = pytest.mark.slow
@@ -38,17 +38,33 @@ def _wait_for_checkpoint(run_dir, at_least_steps: int, proc, timeout_s: float) -
 
 def _resume_to(run_dir, target: int) -> None:
     """`train --serial --resume RUN_DIR --env-steps TARGET`: exits 0, restoring counters and replay."""
-    resumed = subprocess.run([sys.executable, "-m", "dclpp_dist", "train", "--serial", "--resume",
-                              str(run_dir), "--env-steps", str(target)], env=child_env(),
-                             capture_output=True, text=True, timeout=300)
+    resumed = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "dclpp_dist",
+            "train",
+            "--serial",
+            "--resume",
+            str(run_dir),
+            "--env-steps",
+            str(target),
+        ],
+        env=child_env(),
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert resumed.returncode == 0, resumed.stderr[-3000:]
     assert "restored" in resumed.stderr and "transitions of replay" in resumed.stderr
 
 
 def test_sigkilled_serial_run_resumes_counters_replay_and_task_stream(tmp_path):
     run_dir = tmp_path / "run"
-    proc = spawn_cli(["train", "--serial", "--env-steps", "100000", "--run-dir", str(run_dir),
-                      *RUN], tmp_path / "first.log")
+    proc = spawn_cli(
+        ["train", "--serial", "--env-steps", "100000", "--run-dir", str(run_dir), *RUN],
+        tmp_path / "first.log",
+    )
     try:
         _wait_for_checkpoint(run_dir, 300, proc, 240)
     finally:
@@ -77,8 +93,9 @@ def test_sigterm_stops_a_serial_run_with_a_final_checkpoint_that_resume_continue
     # launch/science/stop.sh relies on this: no env step is lost when a session ends.
     run_dir = tmp_path / "run"
     log = tmp_path / "first.log"
-    proc = spawn_cli(["train", "--serial", "--env-steps", "100000", "--run-dir", str(run_dir),
-                      *RUN], log)
+    proc = spawn_cli(
+        ["train", "--serial", "--env-steps", "100000", "--run-dir", str(run_dir), *RUN], log
+    )
     try:
         _wait_for_checkpoint(run_dir, 200, proc, 240)
         time.sleep(2.0)  # off the 100-step grid
@@ -107,9 +124,20 @@ def test_resumed_actor_plays_the_next_tasks_of_its_stream(tmp_path):
 
 
 def test_serial_resume_of_a_missing_run_is_one_line(tmp_path):
-    result = subprocess.run([sys.executable, "-m", "dclpp_dist", "train", "--serial", "--resume",
-                             str(tmp_path / "nope")], env=child_env(), capture_output=True,
-                            text=True, timeout=120)
+    result = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "dclpp_dist",
+            "train",
+            "--serial",
+            "--resume",
+            str(tmp_path / "nope"),
+        ],
+        env=child_env(),
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert result.returncode == 2
     assert len(result.stderr.strip().splitlines()) == 1 and "no such run directory" in result.stderr
-

@@ -9,8 +9,12 @@ import time
 import pytest
 
 from dclpp_dist.commands.status import StatusBoard
-from dclpp_dist.runtime.status import (ACTOR_FIELDS, LEARNER_FIELDS, StatusPublisherState,
-                               encode_status)
+from dclpp_dist.runtime.status import (
+    ACTOR_FIELDS,
+    LEARNER_FIELDS,
+    StatusPublisherState,
+    encode_status,
+)
 from dclpp_dist.transport.keys import Keys
 from dclpp_dist.transport.zenoh_bus import ZenohBus
 
@@ -20,14 +24,30 @@ CLI = ("-m", "dclpp_dist")
 
 
 def learner_fields(i):
-    return dict(updates=10 * i, updates_per_s=5.0, env_steps=100 * i, transitions_per_s=50.0,
-                replay_size=100 * i, policy_version=i, actors_alive=2, transitions_lost=0,
-                messages_rejected=0, utd_ratio=0.1, policy_lag_mean=0.5)
+    return dict(
+        updates=10 * i,
+        updates_per_s=5.0,
+        env_steps=100 * i,
+        transitions_per_s=50.0,
+        replay_size=100 * i,
+        policy_version=i,
+        actors_alive=2,
+        transitions_lost=0,
+        messages_rejected=0,
+        utd_ratio=0.1,
+        policy_lag_mean=0.5,
+    )
 
 
 def actor_fields(i):
-    return dict(env_steps=50 * i, env_steps_per_s=25.0, episodes=i, policy_version=i,
-                transitions_sent=50 * i, mode="policy")
+    return dict(
+        env_steps=50 * i,
+        env_steps_per_s=25.0,
+        episodes=i,
+        policy_version=i,
+        transitions_sent=50 * i,
+        mode="policy",
+    )
 
 
 class FakeRun:
@@ -36,7 +56,8 @@ class FakeRun:
     def __init__(self, endpoint, learner=True, actors=2, period_s=0.2):
         self.bus = ZenohBus.open("peer", listen=[endpoint])
         self.states = ([StatusPublisherState(RUN, "learner", 0)] if learner else []) + [
-            StatusPublisherState(RUN, "actor", a) for a in range(actors)]
+            StatusPublisherState(RUN, "actor", a) for a in range(actors)
+        ]
         self.period_s = period_s
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._publish, daemon=True)
@@ -77,8 +98,9 @@ def fake_run(endpoint):
 
 def status_cli(*args, timeout_s=30):
     started = time.monotonic()
-    r = subprocess.run([sys.executable, *CLI, "status", *args],
-                       capture_output=True, text=True, timeout=timeout_s)
+    r = subprocess.run(
+        [sys.executable, *CLI, "status", *args], capture_output=True, text=True, timeout=timeout_s
+    )
     return r, time.monotonic() - started
 
 
@@ -106,8 +128,9 @@ def test_once_table(endpoint, fake_run):
 
 def test_no_learner_exits_2_after_the_timeout(endpoint, fake_run):
     fake_run(learner=False, actors=1)
-    r, elapsed = status_cli("--connect", endpoint, "--run-id", RUN, "--once", "--json",
-                            "--timeout", "2")
+    r, elapsed = status_cli(
+        "--connect", endpoint, "--run-id", RUN, "--once", "--json", "--timeout", "2"
+    )
     assert r.returncode == 2
     assert f"no learner status from run {RUN} at {endpoint} within 2 s" in r.stderr
     assert [json.loads(line)["role"] for line in r.stdout.splitlines()] == ["actor"]
@@ -118,8 +141,9 @@ def test_silent_peer_exits_2_with_one_line(endpoint, fake_run):
     fake_run(learner=False, actors=0)
     r, elapsed = status_cli("--connect", endpoint, "--run-id", RUN, "--once", "--timeout", "1.5")
     assert r.returncode == 2 and r.stdout == ""
-    assert r.stderr.strip() == (f"dclpp-dist: error: no status from run {RUN} at {endpoint} "
-                                f"within 1.5 s")
+    assert r.stderr.strip() == (
+        f"dclpp-dist: error: no status from run {RUN} at {endpoint} within 1.5 s"
+    )
     assert elapsed < 15
 
 
@@ -132,11 +156,14 @@ def test_nobody_listening_exits_2_within_the_timeout(endpoint):
     assert elapsed < 15
 
 
-@pytest.mark.parametrize("args, fragment", [
-    (["--run-id", "bad/id"], "--run-id"),
-    (["--connect", "nonsense"], "bad connect endpoint"),
-    (["--timeout", "0"], "expected seconds > 0"),
-])
+@pytest.mark.parametrize(
+    "args, fragment",
+    [
+        (["--run-id", "bad/id"], "--run-id"),
+        (["--connect", "nonsense"], "bad connect endpoint"),
+        (["--timeout", "0"], "expected seconds > 0"),
+    ],
+)
 def test_bad_arguments_are_one_line_errors(args, fragment):
     r, _ = status_cli("--once", *args)
     assert r.returncode == 2 and fragment in r.stderr
@@ -162,9 +189,12 @@ def test_live_json_streams_until_interrupted(endpoint, fake_run):
     import signal
 
     fake_run(actors=1)
-    proc = subprocess.Popen([sys.executable, *CLI, "status", "--connect", endpoint,
-                             "--run-id", RUN, "--json"], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, *CLI, "status", "--connect", endpoint, "--run-id", RUN, "--json"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         learner_versions = []
         deadline = time.monotonic() + 20

@@ -15,17 +15,36 @@ pytestmark = pytest.mark.slow
 
 def progressed(w: StatusWatcher) -> bool:
     learner, actors = w.learner, w.actors()
-    return bool(learner and learner["updates"] > 20 and learner["policy_version"] >= 2
-                and learner["actors_alive"] == 2 and len(actors) == 2
-                and all(a["policy_version"] >= 1 and a["mode"] == "policy" for a in actors))
+    return bool(
+        learner
+        and learner["updates"] > 20
+        and learner["policy_version"] >= 2
+        and learner["actors_alive"] == 2
+        and len(actors) == 2
+        and all(a["policy_version"] >= 1 and a["mode"] == "policy" for a in actors)
+    )
 
 
 def test_learner_and_two_actors_train_report_status_and_stop_cleanly(tmp_path, free_port):
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
-    proc = spawn_cli(["train", "--actors", "2", "--env-steps", "1000000", "--run-dir",
-                      str(tmp_path / "run"), "--run-id", "itest", "--listen", endpoint, *TINY],
-                     tmp_path / "train.log")
+    proc = spawn_cli(
+        [
+            "train",
+            "--actors",
+            "2",
+            "--env-steps",
+            "1000000",
+            "--run-dir",
+            str(tmp_path / "run"),
+            "--run-id",
+            "itest",
+            "--listen",
+            endpoint,
+            *TINY,
+        ],
+        tmp_path / "train.log",
+    )
     watcher = StatusWatcher(endpoint, "itest")
     try:
         assert watcher.wait_for(progressed, timeout_s=150), json.dumps(watcher.latest)[-3000:]

@@ -14,13 +14,26 @@ pytestmark = pytest.mark.slow
 
 def test_a_sequence_gap_is_counted_as_lost_transitions(tmp_path, free_port):
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    learner = spawn_cli(["learner", "--listen", endpoint, "--run-dir", str(tmp_path / "run"),
-                         "--env-steps", "1000000", "--run-id", "hostile", *TINY],
-                        tmp_path / "learner.log")
+    learner = spawn_cli(
+        [
+            "learner",
+            "--listen",
+            endpoint,
+            "--run-dir",
+            str(tmp_path / "run"),
+            "--env-steps",
+            "1000000",
+            "--run-id",
+            "hostile",
+            *TINY,
+        ],
+        tmp_path / "learner.log",
+    )
     w = StatusWatcher(endpoint, "hostile")
     try:
-        assert w.wait_for(lambda w: w.learner is not None, 120), \
-            (tmp_path / "learner.log").read_text()[-2000:]
+        assert w.wait_for(lambda w: w.learner is not None, 120), (
+            tmp_path / "learner.log"
+        ).read_text()[-2000:]
         # seq 0, 1, then 4 and 5: chunks 2 and 3 (2 x T transitions) never arrive.
         for seq in (0, 1, 4, 5):
             w.bus.put(w.keys.transitions(0), encode_transitions(make_chunk(seq)))
@@ -31,4 +44,6 @@ def test_a_sequence_gap_is_counted_as_lost_transitions(tmp_path, free_port):
     finally:
         w.close()
         kill_group(learner)
-    assert f"actor 0: {2 * T} transitions lost before seq 4" in (tmp_path / "learner.log").read_text()
+    assert (
+        f"actor 0: {2 * T} transitions lost before seq 4" in (tmp_path / "learner.log").read_text()
+    )

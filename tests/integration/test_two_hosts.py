@@ -29,10 +29,27 @@ class NsStatus:
 
     def __init__(self, hosts, endpoint: str):
         self.proc = subprocess.Popen(
-            hosts.exec_argv(hosts.learner_ns, [sys.executable, "-m", "dclpp_dist", "status",
-                                               "--connect", endpoint, "--run-id", RUN_ID,
-                                               "--json", "--timeout", "120"]),
-            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=child_env())
+            hosts.exec_argv(
+                hosts.learner_ns,
+                [
+                    sys.executable,
+                    "-m",
+                    "dclpp_dist",
+                    "status",
+                    "--connect",
+                    endpoint,
+                    "--run-id",
+                    RUN_ID,
+                    "--json",
+                    "--timeout",
+                    "120",
+                ],
+            ),
+            stdout=subprocess.PIPE,
+            stderr=subprocess.DEVNULL,
+            text=True,
+            env=child_env(),
+        )
         self.latest: dict[tuple[str, int], dict] = {}
         self._lock = threading.Lock()
         self._thread = threading.Thread(target=self._read, daemon=True)
@@ -66,8 +83,12 @@ class NsStatus:
 
 def spawn_in(hosts, ns: str, args: list[str], log_path):
     with open(log_path, "w") as log:
-        return subprocess.Popen(hosts.exec_argv(ns, [sys.executable, "-m", "dclpp_dist", *args]),
-                                stdout=log, stderr=subprocess.STDOUT, env=child_env())
+        return subprocess.Popen(
+            hosts.exec_argv(ns, [sys.executable, "-m", "dclpp_dist", *args]),
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            env=child_env(),
+        )
 
 
 def test_learner_and_actor_on_two_hosts_survive_a_10s_partition(tmp_path):
@@ -77,18 +98,39 @@ def test_learner_and_actor_on_two_hosts_survive_a_10s_partition(tmp_path):
     with netns.two_hosts() as hosts:
         endpoint = hosts.endpoint(PORT)
         common = ["--run-id", RUN_ID, *TINY, "--set", "run.checkpoint_every_env_steps=1000000"]
-        learner = spawn_in(hosts, hosts.learner_ns,
-                           ["learner", "--listen", endpoint, "--run-dir", str(tmp_path / "run"),
-                            "--env-steps", "1000000", *common], tmp_path / "learner.log")
-        actor = spawn_in(hosts, hosts.actor_ns,
-                         ["actor", "--connect", endpoint, "--actors", "1", "--actor-id-base", "3",
-                          *common], tmp_path / "actor.log")
+        learner = spawn_in(
+            hosts,
+            hosts.learner_ns,
+            [
+                "learner",
+                "--listen",
+                endpoint,
+                "--run-dir",
+                str(tmp_path / "run"),
+                "--env-steps",
+                "1000000",
+                *common,
+            ],
+            tmp_path / "learner.log",
+        )
+        actor = spawn_in(
+            hosts,
+            hosts.actor_ns,
+            ["actor", "--connect", endpoint, "--actors", "1", "--actor-id-base", "3", *common],
+            tmp_path / "actor.log",
+        )
         status = NsStatus(hosts, endpoint)
         try:
+
             def training(s):
                 lr, ac = s.get("learner", 0), s.get("actor", 3)
-                return (lr is not None and ac is not None and lr["actors_alive"] == 1
-                        and lr["env_steps"] >= 100 and ac["mode"] == "policy")
+                return (
+                    lr is not None
+                    and ac is not None
+                    and lr["actors_alive"] == 1
+                    and lr["env_steps"] >= 100
+                    and ac["mode"] == "policy"
+                )
 
             assert status.wait_for(training, 180), (tmp_path / "learner.log").read_text()[-2000:]
             before = status.get("learner", 0)["env_steps"]
@@ -101,13 +143,19 @@ def test_learner_and_actor_on_two_hosts_survive_a_10s_partition(tmp_path):
 
             def resumed(s):
                 lr, ac = s.get("learner", 0), s.get("actor", 3)
-                return (lr["env_steps"] >= before + 100 and lr["actors_alive"] == 1
-                        and ac["time"] > healed_at + 1)
+                return (
+                    lr["env_steps"] >= before + 100
+                    and lr["actors_alive"] == 1
+                    and ac["time"] > healed_at + 1
+                )
 
             assert status.wait_for(resumed, 90), (
-                (tmp_path / "actor.log").read_text()[-2000:] + "\n---\n"
-                + (tmp_path / "learner.log").read_text()[-2000:] + "\n---\n"
-                + json.dumps([status.get("learner", 0), status.get("actor", 3)]))
+                (tmp_path / "actor.log").read_text()[-2000:]
+                + "\n---\n"
+                + (tmp_path / "learner.log").read_text()[-2000:]
+                + "\n---\n"
+                + json.dumps([status.get("learner", 0), status.get("actor", 3)])
+            )
             assert learner.poll() is None and actor.poll() is None
             # Stop the actor: its last status carries its final count of transitions sent.
             actor.send_signal(signal.SIGTERM)
@@ -119,11 +167,15 @@ def test_learner_and_actor_on_two_hosts_survive_a_10s_partition(tmp_path):
 
             # Generous: chunks the rate limiter holds (learner behind by more than the UTD
             # buffer) go in only as fast as this loaded box's learner catches up.
-            assert status.wait_for(accounted, 120), (status.get("learner", 0),
-                                                    status.get("actor", 3))
+            assert status.wait_for(accounted, 120), (
+                status.get("learner", 0),
+                status.get("actor", 3),
+            )
             lr, sent = status.get("learner", 0), status.get("actor", 3)["transitions_sent"]
-            print(f"partition: sent {sent}, inserted {lr['env_steps']}, "
-                  f"counted lost {lr['transitions_lost']}")
+            print(
+                f"partition: sent {sent}, inserted {lr['env_steps']}, "
+                f"counted lost {lr['transitions_lost']}"
+            )
             assert lr["messages_rejected"] == 0
             learner.send_signal(signal.SIGTERM)
             assert learner.wait(120) == 0

@@ -22,12 +22,30 @@ IN_FLIGHT = 2 * 10 * 2
 def test_train_holds_the_utd_buffer_at_every_checkpoint_and_pauses_actors(tmp_path, free_port):
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     run_dir = tmp_path / "run"
-    proc = spawn_cli(["train", "--actors", "2", "--env-steps", "1200", "--run-dir", str(run_dir),
-                      "--run-id", "band", "--listen", endpoint, *TINY, *SMALL_MODEL,
-                      "--set", "run.checkpoint_every_env_steps=300",
-                      "--set", f"replay.utd_error_buffer_updates={BUFFER}",
-                      "--set", f"sac.utd_ratio={UTD_RATIO}"],
-                     tmp_path / "train.log")
+    proc = spawn_cli(
+        [
+            "train",
+            "--actors",
+            "2",
+            "--env-steps",
+            "1200",
+            "--run-dir",
+            str(run_dir),
+            "--run-id",
+            "band",
+            "--listen",
+            endpoint,
+            *TINY,
+            *SMALL_MODEL,
+            "--set",
+            "run.checkpoint_every_env_steps=300",
+            "--set",
+            f"replay.utd_error_buffer_updates={BUFFER}",
+            "--set",
+            f"sac.utd_ratio={UTD_RATIO}",
+        ],
+        tmp_path / "train.log",
+    )
     w = StatusWatcher(endpoint, "band")
     paused_at_steps: dict[int, int] = {}
     resumed_after_pause: set[int] = set()
@@ -53,8 +71,7 @@ def test_train_holds_the_utd_buffer_at_every_checkpoint_and_pauses_actors(tmp_pa
     gaps = {}
     for path in list_checkpoints(run_dir):
         data = load_checkpoint(path)
-        gaps[path.name] = (data["learner"]["updates"]
-                           - UTD_RATIO * data["counters"]["env_steps"])
+        gaps[path.name] = data["learner"]["updates"] - UTD_RATIO * data["counters"]["env_steps"]
     assert len(gaps) >= 4, (gaps, log[-2000:])
     assert all(abs(g) <= BUFFER for g in gaps.values()), gaps
     final = load_checkpoint(list_checkpoints(run_dir)[-1])

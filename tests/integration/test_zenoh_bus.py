@@ -51,10 +51,13 @@ def test_has_every_method_of_the_protocols():
     from dclpp_dist.transport import bus as protocol
     from dclpp_dist.transport import zenoh_bus
 
-    pairs = [(protocol.Bus, ZenohBus), (protocol.Subscription, zenoh_bus.ZenohSubscription),
-             (protocol.AliveWatcher, zenoh_bus.ZenohAliveWatcher)]
+    pairs = [
+        (protocol.Bus, ZenohBus),
+        (protocol.Subscription, zenoh_bus.ZenohSubscription),
+        (protocol.AliveWatcher, zenoh_bus.ZenohAliveWatcher),
+    ]
     for proto, impl in pairs:
-        for name, fn in inspect.getmembers(proto, inspect.isfunction):
+        for name, _fn in inspect.getmembers(proto, inspect.isfunction):
             if not name.startswith("_"):
                 assert callable(getattr(impl, name, None)), (impl, name)
 
@@ -82,12 +85,15 @@ def test_config_is_safe_and_a_file_passes_through(tmp_path):
     assert get("scouting/multicast/enabled") is False
     assert get("listen/endpoints") == []
     assert json.loads(c.get_json("transport/shared_memory/enabled")) is True
-    assert json.loads(c.get_json(
-        "transport/link/tx/queue/congestion_control/block/wait_before_close")) == 1234000
+    assert (
+        json.loads(c.get_json("transport/link/tx/queue/congestion_control/block/wait_before_close"))
+        == 1234000
+    )
     assert json.loads(c.get_json("connect/endpoints")) == ["tcp/127.0.0.1:7001"]
     assert json.loads(c.get_json("mode")) == "client"
-    path.write_text("{ scouting: { multicast: { enabled: true } }, "
-                    "/* shared_memory: { enabled: true } */ }")
+    path.write_text(
+        "{ scouting: { multicast: { enabled: true } }, /* shared_memory: { enabled: true } */ }"
+    )
     c = make_config("peer", config_file=str(path))
     assert get("scouting/multicast/enabled") is True  # the file's choice
     assert get("transport/shared_memory/enabled") is False  # a comment sets nothing
@@ -194,8 +200,9 @@ def test_liveliness_drops_when_a_child_is_killed(net, endpoint):
     watcher = peer.watch_alive(K.alive_all())
     ctx = multiprocessing.get_context("spawn")  # never fork a process that opened a session
     ready = ctx.Event()
-    child = ctx.Process(target=_alive_child, args=(endpoint, K.alive("actor", 7), ready),
-                        daemon=True)
+    child = ctx.Process(
+        target=_alive_child, args=(endpoint, K.alive("actor", 7), ready), daemon=True
+    )
     child.start()
     try:
         assert ready.wait(30)
@@ -249,9 +256,12 @@ def test_closed_bus_refuses_work(endpoint):
     bus.close()
     bus.close()
     assert sub.try_recv() is None and sub.recv(0.01) is None
-    for call in (lambda: bus.put(K.control(), b"x"), lambda: bus.subscribe(K.control(), 1),
-                 lambda: bus.declare_alive(K.alive("actor", 0)),
-                 lambda: bus.query(K.weights_latest(), 0.1)):
+    for call in (
+        lambda: bus.put(K.control(), b"x"),
+        lambda: bus.subscribe(K.control(), 1),
+        lambda: bus.declare_alive(K.alive("actor", 0)),
+        lambda: bus.query(K.weights_latest(), 0.1),
+    ):
         with pytest.raises(BusClosed):
             call()
 
@@ -305,8 +315,9 @@ def test_a_client_sees_the_token_of_its_killed_peer_go(endpoint):
     forever after the learner was killed (Zenoh withdraws only tokens it got as declarations)."""
     ctx = multiprocessing.get_context("spawn")
     ready = ctx.Event()
-    child = ctx.Process(target=_alive_peer, args=(endpoint, K.alive("learner", 0), ready),
-                        daemon=True)
+    child = ctx.Process(
+        target=_alive_peer, args=(endpoint, K.alive("learner", 0), ready), daemon=True
+    )
     child.start()
     client = None
     try:

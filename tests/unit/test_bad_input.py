@@ -6,8 +6,8 @@ import sys
 import pytest
 import torch
 
-from dclpp_dist.learning.checkpoint import save_checkpoint
 from dclpp_dist.config import Config
+from dclpp_dist.learning.checkpoint import save_checkpoint
 
 CASES = [
     (["train", "--variant", "zz"], "unknown variant"),
@@ -30,8 +30,9 @@ CASES = [
 
 
 def run_cli(args, timeout=120):
-    return subprocess.run([sys.executable, "-m", "dclpp_dist", *args], capture_output=True,
-                          text=True, timeout=timeout)
+    return subprocess.run(
+        [sys.executable, "-m", "dclpp_dist", *args], capture_output=True, text=True, timeout=timeout
+    )
 
 
 @pytest.mark.parametrize("args,message", CASES, ids=[" ".join(a) for a, _ in CASES])
@@ -45,8 +46,16 @@ def test_user_error_is_one_line_and_exit_2(args, message):
 
 def _fake_run(tmp_path, variant):
     cfg = Config()
-    save_checkpoint(tmp_path, 100, {"variant": variant, "config": cfg.to_dict(), "episodes": 1,
-                                    "learner": {"w": torch.zeros(1)}})
+    save_checkpoint(
+        tmp_path,
+        100,
+        {
+            "variant": variant,
+            "config": cfg.to_dict(),
+            "episodes": 1,
+            "learner": {"w": torch.zeros(1)},
+        },
+    )
     return tmp_path
 
 

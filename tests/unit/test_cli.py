@@ -3,7 +3,9 @@ import sys
 
 
 def run_cli(*args):
-    return subprocess.run([sys.executable, "-m", "dclpp_dist", *args], capture_output=True, text=True, timeout=120)
+    return subprocess.run(
+        [sys.executable, "-m", "dclpp_dist", *args], capture_output=True, text=True, timeout=120
+    )
 
 
 def test_help_lists_commands():

@@ -7,7 +7,12 @@ from dclpp_dist.errors import UserError
 def test_defaults_are_the_papers_and_valid():
     c = Config()
     assert c.validate() == []
-    assert (c.sac.gamma, c.sac.actor_lr, c.sac.critic_lr, c.sac.batch_size) == (0.99, 1e-4, 1e-4, 100)
+    assert (c.sac.gamma, c.sac.actor_lr, c.sac.critic_lr, c.sac.batch_size) == (
+        0.99,
+        1e-4,
+        1e-4,
+        100,
+    )
     assert c.sac.entropy_coef == 0.01 and c.replay.capacity == 2_000_000
     assert c.run.env_steps == 200_000 and c.run.warmup_episodes == 101
     assert c.run.checkpoint_every_env_steps == 10_000
@@ -16,12 +21,16 @@ def test_defaults_are_the_papers_and_valid():
 
 
 def test_set_overrides_coerce_types():
-    c = load_config([], ["sac.batch_size=256", "observation.variant=g2", "scenario.speed_limits_mps=[1,2]"])
+    c = load_config(
+        [], ["sac.batch_size=256", "observation.variant=g2", "scenario.speed_limits_mps=[1,2]"]
+    )
     assert c.sac.batch_size == 256 and c.observation.variant == "g2"
     assert c.scenario.speed_limits_mps == (1.0, 2.0)
 
 
-@pytest.mark.parametrize("text", ["nosuch.key=1", "sac.nosuch=1", "sac.batch_size=abc", "sac", "sac.batch_size=1.5"])
+@pytest.mark.parametrize(
+    "text", ["nosuch.key=1", "sac.nosuch=1", "sac.batch_size=abc", "sac", "sac.batch_size=1.5"]
+)
 def test_bad_overrides_are_user_errors(text):
     with pytest.raises(UserError):
         load_config([], [text])
@@ -69,8 +78,10 @@ def test_transport_waits_default_above_the_lease_and_the_control_period():
     assert 10_000 < t.wait_before_close_ms <= 30_000
     assert t.learner_silent_s == 2.0
     errors = load_config([], ["transport.learner_silent_s=0.5"]).validate()
-    assert errors == ["transport.learner_silent_s must be >= 1.0 (the learner sends control "
-                      "every 0.5 s; less would pause actors between two)"]
+    assert errors == [
+        "transport.learner_silent_s must be >= 1.0 (the learner sends control "
+        "every 0.5 s; less would pause actors between two)"
+    ]
 
 
 def test_the_transport_config_file_carries_the_defaults():

@@ -49,6 +49,8 @@ def test_paper_exact_profile_equals_its_config_file_and_combines_with_a_variant(
     assert train_cfg().model.reciprocal_floor_m == 0.01
     assert train_cfg("--profile", "default") == train_cfg()
     # An explicit --set wins wherever it stands.
-    for argv in (("--set", "model.reciprocal_floor_m=0.05", "--profile", "paper-exact"),
-                 ("--profile", "paper-exact", "--set", "model.reciprocal_floor_m=0.05")):
+    for argv in (
+        ("--set", "model.reciprocal_floor_m=0.05", "--profile", "paper-exact"),
+        ("--profile", "paper-exact", "--set", "model.reciprocal_floor_m=0.05"),
+    ):
         assert train_cfg(*argv).model.reciprocal_floor_m == 0.05

@@ -42,12 +42,15 @@ def validator():
 
 def dockerfile_entrypoint():
     (line,) = [ln for ln in DOCKERFILE.read_text().splitlines() if ln.startswith("ENTRYPOINT")]
-    return json.loads(line[len("ENTRYPOINT"):])
+    return json.loads(line[len("ENTRYPOINT") :])
 
 
 def our_services():
-    return {name: svc for name, svc in compose()["services"].items()
-            if svc.get("image") == OUR_IMAGE or "build" in svc}
+    return {
+        name: svc
+        for name, svc in compose()["services"].items()
+        if svc.get("image") == OUR_IMAGE or "build" in svc
+    }
 
 
 def argv_of(service):
@@ -115,8 +118,10 @@ def test_loopback_override_is_valid_and_only_changes_endpoints():
         assert over[name]["depends_on"] == ["router-loopback"]
         commands[name] = (over[name]["command"], base[name]["command"])
     for name, (command, base_command) in commands.items():
-        expected = [router_ep if arg in ("tcp/router:7447", "tcp/0.0.0.0:7447") else arg
-                    for arg in base_command]
+        expected = [
+            router_ep if arg in ("tcp/router:7447", "tcp/0.0.0.0:7447") else arg
+            for arg in base_command
+        ]
         assert command == expected, f"{name}: loopback command drifted from compose.yaml"
         argv = [interpolate(a, {"DCLPP_ROUTER_PORT": "17447"}) for a in command]
         for flag, value in zip(argv, argv[1:]):
@@ -140,8 +145,10 @@ def test_service_command_is_a_real_dclpp_dist_invocation(name, capsys):
         args, code = None, exc.code
     if args is None:
         err = capsys.readouterr().err.strip()
-        pytest.fail(f"service {name}: `{shlex.join(argv)}` is rejected by the CLI (exit {code}):"
-                    f" {err}. The `{argv[1]}` command must exist and accept these flags.")
+        pytest.fail(
+            f"service {name}: `{shlex.join(argv)}` is rejected by the CLI (exit {code}):"
+            f" {err}. The `{argv[1]}` command must exist and accept these flags."
+        )
     assert args.command == argv[1] and callable(args.handler)
 
 
@@ -151,7 +158,8 @@ def test_dockerfile_installs_cpu_torch_before_the_package():
     assert re.search(r"^ARG BASE_IMAGE=python:3\.11-slim\s*$", text, re.M)
     assert re.findall(r"^FROM (\S+)", text, re.M) == ["${BASE_IMAGE}", "${BASE_IMAGE}"]
     torch = re.search(
-        r"pip install torch==2\.13\.0 --index-url https://download\.pytorch\.org/whl/cpu", text)
+        r"pip install torch==2\.13\.0 --index-url https://download\.pytorch\.org/whl/cpu", text
+    )
     offline_torch = re.search(r"pip install --no-index --find-links /wheels torch==2\.13\.0", text)
     package = re.search(r"pip install /src", text)
     offline_package = re.search(r"pip install --no-index --find-links /wheels /src", text)
@@ -166,11 +174,13 @@ def test_build_context_is_the_repository_root():
     context = (COMPOSE.parent / build["context"]).resolve()
     assert context == ROOT and (context / build["dockerfile"]) == DOCKERFILE
     ignore = (DOCKERFILE.parent / "Dockerfile.dockerignore").read_text().split()
-    allowed = ignore[ignore.index("*") + 1:]
+    allowed = ignore[ignore.index("*") + 1 :]
     assert allowed.count("!dclpp_dist/") == 1 and "!docker/wheelhouse/" in allowed
     # Every path the Dockerfile copies is allowed into the context (and build.sh's tar holds it).
     copied = re.findall(r"^COPY (?!--from)(.+?) \S+$", DOCKERFILE.read_text(), re.M)
     build_sh = (DOCKERFILE.parent / "build.sh").read_text()
     for path in " ".join(copied).split():
-        assert f"!{path}" in allowed or f"!{path}/" in allowed or f"!{path.rstrip('/')}/" in allowed, path
+        assert (
+            f"!{path}" in allowed or f"!{path}/" in allowed or f"!{path.rstrip('/')}/" in allowed
+        ), path
         assert path.rstrip("/") in build_sh, f"build.sh's context lacks {path}"

@@ -8,17 +8,34 @@ from pathlib import Path
 import pytest
 
 SCRIPT = Path(__file__).resolve().parents[2] / "launch" / "gpu_check.sh"
-STEPS = ["tests", "bench-b0-eager-p0", "bench-b0-compile+cudagraphs-p4", "bench-g2-cudagraphs-p0",
-         "bench-b0-compile+cudagraphs-p0-device-replay", "train-serial", "train-resume",
-         "train-dist"]
+STEPS = [
+    "tests",
+    "bench-b0-eager-p0",
+    "bench-b0-compile+cudagraphs-p4",
+    "bench-g2-cudagraphs-p0",
+    "bench-b0-compile+cudagraphs-p0-device-replay",
+    "train-serial",
+    "train-resume",
+    "train-dist",
+]
 
 
 def _dry_run(tmp_path, **env):
     out = tmp_path / "out"
     result = subprocess.run(
-        ["bash", str(SCRIPT)], capture_output=True, text=True, timeout=300,
-        env={**os.environ, "PYTHON": sys.executable, "OUT": str(out), "GPU_CHECK_NO_CUDA": "1",
-             "WHEELS": str(tmp_path / "no-wheels"), **env})
+        ["bash", str(SCRIPT)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env={
+            **os.environ,
+            "PYTHON": sys.executable,
+            "OUT": str(out),
+            "GPU_CHECK_NO_CUDA": "1",
+            "WHEELS": str(tmp_path / "no-wheels"),
+            **env,
+        },
+    )
     rows = [line.split("\t") for line in (out / "results.tsv").read_text().splitlines()]
     return result, {name: (res, detail) for name, res, detail in rows}, out
 

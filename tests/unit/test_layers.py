@@ -12,12 +12,28 @@ from pathlib import Path
 import pytest
 
 PACKAGE = Path(__file__).resolve().parents[2] / "dclpp_dist"
-FLOORS = {"errors": 0, "atomic": 0, "config": 0, "__init__": 0, "transport": 1, "sim": 2,
-          "learning": 3, "runtime": 4, "evaluation": 5, "deploy": 6, "benchmarks": 7,
-          "cli_util": 7, "commands": 8, "cli": 9, "__main__": 10}
-FORBIDDEN = {"sim": {"learning", "runtime", "evaluation", "deploy"},
-             "learning": {"runtime", "evaluation", "deploy"},
-             "transport": {"sim", "learning", "runtime", "evaluation", "deploy"}}
+FLOORS = {
+    "errors": 0,
+    "atomic": 0,
+    "config": 0,
+    "__init__": 0,
+    "transport": 1,
+    "sim": 2,
+    "learning": 3,
+    "runtime": 4,
+    "evaluation": 5,
+    "deploy": 6,
+    "benchmarks": 7,
+    "cli_util": 7,
+    "commands": 8,
+    "cli": 9,
+    "__main__": 10,
+}
+FORBIDDEN = {
+    "sim": {"learning", "runtime", "evaluation", "deploy"},
+    "learning": {"runtime", "evaluation", "deploy"},
+    "transport": {"sim", "learning", "runtime", "evaluation", "deploy"},
+}
 
 
 def layer_of(module: str) -> str:
@@ -71,13 +87,16 @@ def test_no_import_runs_against_the_layers():
     assert upward_imports() == []
 
 
-@pytest.mark.parametrize("source, target", [("sim", "learning"), ("learning", "runtime"),
-                                            ("transport", "sim"), ("runtime", "evaluation")])
+@pytest.mark.parametrize(
+    "source, target",
+    [("sim", "learning"), ("learning", "runtime"), ("transport", "sim"), ("runtime", "evaluation")],
+)
 def test_the_checker_sees_an_upward_import(tmp_path, monkeypatch, source, target):
     # The rule above must be able to fail: plant an upward import in a copy of one floor.
     copy = tmp_path / "dclpp_dist"
     (copy / source).mkdir(parents=True)
     (copy / source / "bad.py").write_text(f"def f():\n    from dclpp_dist.{target}.x import y\n")
     monkeypatch.setattr(__import__(__name__, fromlist=["PACKAGE"]), "PACKAGE", copy)
-    assert upward_imports() == [f"dclpp_dist.{source}.bad:2 ({source}) imports "
-                                f"dclpp_dist.{target}.x ({target})"]
+    assert upward_imports() == [
+        f"dclpp_dist.{source}.bad:2 ({source}) imports dclpp_dist.{target}.x ({target})"
+    ]

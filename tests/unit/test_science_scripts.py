@@ -34,11 +34,17 @@ def test_eval_loop_plays_unevaluated_grid_checkpoints_only(tmp_path):
     other.mkdir(parents=True)
     (other / "step_000010000.pt").write_bytes(b"")  # left out by RUNS below
     calls = tmp_path / "calls"
-    env = {**os.environ, "SCIENCE_DIR": str(science), "ITERATIONS": "1", "CALLS": str(calls),
-           "RUNS": "empty e3_s1"}
+    env = {
+        **os.environ,
+        "SCIENCE_DIR": str(science),
+        "ITERATIONS": "1",
+        "CALLS": str(calls),
+        "RUNS": "empty e3_s1",
+    }
     # The loop sleeps a minute after each round: stop it once the round is done.
-    proc = subprocess.Popen(["bash", str(ROOT / "launch/science/eval_loop.sh")], env=env,
-                            start_new_session=True)
+    proc = subprocess.Popen(
+        ["bash", str(ROOT / "launch/science/eval_loop.sh")], env=env, start_new_session=True
+    )
     try:
         deadline = time.monotonic() + 30
         while time.monotonic() < deadline:
@@ -50,7 +56,9 @@ def test_eval_loop_plays_unevaluated_grid_checkpoints_only(tmp_path):
         os.killpg(proc.pid, signal.SIGKILL)
         proc.wait(timeout=10)
     evaluated = [line.split()[3] for line in calls.read_text().splitlines()]
-    assert evaluated == [f"runs/e3_s1/checkpoints/step_{s:09d}.pt" for s in (20_000, 30_000, 200_000)]
+    assert evaluated == [
+        f"runs/e3_s1/checkpoints/step_{s:09d}.pt" for s in (20_000, 30_000, 200_000)
+    ]
     assert all("--tasks 100 --workers 1" in line for line in calls.read_text().splitlines())
 
 
@@ -59,13 +67,21 @@ def test_stop_sh_sends_sigterm_to_the_named_run_only_and_waits(tmp_path):
     marker = tmp_path / "got_term"
     # A stand-in for `python -m dclpp_dist train --serial --resume runs/NAME` that records SIGTERM.
     script = f"trap 'touch {marker}; exit 0' TERM; while true; do sleep 0.1; done"
-    target = subprocess.Popen(["bash", "-c", script, f"dclpp_dist train --serial --resume runs/{name}"])
-    other = subprocess.Popen(["bash", "-c", script, f"dclpp_dist train --serial --resume runs/{name}x"])
+    target = subprocess.Popen(
+        ["bash", "-c", script, f"dclpp_dist train --serial --resume runs/{name}"]
+    )
+    other = subprocess.Popen(
+        ["bash", "-c", script, f"dclpp_dist train --serial --resume runs/{name}x"]
+    )
     try:
         time.sleep(0.5)
-        r = subprocess.run(["bash", str(ROOT / "launch/science/stop.sh"), name],
-                           capture_output=True, text=True, timeout=30,
-                           env={**os.environ, "WAIT_S": "10"})
+        r = subprocess.run(
+            ["bash", str(ROOT / "launch/science/stop.sh"), name],
+            capture_output=True,
+            text=True,
+            timeout=30,
+            env={**os.environ, "WAIT_S": "10"},
+        )
         assert r.returncode == 0, r.stderr
         assert "stopped 1 run(s)" in r.stdout
         assert marker.is_file() and target.wait(timeout=5) == 0  # stop.sh saw it a zombie
@@ -75,6 +91,10 @@ def test_stop_sh_sends_sigterm_to_the_named_run_only_and_waits(tmp_path):
             if p.poll() is None:
                 p.kill()
                 p.wait(timeout=5)
-    r = subprocess.run(["bash", str(ROOT / "launch/science/stop.sh"), name], capture_output=True,
-                       text=True, timeout=30)
+    r = subprocess.run(
+        ["bash", str(ROOT / "launch/science/stop.sh"), name],
+        capture_output=True,
+        text=True,
+        timeout=30,
+    )
     assert r.returncode == 0 and "no science run is training" in r.stdout

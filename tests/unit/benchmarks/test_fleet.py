@@ -7,13 +7,21 @@ import pytest
 
 from dclpp_dist.benchmarks.fleet import percentile, weights_latency
 from dclpp_dist.benchmarks.fleet_run import connect_endpoint, split_ids
-from dclpp_dist.benchmarks.synthetic_actor import (EPISODE_STEPS, SyntheticActor,
-                                                   make_transition_pool)
+from dclpp_dist.benchmarks.synthetic_actor import (
+    EPISODE_STEPS,
+    SyntheticActor,
+    make_transition_pool,
+)
 from dclpp_dist.runtime.status import StatusPublisherState, decode_status
 from dclpp_dist.runtime.status_summary import FULL_TABLE_MAX_ACTORS, format_summary, format_view
 from dclpp_dist.transport.local_bus import LocalBus
-from dclpp_dist.transport.messages import (SequenceTracker, TransitionSpec, Weights,
-                                           decode_transitions, encode_weights)
+from dclpp_dist.transport.messages import (
+    SequenceTracker,
+    TransitionSpec,
+    Weights,
+    decode_transitions,
+    encode_weights,
+)
 
 SPEC = TransitionSpec(n_bins=90, channels=3)
 SECRET = b"0123456789abcdef0123"
@@ -36,8 +44,10 @@ def test_percentile_and_latency_from_the_first_sighting():
     assert percentile([], 95) is None
     assert percentile([3.0, 1.0, 2.0], 50) == 2.0
     seen = {5: 100.0, 6: 200.0}
-    results = {"0": {"adopted": [[5, 100.5], [6, 201.0]]},
-               "1": {"adopted": [[5, 99.9]]}}  # actor 1 saw v5 first; never got v6
+    results = {
+        "0": {"adopted": [[5, 100.5], [6, 201.0]]},
+        "1": {"adopted": [[5, 99.9]]},
+    }  # actor 1 saw v5 first; never got v6
     lat, missed = weights_latency(seen, results, since=0.0, until=300.0)
     assert sorted(round(x, 3) for x in lat) == [0.0, 0.6, 1.0]
     assert missed == 1
@@ -45,15 +55,24 @@ def test_percentile_and_latency_from_the_first_sighting():
 
 def make_actor(bus, actor_id=3, rate=100.0, chunk=50, secret=SECRET):
     pool = make_transition_pool(SPEC, n=400, seed=1)
-    return SyntheticActor("r1", bus, actor_id, pool, rate_steps_per_s=rate,
-                          chunk_transitions=chunk, expected_shapes={"w": (2,)}, secret=secret)
+    return SyntheticActor(
+        "r1",
+        bus,
+        actor_id,
+        pool,
+        rate_steps_per_s=rate,
+        chunk_transitions=chunk,
+        expected_shapes={"w": (2,)},
+        secret=secret,
+    )
 
 
 def test_synthetic_actor_waits_for_the_learner_then_paces_valid_chunks():
     bus = LocalBus()
     learner_chunks = bus.subscribe("dclpp/r1/transitions/*", capacity=1000)
-    weights = Weights(version=4, motion_lambda=1.0, warm_start_done=True,
-                      arrays={"w": np.ones(2, np.float32)})
+    weights = Weights(
+        version=4, motion_lambda=1.0, warm_start_done=True, arrays={"w": np.ones(2, np.float32)}
+    )
     bus.serve("dclpp/r1/weights/latest", lambda: encode_weights(weights, secret=SECRET))
     actor = make_actor(bus)
     assert actor.poll(0.0) == 0 and learner_chunks.try_recv() is None  # no learner yet
@@ -66,8 +85,13 @@ def test_synthetic_actor_waits_for_the_learner_then_paces_valid_chunks():
     episodes = 0
     while (item := learner_chunks.try_recv()) is not None:
         chunk = decode_transitions(item[1], SPEC, key_actor_id=3, secret=SECRET)
-        verdict = tracker.observe(chunk.actor_id, chunk.incarnation, chunk.seq,
-                                  chunk.first_transition_index, chunk.n_transitions)
+        verdict = tracker.observe(
+            chunk.actor_id,
+            chunk.incarnation,
+            chunk.seq,
+            chunk.first_transition_index,
+            chunk.n_transitions,
+        )
         assert verdict.accepted and verdict.lost == 0
         assert (chunk.policy_version == 4).all()
         episodes += len(chunk.episodes)
@@ -83,9 +107,18 @@ def test_synthetic_actor_obeys_hold_and_pause_and_rejects_forged_weights():
     actor.held = True
     assert sum(actor.poll(t) for t in np.arange(0.0, 5.0, 0.1)) == 0
     actor.held = False
-    bus.put_latest("dclpp/r1/weights", encode_weights(
-        Weights(version=9, motion_lambda=1.0, warm_start_done=True,
-                arrays={"w": np.ones(2, np.float32)}), secret=b"wrong-secret-wrong"))
+    bus.put_latest(
+        "dclpp/r1/weights",
+        encode_weights(
+            Weights(
+                version=9,
+                motion_lambda=1.0,
+                warm_start_done=True,
+                arrays={"w": np.ones(2, np.float32)},
+            ),
+            secret=b"wrong-secret-wrong",
+        ),
+    )
     actor.poll(5.0)
     assert actor.weights_rejected == 1 and actor.policy_version == -1
 
@@ -102,16 +135,27 @@ def test_synthetic_actor_status_is_a_valid_actor_status():
 def _actor_status(i: int, host: str, rate: float, now: float, age: float = 0.5) -> dict:
     state = StatusPublisherState(run_id="r", role="actor", id=i)
     state.host = host
-    m = state.message(env_steps=10 * i, env_steps_per_s=rate, episodes=i, policy_version=i % 3,
-                      transitions_sent=10 * i, mode="policy", paused=False)
+    m = state.message(
+        env_steps=10 * i,
+        env_steps_per_s=rate,
+        episodes=i,
+        policy_version=i % 3,
+        transitions_sent=10 * i,
+        mode="policy",
+        paused=False,
+    )
     m["time"] = now - age
     return m
 
 
 def test_large_fleet_view_is_bounded_with_per_host_rows_and_exact_totals():
     now = 1000.0
-    messages = {f"a{i}": _actor_status(i, f"host{i % 40}", 100.0 - (i == 7) * 90, now,
-                                       age=5.0 if i == 11 else 0.5) for i in range(256)}
+    messages = {
+        f"a{i}": _actor_status(
+            i, f"host{i % 40}", 100.0 - (i == 7) * 90, now, age=5.0 if i == 11 else 0.5
+        )
+        for i in range(256)
+    }
     text = format_view(messages, now)
     lines = text.splitlines()
     assert len(lines) < 30  # not 256 rows
@@ -129,8 +173,11 @@ def test_large_fleet_view_is_bounded_with_per_host_rows_and_exact_totals():
 def test_summary_host_row_counts_actors_and_versions():
     now = 50.0
     messages = {f"a{i}": _actor_status(i, "h", 1.0, now) for i in range(3)}
-    row = [line for line in format_summary(messages, now).splitlines()
-           if line.split() and line.split()[0] == "h"][0].split()
+    row = [
+        line
+        for line in format_summary(messages, now).splitlines()
+        if line.split() and line.split()[0] == "h"
+    ][0].split()
     assert row[1:4] == ["3", "0", "0"] and row[7] == "0-2"
 
 
@@ -157,9 +204,15 @@ def test_pin_restricts_every_thread_of_a_process():
     from dclpp_dist.benchmarks.fleet_run import pin
 
     cpu = min(os.sched_getaffinity(0))
-    child = subprocess.Popen([sys.executable, "-c", "import threading, time\n"
-                              "threading.Thread(target=time.sleep, args=(30,), daemon=True).start()\n"
-                              "time.sleep(30)"])
+    child = subprocess.Popen(
+        [
+            sys.executable,
+            "-c",
+            "import threading, time\n"
+            "threading.Thread(target=time.sleep, args=(30,), daemon=True).start()\n"
+            "time.sleep(30)",
+        ]
+    )
     try:
         deadline = time.monotonic() + 20
         while len(os.listdir(f"/proc/{child.pid}/task")) < 2 and time.monotonic() < deadline:

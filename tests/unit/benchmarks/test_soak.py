@@ -10,9 +10,15 @@ from dclpp_dist.benchmarks.soak import growth
 
 def _sample(rss_mb, replay_mb, anon_mb):
     kb = 1024
-    return dict(pid=7, rss_kb=rss_mb * kb, rss_anon_kb=anon_mb * kb,
-                rss_file_kb=(rss_mb - anon_mb) * kb, peak_rss_kb=rss_mb * kb,
-                replay_expected_kb=replay_mb * kb, mapped_resident_kb=replay_mb * kb)
+    return dict(
+        pid=7,
+        rss_kb=rss_mb * kb,
+        rss_anon_kb=anon_mb * kb,
+        rss_file_kb=(rss_mb - anon_mb) * kb,
+        peak_rss_kb=rss_mb * kb,
+        replay_expected_kb=replay_mb * kb,
+        mapped_resident_kb=replay_mb * kb,
+    )
 
 
 def test_growth_subtracts_the_replay_pages():
@@ -32,13 +38,20 @@ def test_growth_shows_a_leak_beside_the_replay():
     assert out["anon_growth_pct"] == pytest.approx(10.345, abs=1e-3)
 
 
-@pytest.mark.parametrize("args, message", [
-    (["--minutes", "0.5", "--warmup-s", "30"], "leaves nothing to measure"),
-    (["--minutes", "1", "--warmup-s", "-1"], "expected seconds"),
-    (["--minutes", "0"], "expected minutes"),
-])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--minutes", "0.5", "--warmup-s", "30"], "leaves nothing to measure"),
+        (["--minutes", "1", "--warmup-s", "-1"], "expected seconds"),
+        (["--minutes", "0"], "expected minutes"),
+    ],
+)
 def test_bad_soak_arguments_get_one_clear_line(args, message):
-    proc = subprocess.run([sys.executable, "-m", "dclpp_dist", "bench", "soak", *args],
-                          capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(
+        [sys.executable, "-m", "dclpp_dist", "bench", "soak", *args],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert proc.returncode == 2, proc.stderr
     assert message in proc.stderr and "Traceback" not in proc.stderr

@@ -5,12 +5,19 @@ import pytest
 import torch
 
 from dclpp_dist.deploy.drive import DriveCore, DriveSettings
-from dclpp_dist.deploy.export import make_sidecar
 from dclpp_dist.deploy.drive_node import DriveNode
+from dclpp_dist.deploy.export import make_sidecar
 from dclpp_dist.deploy.onnx_policy import beam_angles
-from dclpp_dist.transport.drive_messages import (Goal, Odometry, Scan, decode_command,
-                                                 decode_drive_status, encode_goal,
-                                                 encode_odometry, encode_scan)
+from dclpp_dist.transport.drive_messages import (
+    Goal,
+    Odometry,
+    Scan,
+    decode_command,
+    decode_drive_status,
+    encode_goal,
+    encode_odometry,
+    encode_scan,
+)
 from dclpp_dist.transport.keys import DriveKeys
 from dclpp_dist.transport.local_bus import LocalBus
 from tests.deploy_helpers import deploy_config
@@ -21,8 +28,9 @@ class RecordingPolicy:
 
     def __init__(self, variant, action=(0.0, 0.0)):
         cfg = deploy_config(variant)
-        self.sidecar = make_sidecar(cfg, {"env_steps": 10, "policy_version": 1,
-                                          "motion_lambda": 0.5})
+        self.sidecar = make_sidecar(
+            cfg, {"env_steps": 10, "policy_version": 1, "motion_lambda": 0.5}
+        )
         self.angles_rad = beam_angles(self.sidecar)
         self.action = np.asarray(action, np.float32)
         self.calls = []
@@ -47,15 +55,16 @@ def _scan_frame(seq=0, n=540, variant="b0"):
         extra["radial_velocity_mps"] = rng.normal(size=n)
     if variant == "g2":
         extra["relative_velocity_body_mps"] = rng.normal(size=(n, 2))
-    return encode_scan(Scan(seq, float(seq), rng.uniform(0.3, 15.0, n),
-                            rng.uniform(size=n) > 0.1, **extra))
+    return encode_scan(
+        Scan(seq, float(seq), rng.uniform(0.3, 15.0, n), rng.uniform(size=n) > 0.1, **extra)
+    )
 
 
 @pytest.mark.parametrize("variant", ["e3", "b0", "f1", "g2"])
 def test_observation_and_state_equal_the_envs(variant):
     """Messages of a SimRobot, through encode/decode, give the env's points and state exactly."""
-    from dclpp_dist.sim.env import NavEnv
     from dclpp_dist.deploy.sim_robot import SimRobot
+    from dclpp_dist.sim.env import NavEnv
     from dclpp_dist.transport.drive_messages import decode_goal, decode_odometry, decode_scan
 
     cfg = deploy_config(variant)
@@ -116,7 +125,7 @@ def test_scan_timeout_stops_repeatedly_and_recovers():
     assert core.tick(0.29) is None
     first = core.tick(0.31)
     assert first.stop and first.reason == "scan_timeout" and first.scan_seq == -1
-    assert core.tick(0.35) is None                 # repeated every stop_repeat_s, not each tick
+    assert core.tick(0.35) is None  # repeated every stop_repeat_s, not each tick
     assert core.tick(0.42).reason == "scan_timeout"
     assert core.status(0.42)["state"] == "stopped"
     core.on_frame("odom", encode_odometry(Odometry(1, 0.5, 1.0, 1.0, 0.0, 0.0, 0.0)), 0.5)
@@ -133,9 +142,14 @@ def test_no_scan_at_all_stops_after_the_timeout():
 @pytest.mark.parametrize("variant", ["b0", "f1", "g2"])
 def test_malformed_frames_are_counted_and_ignored(variant):
     core, policy = _ready_core(variant, action=(0.5, 0.0))
-    bad = [("scan", b"\x00" * 7), ("scan", encode_goal(Goal(0.0, 0.0))),
-           ("odom", b"DCLP" + b"\x00" * 40), ("goal", _scan_frame(0, variant=variant)),
-           ("scan", _scan_frame(1, n=360, variant=variant)), ("weird", b"")]
+    bad = [
+        ("scan", b"\x00" * 7),
+        ("scan", encode_goal(Goal(0.0, 0.0))),
+        ("odom", b"DCLP" + b"\x00" * 40),
+        ("goal", _scan_frame(0, variant=variant)),
+        ("scan", _scan_frame(1, n=360, variant=variant)),
+        ("weird", b""),
+    ]
     if variant != "b0":
         bad.append(("scan", _scan_frame(2, variant="b0")))  # F1/G2 without their velocities
     for channel, payload in bad:
@@ -143,9 +157,9 @@ def test_malformed_frames_are_counted_and_ignored(variant):
     status = core.status(0.01)
     assert status["malformed"] == len(bad) and status["scans"] == 0
     assert "beam_count" in status["malformed_by_reason"]
-    cmd = core.on_frame("scan", _scan_frame(3, variant=variant), 0.02)   # still works
+    cmd = core.on_frame("scan", _scan_frame(3, variant=variant), 0.02)  # still works
     assert not cmd.stop and cmd.v_mps == pytest.approx(0.75)
-    assert core.goal == Goal(5.0, 5.0, 2.0, 1.0)   # the bad goal frame changed nothing
+    assert core.goal == Goal(5.0, 5.0, 2.0, 1.0)  # the bad goal frame changed nothing
 
 
 def test_node_answers_the_newest_scan_with_the_odometry_before_it():
@@ -165,7 +179,7 @@ def test_node_answers_the_newest_scan_with_the_odometry_before_it():
     assert node.poll(0.1) == 1
     cmd = decode_command(commands.try_recv()[1])
     assert cmd.scan_seq == 1 and commands.try_recv() is None
-    assert policy.calls[-1][1][0] == pytest.approx(2.0)        # goal distance from x = 1
+    assert policy.calls[-1][1][0] == pytest.approx(2.0)  # goal distance from x = 1
     status = decode_drive_status(statuses.try_recv()[1])
     assert status["scans_skipped"] == 1 and status["state"] == "driving"
     clock[0] = 1.0
@@ -178,16 +192,33 @@ def test_node_answers_the_newest_scan_with_the_odometry_before_it():
     assert last.stop and last.reason == "shutdown" and (last.v_mps, last.omega_radps) == (0, 0)
 
 
-@pytest.mark.parametrize("argv,message", [
-    (["drive", "--policy", "/nonexistent/p.onnx", "--connect", "tcp/127.0.0.1:7447"],
-     "policy not found"),
-    (["drive", "--policy", "p.onnx", "--connect", "bogus"], "expected PROTO/HOST:PORT"),
-    (["drive", "--policy", "p.onnx", "--connect", "tcp/127.0.0.1:7447", "--prefix", "a/*"],
-     "--prefix"),
-    (["drive", "--policy", "p.onnx", "--connect", "tcp/127.0.0.1:7447", "--scan-timeout-s",
-      "0"], "positive"),
-    (["export", "/nonexistent/step_000000100.pt"], "checkpoint not found"),
-])
+@pytest.mark.parametrize(
+    "argv,message",
+    [
+        (
+            ["drive", "--policy", "/nonexistent/p.onnx", "--connect", "tcp/127.0.0.1:7447"],
+            "policy not found",
+        ),
+        (["drive", "--policy", "p.onnx", "--connect", "bogus"], "expected PROTO/HOST:PORT"),
+        (
+            ["drive", "--policy", "p.onnx", "--connect", "tcp/127.0.0.1:7447", "--prefix", "a/*"],
+            "--prefix",
+        ),
+        (
+            [
+                "drive",
+                "--policy",
+                "p.onnx",
+                "--connect",
+                "tcp/127.0.0.1:7447",
+                "--scan-timeout-s",
+                "0",
+            ],
+            "positive",
+        ),
+        (["export", "/nonexistent/step_000000100.pt"], "checkpoint not found"),
+    ],
+)
 def test_drive_and_export_mistakes_are_one_line_exit_2(argv, message, capsys):
     from dclpp_dist.cli import main
 

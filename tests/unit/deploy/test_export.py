@@ -1,17 +1,18 @@
 """ONNX export: onnxruntime equals the torch policy on recorded observations of every variant."""
 
 import json
+
 import numpy as np
 import pytest
 import torch
 
-from dclpp_dist.sim import observation
 from dclpp_dist.cli import main
 from dclpp_dist.config import VARIANTS
-from dclpp_dist.errors import UserError
-from dclpp_dist.evaluation.evaluate import load_for_evaluation, make_policy
 from dclpp_dist.deploy.export import STATE_LAYOUT, export_checkpoint, sidecar_path
 from dclpp_dist.deploy.onnx_policy import OnnxPolicy, read_sidecar
+from dclpp_dist.errors import UserError
+from dclpp_dist.evaluation.evaluate import load_for_evaluation, make_policy
+from dclpp_dist.sim import observation
 from tests.deploy_helpers import deploy_config, write_policy_checkpoint
 
 pytest.importorskip("onnxruntime")
@@ -32,9 +33,14 @@ def recorded_scans():
     while len(scans) < N_OBSERVATIONS:
         pose = env.world.robot_pose
         valid = env.last_valid.copy()
-        scans.append((env.last_ranges.copy(), valid,
-                      np.where(valid, env.world.lidar.radial_velocity, 0.0),
-                      env.relative_velocity_body(pose, valid)))
+        scans.append(
+            (
+                env.last_ranges.copy(),
+                valid,
+                np.where(valid, env.world.lidar.radial_velocity, 0.0),
+                env.relative_velocity_body(pose, valid),
+            )
+        )
         states.append(td["state"].numpy().copy())
         td.set("action", torch.as_tensor(rng.uniform(-1, 1, 2), dtype=torch.float32))
         nxt = env.step(td)["next"]
@@ -48,20 +54,34 @@ def _features(variant, cfg, angles, scans):
     from dclpp_dist.sim.geometry import Rectangle
 
     footprint = Rectangle(s.robot_half_length_m, s.robot_half_width_m)
-    return np.stack([observation.observe(variant, r, angles, v, radial, rel,
-                                         n_bins=cfg.observation.n_bins,
-                                         range_max=s.lidar_range_max_m, footprint=footprint)
-                     for r, v, radial, rel in scans])
+    return np.stack(
+        [
+            observation.observe(
+                variant,
+                r,
+                angles,
+                v,
+                radial,
+                rel,
+                n_bins=cfg.observation.n_bins,
+                range_max=s.lidar_range_max_m,
+                footprint=footprint,
+            )
+            for r, v, radial, rel in scans
+        ]
+    )
 
 
 @pytest.mark.parametrize("variant", VARIANTS)
-def test_onnxruntime_equals_torch_policy_on_recorded_observations(tmp_path, recorded_scans,
-                                                                  variant, one_torch_thread):
+def test_onnxruntime_equals_torch_policy_on_recorded_observations(
+    tmp_path, recorded_scans, variant, one_torch_thread
+):
     """The checkpoint's alpha (B0-Prec: beta, p) and lambda differ from a fresh network's, and the
     graph has no input for them: equality shows they are inside it."""
     cfg_rec, angles, scans, states = recorded_scans
-    ckpt = write_policy_checkpoint(tmp_path / "run", variant,
-                                   cfg=deploy_config(variant, tiny_model=False))
+    ckpt = write_policy_checkpoint(
+        tmp_path / "run", variant, cfg=deploy_config(variant, tiny_model=False)
+    )
     out = tmp_path / "policy.onnx"
     sidecar = export_checkpoint(ckpt, out)
     points = _features(variant, cfg_rec, angles, scans)
@@ -69,7 +89,7 @@ def test_onnxruntime_equals_torch_policy_on_recorded_observations(tmp_path, reco
     policy = make_policy(loaded.config, loaded.weights)
     expected = np.stack([policy.act(p, s, deterministic=True) for p, s in zip(points, states)])
     onnx_policy = OnnxPolicy.load(out)
-    got = onnx_policy.act_batch(points, states)             # one batch of 1,000: dynamic batch
+    got = onnx_policy.act_batch(points, states)  # one batch of 1,000: dynamic batch
     assert got.shape == (N_OBSERVATIONS, 2)
     assert np.abs(got - expected).max() <= 1e-5
     single = np.stack([onnx_policy.act(p, s) for p, s in zip(points[:50], states[:50])])

@@ -5,17 +5,33 @@ import numpy as np
 import pytest
 
 from dclpp_dist.errors import UserError
-from dclpp_dist.evaluation.eval_results import (CSV_COLUMNS, eval_csv_path, eval_json_path,
-                                     list_eval_results, read_eval_results, write_eval_results)
+from dclpp_dist.evaluation.eval_results import (
+    CSV_COLUMNS,
+    eval_csv_path,
+    eval_json_path,
+    list_eval_results,
+    read_eval_results,
+    write_eval_results,
+)
 
 
 def episodes(n_success, n=100):
     out = []
     for i in range(n):
         limit = 1.0 if i < 33 else 2.0 if i < 66 else 3.0
-        out.append({"task_seed": 4_000_001 + i, "speed_limit_mps": limit, "steps": 120,
-                    "time_s": 12.0, "path_length_m": 9.5, "arrived": i < n_success,
-                    "collided": i >= n_success, "left_world": False, "truncated": False})
+        out.append(
+            {
+                "task_seed": 4_000_001 + i,
+                "speed_limit_mps": limit,
+                "steps": 120,
+                "time_s": 12.0,
+                "path_length_m": 9.5,
+                "arrived": i < n_success,
+                "collided": i >= n_success,
+                "left_world": False,
+                "truncated": False,
+            }
+        )
     return out
 
 
@@ -45,25 +61,34 @@ def test_round_trip_json_and_csv(tmp_path):
 
 def test_numpy_values_are_written_as_plain_json(tmp_path):
     eps = episodes(1, n=2)
-    eps[0].update(task_seed=np.int64(4_000_001), time_s=np.float32(1.5), arrived=np.bool_(True),
-                  extra=np.float64(0.25))
-    json_path, _ = write_eval_results(tmp_path / "step_000000001.pt",
-                                      {"env_steps": 1, "variant": "e3", "run_seed": 1}, eps)
+    eps[0].update(
+        task_seed=np.int64(4_000_001),
+        time_s=np.float32(1.5),
+        arrived=np.bool_(True),
+        extra=np.float64(0.25),
+    )
+    json_path, _ = write_eval_results(
+        tmp_path / "step_000000001.pt", {"env_steps": 1, "variant": "e3", "run_seed": 1}, eps
+    )
     doc = json.loads(json_path.read_text())
     assert doc["episodes"][0]["arrived"] is True and doc["episodes"][0]["extra"] == 0.25
 
 
 def test_meta_must_name_steps_variant_seed(tmp_path):
     with pytest.raises(ValueError, match="run_seed"):
-        write_eval_results(tmp_path / "step_000000001.pt", {"env_steps": 1, "variant": "e3"},
-                           episodes(1, n=2))
+        write_eval_results(
+            tmp_path / "step_000000001.pt", {"env_steps": 1, "variant": "e3"}, episodes(1, n=2)
+        )
 
 
-@pytest.mark.parametrize("text, message", [
-    ("{not json", "not a readable"),
-    ("[1, 2]", "not a JSON object"),
-    ('{"schema": 1}', "missing"),
-])
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ("{not json", "not a readable"),
+        ("[1, 2]", "not a JSON object"),
+        ('{"schema": 1}', "missing"),
+    ],
+)
 def test_corrupt_files_are_user_errors(tmp_path, text, message):
     p = tmp_path / "step_000000001.eval.json"
     p.write_text(text)
@@ -72,9 +97,11 @@ def test_corrupt_files_are_user_errors(tmp_path, text, message):
 
 
 def test_wrong_schema_and_inconsistent_counts_are_user_errors(tmp_path):
-    json_path, _ = write_eval_results(tmp_path / "step_000000001.pt",
-                                      {"env_steps": 1, "variant": "e3", "run_seed": 1},
-                                      episodes(1, n=2))
+    json_path, _ = write_eval_results(
+        tmp_path / "step_000000001.pt",
+        {"env_steps": 1, "variant": "e3", "run_seed": 1},
+        episodes(1, n=2),
+    )
     doc = json.loads(json_path.read_text())
     json_path.write_text(json.dumps({**doc, "schema": 99}))
     with pytest.raises(UserError, match="schema 99"):

@@ -9,17 +9,29 @@ import time
 import pytest
 import torch
 
-from dclpp_dist.learning.checkpoint import save_checkpoint
 from dclpp_dist.cli import main
 from dclpp_dist.config import load_config
 from dclpp_dist.errors import UserError
 from dclpp_dist.evaluation.eval_results import eval_json_path, write_eval_results
-from dclpp_dist.evaluation.evaluate import (evaluate_checkpoint, is_evaluated, load_for_evaluation,
-                                 pending_checkpoints, select_tasks)
+from dclpp_dist.evaluation.evaluate import (
+    evaluate_checkpoint,
+    is_evaluated,
+    load_for_evaluation,
+    pending_checkpoints,
+    select_tasks,
+)
+from dclpp_dist.learning.checkpoint import save_checkpoint
 
-TINY = ["scenario.n_obstacles=3", "scenario.n_obstacles_consider_robot=1",
-        "scenario.max_steps=50", "model.encoder_channels=[8,8]", "model.hidden_width=16",
-        "model.n_hidden_layers=1", "model.n_mixture_components=2", "run.seed=7"]
+TINY = [
+    "scenario.n_obstacles=3",
+    "scenario.n_obstacles_consider_robot=1",
+    "scenario.max_steps=50",
+    "model.encoder_channels=[8,8]",
+    "model.hidden_width=16",
+    "model.n_hidden_layers=1",
+    "model.n_mixture_components=2",
+    "run.seed=7",
+]
 
 
 def tiny_config(variant="b0", extra=()):
@@ -33,10 +45,16 @@ def write_checkpoint(run_dir, env_steps=100, variant="b0", cfg=None, **changes):
     cfg = cfg or tiny_config(variant)
     learner = Learner(cfg.model, cfg.sac, cfg.observation.variant)
     w = learner.policy_weights()
-    payload = {"policy": {k: torch.from_numpy(a) for k, a in w.arrays.items()},
-               "policy_version": w.version, "motion_lambda": w.motion_lambda,
-               "variant": cfg.observation.variant, "config": cfg.to_dict(), "episodes": 0,
-               "counters": {"env_steps": env_steps}, "learner": learner.state_dict()}
+    payload = {
+        "policy": {k: torch.from_numpy(a) for k, a in w.arrays.items()},
+        "policy_version": w.version,
+        "motion_lambda": w.motion_lambda,
+        "variant": cfg.observation.variant,
+        "config": cfg.to_dict(),
+        "episodes": 0,
+        "counters": {"env_steps": env_steps},
+        "learner": learner.state_dict(),
+    }
     payload.update(changes)
     return save_checkpoint(run_dir, env_steps, payload)
 
@@ -48,6 +66,7 @@ def cli(capsys, *argv):
 
 
 # ----------------------------------------------------------------------------- fast unit tests
+
 
 def test_select_tasks_is_a_prefix_of_the_validation_split():
     tasks = select_tasks(4)
@@ -64,8 +83,9 @@ def test_load_for_evaluation_reads_meta_from_the_stored_config(tmp_path):
     assert loaded.meta["variant"] == "b0" and loaded.meta["deterministic"] is True
 
 
-@pytest.mark.parametrize("case", ["corrupt", "variant_field", "policy_shape", "no_policy",
-                                  "run_dir_variant"])
+@pytest.mark.parametrize(
+    "case", ["corrupt", "variant_field", "policy_shape", "no_policy", "run_dir_variant"]
+)
 def test_evaluate_rejects_corrupt_or_mismatched_checkpoints(tmp_path, capsys, case):
     run_dir = tmp_path / "run"
     if case == "corrupt":
@@ -97,19 +117,33 @@ def test_evaluate_rejects_corrupt_or_mismatched_checkpoints(tmp_path, capsys, ca
 
 
 def test_usage_mistakes_exit_2_with_one_line(tmp_path, capsys):
-    for argv in (["evaluate"], ["evaluate", str(tmp_path), "--expert"],
-                 ["evaluate", str(tmp_path / "missing.pt")],
-                 ["evaluate", "--expert", "--tasks", "101"],
-                 ["evaluate", str(tmp_path), "--set", "scenario.max_steps=3"],
-                 ["evaluate", str(tmp_path)]):
+    for argv in (
+        ["evaluate"],
+        ["evaluate", str(tmp_path), "--expert"],
+        ["evaluate", str(tmp_path / "missing.pt")],
+        ["evaluate", "--expert", "--tasks", "101"],
+        ["evaluate", str(tmp_path), "--set", "scenario.max_steps=3"],
+        ["evaluate", str(tmp_path)],
+    ):
         code, _out, err = cli(capsys, *argv)
         assert code == 2 and len(err.strip().splitlines()) == 1, argv
 
 
 def _fake_episodes(n):
-    return [{"task_seed": 4_000_001 + i, "speed_limit_mps": 1.0, "steps": 10, "time_s": 1.0,
-             "path_length_m": 2.0, "arrived": True, "collided": False, "left_world": False,
-             "truncated": False} for i in range(n)]
+    return [
+        {
+            "task_seed": 4_000_001 + i,
+            "speed_limit_mps": 1.0,
+            "steps": 10,
+            "time_s": 1.0,
+            "path_length_m": 2.0,
+            "arrived": True,
+            "collided": False,
+            "left_world": False,
+            "truncated": False,
+        }
+        for i in range(n)
+    ]
 
 
 def test_run_dir_skips_checkpoints_evaluated_on_the_same_task_count(tmp_path, capsys):
@@ -132,12 +166,14 @@ def test_run_dir_skips_checkpoints_evaluated_on_the_same_task_count(tmp_path, ca
 
 # ------------------------------------------------------------------------- real episodes (slow)
 
+
 @pytest.mark.slow
 def test_same_checkpoint_gives_identical_results_with_1_or_2_workers(tmp_path):
     path = write_checkpoint(tmp_path / "run", env_steps=100)
     seen = []
-    one = evaluate_checkpoint(path, tasks=4, workers=1, write=False,
-                              progress=lambda *a: seen.append(a))
+    one = evaluate_checkpoint(
+        path, tasks=4, workers=1, write=False, progress=lambda *a: seen.append(a)
+    )
     two = evaluate_checkpoint(path, tasks=4, workers=2)
     assert one["episodes"] == two["episodes"]
     assert [e["task_seed"] for e in two["episodes"]] == [4_000_001 + i for i in range(4)]
@@ -152,9 +188,26 @@ def test_same_checkpoint_gives_identical_results_with_1_or_2_workers(tmp_path):
 def test_expert_per_speed_limit_breakdown_adds_up(tmp_path):
     sets = [a for s in TINY[:3] for a in ("--set", s)]
     out_file = tmp_path / "expert.json"
-    proc = subprocess.run([sys.executable, "-m", "dclpp_dist", "evaluate", "--expert", "--tasks",
-                           "40", "--workers", "2", "--json", "--out", str(out_file), *sets],
-                          capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "dclpp_dist",
+            "evaluate",
+            "--expert",
+            "--tasks",
+            "40",
+            "--workers",
+            "2",
+            "--json",
+            "--out",
+            str(out_file),
+            *sets,
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert "[evaluate pid_expert] 40/40 tasks" in proc.stderr
     m = json.loads(proc.stdout.strip().splitlines()[-1])["results"][0]["metrics"]
@@ -173,8 +226,11 @@ def test_watcher_evaluates_a_checkpoint_written_after_it_started_and_stops(tmp_p
 
     stop = threading.Event()
     result = {}
-    thread = threading.Thread(target=lambda: result.setdefault(
-        "done", watch_and_evaluate(tmp_path, tasks=2, workers=1, stop=stop.is_set, poll_s=0.2)))
+    thread = threading.Thread(
+        target=lambda: result.setdefault(
+            "done", watch_and_evaluate(tmp_path, tasks=2, workers=1, stop=stop.is_set, poll_s=0.2)
+        )
+    )
     thread.start()
     try:
         time.sleep(0.5)
@@ -202,8 +258,8 @@ def test_eval_every_spacing_picks_one_checkpoint_per_interval(tmp_path):
 def test_random_baseline_is_seeded_per_task_and_still_baseline_never_moves():
     import numpy as np
 
-    from dclpp_dist.sim.env import NavEnv
     from dclpp_dist.evaluation.evaluate import RandomAgent, StillAgent, run_episode, select_tasks
+    from dclpp_dist.sim.env import NavEnv
 
     cfg = tiny_config()
     a, b = RandomAgent(), RandomAgent()
@@ -239,8 +295,8 @@ class RecordingPolicy:
 def test_empty_scan_agent_shows_only_empty_bins_and_the_real_state():
     import numpy as np
 
-    from dclpp_dist.sim.env import NavEnv
     from dclpp_dist.evaluation.evaluate import EmptyScanAgent, PolicyAgent, run_episode
+    from dclpp_dist.sim.env import NavEnv
 
     for variant in ("b0", "e3"):
         cfg = tiny_config(variant)
@@ -265,10 +321,12 @@ def test_empty_scan_agent_shows_only_empty_bins_and_the_real_state():
 
 def test_empty_scan_flag_mistakes_are_one_line_and_nothing_is_written(tmp_path, capsys):
     path = write_checkpoint(tmp_path, env_steps=100)
-    for argv in (["evaluate", "--expert", "--empty-scan"],
-                 ["evaluate", "--baseline", "random", "--empty-scan"],
-                 ["evaluate", str(tmp_path), "--empty-scan"],
-                 ["evaluate", str(tmp_path / "missing.pt"), "--empty-scan"]):
+    for argv in (
+        ["evaluate", "--expert", "--empty-scan"],
+        ["evaluate", "--baseline", "random", "--empty-scan"],
+        ["evaluate", str(tmp_path), "--empty-scan"],
+        ["evaluate", str(tmp_path / "missing.pt"), "--empty-scan"],
+    ):
         code, _out, err = cli(capsys, *argv)
         assert code == 2 and len(err.strip().splitlines()) == 1, argv
         assert err.startswith("dclpp-dist: error: ")
@@ -280,20 +338,23 @@ def test_empty_scan_flag_mistakes_are_one_line_and_nothing_is_written(tmp_path, 
 @pytest.mark.slow
 def test_empty_scan_evaluation_of_a_checkpoint_prints_and_writes_nothing(tmp_path, capsys):
     path = write_checkpoint(tmp_path, env_steps=100)
-    code, out, _err = cli(capsys, "evaluate", str(path), "--empty-scan", "--tasks", "2",
-                          "--workers", "1", "--json")
+    code, out, _err = cli(
+        capsys, "evaluate", str(path), "--empty-scan", "--tasks", "2", "--workers", "1", "--json"
+    )
     assert code == 0 and not eval_json_path(path).exists()
     result = json.loads(out.strip().splitlines()[-1])["results"][0]
     assert result["empty_scan"] is True and result["n_tasks"] == 2
     assert result["eval_json"] is None
-    code, out, _err = cli(capsys, "evaluate", str(path), "--empty-scan", "--tasks", "1",
-                          "--workers", "1")
+    code, out, _err = cli(
+        capsys, "evaluate", str(path), "--empty-scan", "--tasks", "1", "--workers", "1"
+    )
     assert code == 0 and "(empty scan)" in out and not eval_json_path(path).exists()
 
 
 def test_baseline_flag_mistakes_are_one_line(capsys):
-    for argv in (["evaluate", "--baseline", "random", "--expert"],
-                 ["evaluate", "--baseline", "random", "--out", "/no/such/dir/x.json",
-                  "--tasks", "1"]):
+    for argv in (
+        ["evaluate", "--baseline", "random", "--expert"],
+        ["evaluate", "--baseline", "random", "--out", "/no/such/dir/x.json", "--tasks", "1"],
+    ):
         code, _out, err = cli(capsys, *argv)
         assert code == 2 and len(err.strip().splitlines()) == 1, argv

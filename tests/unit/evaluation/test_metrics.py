@@ -4,15 +4,37 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from dclpp_dist.evaluation.metrics import (OUTCOMES, confidence_interval_95, outcome, summarize_episodes,
-                                t_quantile_975)
+from dclpp_dist.evaluation.metrics import (
+    OUTCOMES,
+    confidence_interval_95,
+    outcome,
+    summarize_episodes,
+    t_quantile_975,
+)
 
 
-def episode(seed=4_000_001, limit=1.0, arrived=False, collided=False, left_world=False,
-            truncated=False, time_s=10.0, path_length_m=12.0, steps=100):
-    return {"task_seed": seed, "speed_limit_mps": limit, "steps": steps, "time_s": time_s,
-            "path_length_m": path_length_m, "arrived": arrived, "collided": collided,
-            "left_world": left_world, "truncated": truncated}
+def episode(
+    seed=4_000_001,
+    limit=1.0,
+    arrived=False,
+    collided=False,
+    left_world=False,
+    truncated=False,
+    time_s=10.0,
+    path_length_m=12.0,
+    steps=100,
+):
+    return {
+        "task_seed": seed,
+        "speed_limit_mps": limit,
+        "steps": steps,
+        "time_s": time_s,
+        "path_length_m": path_length_m,
+        "arrived": arrived,
+        "collided": collided,
+        "left_world": left_world,
+        "truncated": truncated,
+    }
 
 
 def validation_set():
@@ -21,9 +43,18 @@ def validation_set():
     for i in range(100):
         limit = 1.0 if i < 33 else 2.0 if i < 66 else 3.0
         kind = i % 4
-        eps.append(episode(seed=4_000_001 + i, limit=limit, arrived=kind == 0,
-                           collided=kind == 1, left_world=kind == 2, truncated=kind == 3,
-                           time_s=float(i), path_length_m=2.0 * i))
+        eps.append(
+            episode(
+                seed=4_000_001 + i,
+                limit=limit,
+                arrived=kind == 0,
+                collided=kind == 1,
+                left_world=kind == 2,
+                truncated=kind == 3,
+                time_s=float(i),
+                path_length_m=2.0 * i,
+            )
+        )
     return eps
 
 
@@ -72,11 +103,16 @@ def test_means_are_none_without_success():
     assert m["by_speed_limit"]["2.0"]["mean_path_length_m"] is None
 
 
-flags = st.fixed_dictionaries({k: st.booleans()
-                               for k in ("arrived", "collided", "left_world", "truncated")})
+flags = st.fixed_dictionaries(
+    {k: st.booleans() for k in ("arrived", "collided", "left_world", "truncated")}
+)
 episodes = st.lists(
-    st.tuples(flags, st.sampled_from([1.0, 2.0, 3.0])).filter(lambda t: any(t[0].values()))
-    .map(lambda t: episode(limit=t[1], **t[0])), min_size=1, max_size=60)
+    st.tuples(flags, st.sampled_from([1.0, 2.0, 3.0]))
+    .filter(lambda t: any(t[0].values()))
+    .map(lambda t: episode(limit=t[1], **t[0])),
+    min_size=1,
+    max_size=60,
+)
 
 
 @given(episodes)

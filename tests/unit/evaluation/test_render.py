@@ -16,13 +16,27 @@ def _square(cx, cy, r):
 
 
 def test_draw_frames_writes_an_animated_gif(tmp_path):
-    frames = [Frame(step=i, robot=_square(2 + 0.5 * i, 2, 0.3),
-                    obstacles=(_square(5, 5 + 0.2 * i, 0.5),),
-                    lidar_xy=np.array([[4.5, 5.0 + 0.2 * i]]), position=(2 + 0.5 * i, 2.0))
-              for i in range(3)]
+    frames = [
+        Frame(
+            step=i,
+            robot=_square(2 + 0.5 * i, 2, 0.3),
+            obstacles=(_square(5, 5 + 0.2 * i, 0.5),),
+            lidar_xy=np.array([[4.5, 5.0 + 0.2 * i]]),
+            position=(2 + 0.5 * i, 2.0),
+        )
+        for i in range(3)
+    ]
     layout = SimpleNamespace(goal=np.array([8.0, 8.0]))
-    out = draw_frames(frames, layout, world_size_m=10.0, goal_threshold_m=0.2, step_time_s=0.1,
-                      out_path=tmp_path / "sub" / "x.gif", title="t", final_text="success")
+    out = draw_frames(
+        frames,
+        layout,
+        world_size_m=10.0,
+        goal_threshold_m=0.2,
+        step_time_s=0.1,
+        out_path=tmp_path / "sub" / "x.gif",
+        title="t",
+        final_text="success",
+    )
     assert out.read_bytes()[:6] in (b"GIF87a", b"GIF89a")
     assert gif_frame_count(out) == 3
 
@@ -39,10 +53,27 @@ def test_render_needs_exactly_one_of_path_and_expert(tmp_path, capsys):
 def test_render_expert_episode_to_gif(tmp_path):
     out = tmp_path / "episode.gif"
     proc = subprocess.run(
-        [sys.executable, "-m", "dclpp_dist", "render", "--expert", "--task", "4000001",
-         "--out", str(out), "--max-steps", "12", "--set", "scenario.n_obstacles=3",
-         "--set", "scenario.n_obstacles_consider_robot=1"],
-        capture_output=True, text=True, timeout=120)
+        [
+            sys.executable,
+            "-m",
+            "dclpp_dist",
+            "render",
+            "--expert",
+            "--task",
+            "4000001",
+            "--out",
+            str(out),
+            "--max-steps",
+            "12",
+            "--set",
+            "scenario.n_obstacles=3",
+            "--set",
+            "scenario.n_obstacles_consider_robot=1",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert out.read_bytes()[:6] in (b"GIF87a", b"GIF89a")
     assert 1 < gif_frame_count(out) <= 13

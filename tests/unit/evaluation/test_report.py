@@ -9,11 +9,21 @@ from dclpp_dist.config import Config
 from dclpp_dist.errors import UserError
 from dclpp_dist.evaluation.eval_results import write_eval_results
 from dclpp_dist.evaluation.metrics import summarize_episodes
-from dclpp_dist.evaluation.report import load_runs, make_report, markdown_table, paired_table, table_rows
+from dclpp_dist.evaluation.report import (
+    load_runs,
+    make_report,
+    markdown_table,
+    paired_table,
+    table_rows,
+)
 
 # Final successes match the paper's Table I rows for E3 and B0; earlier checkpoints are lower.
-SUCCESS = {("e3", 1): (20, 30, 42), ("e3", 3): (25, 35, 42),
-           ("b0", 1): (30, 50, 64), ("b0", 3): (40, 60, 76)}
+SUCCESS = {
+    ("e3", 1): (20, 30, 42),
+    ("e3", 3): (25, 35, 42),
+    ("b0", 1): (30, 50, 64),
+    ("b0", 3): (40, 60, 76),
+}
 STEPS = (10_000, 20_000, 30_000)
 
 
@@ -21,9 +31,19 @@ def episodes(n_success, n=100):
     out = []
     for i in range(n):
         limit = 1.0 if i < 33 else 2.0 if i < 66 else 3.0
-        out.append({"task_seed": 4_000_001 + i, "speed_limit_mps": limit, "steps": 150,
-                    "time_s": 15.0, "path_length_m": 11.0, "arrived": i < n_success,
-                    "collided": False, "left_world": False, "truncated": i >= n_success})
+        out.append(
+            {
+                "task_seed": 4_000_001 + i,
+                "speed_limit_mps": limit,
+                "steps": 150,
+                "time_s": 15.0,
+                "path_length_m": 11.0,
+                "arrived": i < n_success,
+                "collided": False,
+                "left_world": False,
+                "truncated": i >= n_success,
+            }
+        )
     return out
 
 
@@ -31,21 +51,30 @@ def write_run(run_dir, variant, seed, successes, steps=STEPS):
     (run_dir / "checkpoints").mkdir(parents=True)
     for env_steps, n_success in zip(steps, successes):
         ckpt = run_dir / "checkpoints" / f"step_{env_steps:09d}.pt"
-        write_eval_results(ckpt, {"env_steps": env_steps, "variant": variant, "run_seed": seed},
-                           episodes(n_success))
+        write_eval_results(
+            ckpt,
+            {"env_steps": env_steps, "variant": variant, "run_seed": seed},
+            episodes(n_success),
+        )
     return run_dir
 
 
 @pytest.fixture()
 def runs(tmp_path):
     # Directory names deliberately say nothing: variant and seed must come from the files.
-    return [write_run(tmp_path / f"run{i}", v, s, succ)
-            for i, ((v, s), succ) in enumerate(SUCCESS.items())]
+    return [
+        write_run(tmp_path / f"run{i}", v, s, succ)
+        for i, ((v, s), succ) in enumerate(SUCCESS.items())
+    ]
 
 
 def run_cli(*args):
-    return subprocess.run([sys.executable, "-m", "dclpp_dist", *map(str, args)],
-                          capture_output=True, text=True, timeout=120)
+    return subprocess.run(
+        [sys.executable, "-m", "dclpp_dist", *map(str, args)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
 
 
 def test_table_rows_use_final_checkpoint_of_every_seed(runs):
@@ -92,7 +121,11 @@ def test_make_report_writes_png_markdown_csv(tmp_path, runs):
     assert len(rows) == 4 * 3
     finals = [r for r in rows if r["is_final"] == "True"]
     assert sorted((r["variant"], r["run_seed"], float(r["success_rate"])) for r in finals) == [
-        ("b0", "1", 0.64), ("b0", "3", 0.76), ("e3", "1", 0.42), ("e3", "3", 0.42)]
+        ("b0", "1", 0.64),
+        ("b0", "3", 0.76),
+        ("e3", "1", 0.42),
+        ("e3", "3", 0.42),
+    ]
 
 
 def test_same_run_twice_is_an_error(runs):
@@ -142,19 +175,32 @@ def _with_config(run_dir, sac=None, **model):
 
 
 def test_critic_gradient_clip_is_an_arm_of_its_own(tmp_path):
-    clip = _with_config(write_run(tmp_path / "a", "b0", 1, [10, 40]),
-                        sac={"critic_max_grad_norm": 1000.0}, reciprocal_floor_m=1e-8)
-    both = _with_config(write_run(tmp_path / "b", "b0", 2, [10, 40]),
-                        sac={"critic_max_grad_norm": 1000.0}, reciprocal_floor_m=0.05)
+    clip = _with_config(
+        write_run(tmp_path / "a", "b0", 1, [10, 40]),
+        sac={"critic_max_grad_norm": 1000.0},
+        reciprocal_floor_m=1e-8,
+    )
+    both = _with_config(
+        write_run(tmp_path / "b", "b0", 2, [10, 40]),
+        sac={"critic_max_grad_norm": 1000.0},
+        reciprocal_floor_m=0.05,
+    )
     default = _with_config(write_run(tmp_path / "c", "b0", 1, [0, 0]))
     runs = load_runs([clip, both, default])
-    assert sorted(r.arm for r in runs) == ["b0", "b0+floor=0.05+gradclip=1000",
-                                           "b0+paper-exact+gradclip=1000"]
+    assert sorted(r.arm for r in runs) == [
+        "b0",
+        "b0+floor=0.05+gradclip=1000",
+        "b0+paper-exact+gradclip=1000",
+    ]
     rows = {r["arm"]: r for r in table_rows(runs)}
-    assert (rows["b0+paper-exact+gradclip=1000"]["label"]
-            == "Clearance (B0), paper-exact ε = 1e-8, critic grad-norm clip 1000")
-    assert (rows["b0+floor=0.05+gradclip=1000"]["label"]
-            == "Clearance (B0), floor 0.05 m, critic grad-norm clip 1000")
+    assert (
+        rows["b0+paper-exact+gradclip=1000"]["label"]
+        == "Clearance (B0), paper-exact ε = 1e-8, critic grad-norm clip 1000"
+    )
+    assert (
+        rows["b0+floor=0.05+gradclip=1000"]["label"]
+        == "Clearance (B0), floor 0.05 m, critic grad-norm clip 1000"
+    )
 
 
 def test_deliberate_option_makes_an_arm_of_its_own_and_collapse_is_flagged(tmp_path):
@@ -179,12 +225,16 @@ def test_deliberate_option_makes_an_arm_of_its_own_and_collapse_is_flagged(tmp_p
 
 
 def test_baselines_and_density_enter_the_report(tmp_path, runs):
-    doc = {"agent": "pid_expert", "n_tasks": 100,
-           "metrics": summarize_episodes(episodes(59))}
+    doc = {"agent": "pid_expert", "n_tasks": 100, "metrics": summarize_episodes(episodes(59))}
     path = tmp_path / "pid.json"
     path.write_text(json.dumps(doc))
-    density = {"area_fraction": 0.026, "mean_free_path_m": 23.4, "n_obstacles": 20,
-               "world_size_m": 20.0, "n_tasks": 100}
+    density = {
+        "area_fraction": 0.026,
+        "mean_free_path_m": 23.4,
+        "n_obstacles": 20,
+        "world_size_m": 20.0,
+        "n_tasks": 100,
+    }
     md = make_report(runs, tmp_path / "out", [path], density)["markdown"].read_text()
     assert "PID expert (no obstacle avoidance) | 59.0 |" in md
     assert "area fraction 2.6 %, mean free path 23.4 m" in md
@@ -201,9 +251,11 @@ def _log(run_dir, *events):
     return run_dir
 
 
-REASON = ("training stopped: non-finite critic optimiser state exp_avg_sq "
-          "encoders.0.encoding.alpha (1 of 1 element(s)) after 5000 updates; last good "
-          "checkpoint: none")
+REASON = (
+    "training stopped: non-finite critic optimiser state exp_avg_sq "
+    "encoders.0.encoding.alpha (1 of 1 element(s)) after 5000 updates; last good "
+    "checkpoint: none"
+)
 
 
 def test_a_run_stopped_before_its_first_checkpoint_is_reported_but_in_no_mean(tmp_path, runs):
@@ -212,8 +264,11 @@ def test_a_run_stopped_before_its_first_checkpoint_is_reported_but_in_no_mean(tm
     cfg = Config().to_dict()
     cfg["observation"]["variant"], cfg["run"]["seed"] = "b0", 2
     (died / "config.json").write_text(json.dumps(cfg))
-    _log(died, {"event": "start", "env_steps": 0, "updates": 0},
-         {"event": "failed", "env_steps": 5029, "updates": 5000, "reason": REASON})
+    _log(
+        died,
+        {"event": "start", "env_steps": 0, "updates": 0},
+        {"event": "failed", "env_steps": 5029, "updates": 5000, "reason": REASON},
+    )
     loaded = load_runs([*runs, died])
     rows = {r["variant"]: r for r in table_rows(loaded)}
     assert rows["b0"]["seeds"] == {1: 64.0, 3: 76.0} and rows["b0"]["n_seeds"] == 2
@@ -228,7 +283,10 @@ def test_a_run_stopped_before_its_first_checkpoint_is_reported_but_in_no_mean(tm
     assert "stopped non-finite at 5,029 of 200,000 env steps (before its first checkpoint)" in md
     assert REASON in md.split("## Collapsed runs")[1]
     with open(out["csv"]) as f:
-        assert {row["run_seed"] for row in csv.DictReader(f) if row["variant"] == "b0"} == {"1", "3"}
+        assert {row["run_seed"] for row in csv.DictReader(f) if row["variant"] == "b0"} == {
+            "1",
+            "3",
+        }
     alone = make_report([died], tmp_path / "alone")  # nothing evaluated at all: still a report
     assert "| Clearance (B0) | no checkpoint † | n/a | n/a | 0 | — |" in alone["table"]
     # Without a run log it is not a run that started: the one-line hint to evaluate stays.
@@ -257,17 +315,23 @@ def test_a_run_stopped_with_only_an_off_grid_final_checkpoint_is_reported(tmp_pa
 
 
 def test_a_non_finite_stop_after_evaluated_checkpoints_is_flagged(tmp_path):
-    stopped = _log(_with_config(write_run(tmp_path / "a", "b0", 1, [40, 45])),
-                   {"event": "start", "env_steps": 0},
-                   {"event": "failed", "env_steps": 25_100, "reason": REASON})
-    resumed = _log(_with_config(write_run(tmp_path / "b", "b0", 2, [40, 45])),
-                   {"event": "start", "env_steps": 0},
-                   {"event": "failed", "env_steps": 25_100, "reason": REASON},
-                   {"event": "start", "env_steps": 20_000}, {"event": "stop", "env_steps": 30_000})
+    stopped = _log(
+        _with_config(write_run(tmp_path / "a", "b0", 1, [40, 45])),
+        {"event": "start", "env_steps": 0},
+        {"event": "failed", "env_steps": 25_100, "reason": REASON},
+    )
+    resumed = _log(
+        _with_config(write_run(tmp_path / "b", "b0", 2, [40, 45])),
+        {"event": "start", "env_steps": 0},
+        {"event": "failed", "env_steps": 25_100, "reason": REASON},
+        {"event": "start", "env_steps": 20_000},
+        {"event": "stop", "env_steps": 30_000},
+    )
     a, b = load_runs([stopped, resumed])
     assert a.verdict.collapsed and a.verdict.stopped_non_finite_at_env_steps == 25_100
-    assert a.status == ("stopped non-finite at 25,100 of 200,000 env steps (newest evaluated "
-                        "checkpoint 20,000)")
+    assert a.status == (
+        "stopped non-finite at 25,100 of 200,000 env steps (newest evaluated checkpoint 20,000)"
+    )
     assert not b.verdict.collapsed and b.status == "stopped at 20,000 of 200,000 env steps"
 
 

@@ -5,17 +5,21 @@ import json
 import pytest
 import torch
 
-from dclpp_dist.learning.checkpoint import save_checkpoint
 from dclpp_dist.cli import main
 from dclpp_dist.config import load_config
 from dclpp_dist.errors import UserError
 from dclpp_dist.evaluation.evaluate import load_for_evaluation
-from dclpp_dist.runtime import wiring
-from dclpp_dist.learning.learner import Learner
 from dclpp_dist.evaluation.results_bundle import collect_run
+from dclpp_dist.learning.checkpoint import save_checkpoint
+from dclpp_dist.learning.learner import Learner
+from dclpp_dist.runtime import wiring
 
-TINY = ["model.encoder_channels=[8]", "model.hidden_width=16", "model.n_hidden_layers=1",
-        "run.env_steps=3000"]
+TINY = [
+    "model.encoder_channels=[8]",
+    "model.hidden_width=16",
+    "model.n_hidden_layers=1",
+    "run.env_steps=3000",
+]
 
 
 def _fake_run(run_dir, steps=(1000, 2000)):
@@ -25,12 +29,21 @@ def _fake_run(run_dir, steps=(1000, 2000)):
     wiring.append_run_log(run_dir, "start", env_steps=0, updates=0)
     for n in steps:
         w = learner.policy_weights()
-        path = save_checkpoint(run_dir, n, {
-            "policy": {k: torch.from_numpy(a) for k, a in w.arrays.items()},
-            "policy_version": w.version, "motion_lambda": w.motion_lambda, "variant": "b0",
-            "config": cfg.to_dict(), "episodes": 7,
-            "counters": {"env_steps": n + 3, "wall_time_s": 12.5},
-            "learner": learner.state_dict(), "health": learner.health()})
+        path = save_checkpoint(
+            run_dir,
+            n,
+            {
+                "policy": {k: torch.from_numpy(a) for k, a in w.arrays.items()},
+                "policy_version": w.version,
+                "motion_lambda": w.motion_lambda,
+                "variant": "b0",
+                "config": cfg.to_dict(),
+                "episodes": 7,
+                "counters": {"env_steps": n + 3, "wall_time_s": 12.5},
+                "learner": learner.state_dict(),
+                "health": learner.health(),
+            },
+        )
         path.with_suffix(".health.json").write_text(json.dumps(learner.health()))
         path.with_suffix(".eval.json").write_text("{}")
     (run_dir / "replay").mkdir()
@@ -46,9 +59,13 @@ def test_collect_copies_small_outputs_and_a_loadable_policy(tmp_path):
     assert info["env_steps_exact"] == 2003 and info["wall_time_s"] == 12.5
     assert info["sessions"] == 1 and info["commits"]
     names = sorted(p.name for p in (out / "checkpoints").iterdir())
-    assert names == ["step_000001000.eval.json", "step_000001000.health.json",
-                     "step_000002000.eval.json", "step_000002000.health.json",
-                     "step_000002000.pt"]
+    assert names == [
+        "step_000001000.eval.json",
+        "step_000001000.health.json",
+        "step_000002000.eval.json",
+        "step_000002000.health.json",
+        "step_000002000.pt",
+    ]
     assert not (out / "replay").exists()
     assert (out / "config.json").is_file() and (out / "run_log.jsonl").is_file()
     policy = out / "checkpoints" / "step_000002000.pt"
@@ -78,17 +95,29 @@ def test_a_run_that_stopped_before_its_first_checkpoint_is_collected_from_its_lo
     cfg = load_config([], TINY).checked()
     wiring.write_run_config(cfg, run_dir)
     wiring.append_run_log(run_dir, "start", env_steps=0, updates=0)
-    wiring.append_run_log(run_dir, "failed", env_steps=2029, updates=2000, wall_time_s=61.5,
-                          reason="training stopped: non-finite loss loss_qvalue after 2000 updates")
+    wiring.append_run_log(
+        run_dir,
+        "failed",
+        env_steps=2029,
+        updates=2000,
+        wall_time_s=61.5,
+        reason="training stopped: non-finite loss loss_qvalue after 2000 updates",
+    )
     (run_dir / "logs" / "train").mkdir(parents=True)
     (run_dir / "logs" / "train" / "loss.csv").write_text("step,value\n100,1.0\n")
     (run_dir / "replay").mkdir()
     (run_dir / "replay" / "big.memmap").write_bytes(b"x" * 1000)
     info = collect_run(run_dir, out)
-    assert info["status"] == "failed: training stopped: non-finite loss loss_qvalue after 2000 updates"
+    assert (
+        info["status"] == "failed: training stopped: non-finite loss loss_qvalue after 2000 updates"
+    )
     assert info["env_steps"] == 2029 and info["updates"] == 2000 and info["wall_time_s"] == 61.5
     assert info["variant"] == cfg.observation.variant and info["run_seed"] == cfg.run.seed
-    assert sorted(p.name for p in out.iterdir()) == ["config.json", "logs", "run_info.json",
-                                                     "run_log.jsonl"]
+    assert sorted(p.name for p in out.iterdir()) == [
+        "config.json",
+        "logs",
+        "run_info.json",
+        "run_log.jsonl",
+    ]
     assert (out / "logs" / "train" / "loss.csv").is_file()
     assert json.loads((out / "run_info.json").read_text()) == info

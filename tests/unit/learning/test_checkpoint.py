@@ -3,20 +3,31 @@ import os
 import pytest
 import torch
 
-from dclpp_dist.learning.checkpoint import (latest_checkpoint, list_checkpoints, load_checkpoint,
-                                   save_checkpoint)
 from dclpp_dist.errors import UserError
+from dclpp_dist.learning.checkpoint import (
+    latest_checkpoint,
+    list_checkpoints,
+    load_checkpoint,
+    save_checkpoint,
+)
 
 
 def payload(variant="b0"):
-    return {"variant": variant, "config": {"run": {"seed": 1}}, "episodes": 3,
-            "learner": {"w": torch.arange(4.0)}}
+    return {
+        "variant": variant,
+        "config": {"run": {"seed": 1}},
+        "episodes": 3,
+        "learner": {"w": torch.arange(4.0)},
+    }
 
 
 def test_round_trip_and_listing(tmp_path):
     save_checkpoint(tmp_path, 20, payload())
     p = save_checkpoint(tmp_path, 10, payload())
-    assert [c.name for c in list_checkpoints(tmp_path)] == ["step_000000010.pt", "step_000000020.pt"]
+    assert [c.name for c in list_checkpoints(tmp_path)] == [
+        "step_000000010.pt",
+        "step_000000020.pt",
+    ]
     assert latest_checkpoint(tmp_path).name == "step_000000020.pt"
     data = load_checkpoint(p, expected_variant="b0")
     assert data["env_steps"] == 10 and torch.equal(data["learner"]["w"], torch.arange(4.0))

@@ -17,14 +17,15 @@ import torch
 from dclpp_dist.benchmarks.learner import synthetic_transitions
 from dclpp_dist.config import ModelConfig, ReplayConfig, SACConfig, load_config
 from dclpp_dist.learning.graph_capture import GRAPH_WARMUP_CALLS, GraphedUpdate
-from dclpp_dist.runtime import wiring
-from dclpp_dist.runtime.learner_node import LearnerNode
 from dclpp_dist.learning.learner import Learner
 from dclpp_dist.learning.replay import drain_prefetch, make_replay
+from dclpp_dist.runtime import wiring
+from dclpp_dist.runtime.learner_node import LearnerNode
 from dclpp_dist.transport.local_bus import LocalBus
 
-MODEL = ModelConfig(encoder_channels=(8,), hidden_width=16, n_hidden_layers=1,
-                    motion_warmup_updates=4)
+MODEL = ModelConfig(
+    encoder_channels=(8,), hidden_width=16, n_hidden_layers=1, motion_warmup_updates=4
+)
 SAC = SACConfig(batch_size=16)
 SAMPLE_DELAY_S = 0.2
 
@@ -97,8 +98,12 @@ class SlowSampling:
 
 
 def _replay(tmp_path, prefetch):
-    rb = make_replay(ReplayConfig(capacity=500, prefetch_batches=prefetch), tmp_path / "replay",
-                     SAC.batch_size, "cpu")
+    rb = make_replay(
+        ReplayConfig(capacity=500, prefetch_batches=prefetch),
+        tmp_path / "replay",
+        SAC.batch_size,
+        "cpu",
+    )
     rb.extend(synthetic_transitions(500, "b0", seed=0))
     return rb
 
@@ -128,10 +133,19 @@ def test_without_the_drain_the_fake_capture_sees_samples_in_flight(tmp_path):
 
 
 def test_the_learner_node_drains_the_replay_before_the_capture(tmp_path):
-    cfg = load_config([], ["model.encoder_channels=[8]", "model.hidden_width=16",
-                           "model.n_hidden_layers=1", "sac.batch_size=16", "replay.capacity=500",
-                           "replay.prefetch_batches=2", "run.checkpoint_every_env_steps=1000000",
-                           "run.env_steps=1000000"]).checked()
+    cfg = load_config(
+        [],
+        [
+            "model.encoder_channels=[8]",
+            "model.hidden_width=16",
+            "model.n_hidden_layers=1",
+            "sac.batch_size=16",
+            "replay.capacity=500",
+            "replay.prefetch_batches=2",
+            "run.checkpoint_every_env_steps=1000000",
+            "run.env_steps=1000000",
+        ],
+    ).checked()
     replay = wiring.make_replay(cfg, tmp_path)
     slow = SlowSampling(replay)
     capture = FakeCapture(slow.in_flight)
@@ -150,10 +164,11 @@ def test_the_learner_node_drains_the_replay_before_the_capture(tmp_path):
 
 
 def _params(learner):
-    return {**{f"a.{k}": v.detach().clone() for k, v in learner.actor.named_parameters()},
-            **{f"c.{k}": v.detach().clone() for k, v in learner.critic.named_parameters()},
-            **{f"t.{k}": v.detach().clone()
-               for k, v in learner.loss.target_critic.named_parameters()}}
+    return {
+        **{f"a.{k}": v.detach().clone() for k, v in learner.actor.named_parameters()},
+        **{f"c.{k}": v.detach().clone() for k, v in learner.critic.named_parameters()},
+        **{f"t.{k}": v.detach().clone() for k, v in learner.loss.target_critic.named_parameters()},
+    }
 
 
 @pytest.mark.parametrize("variant", ["b0", "g2"])
@@ -216,8 +231,9 @@ def test_graphed_update_copies_into_the_same_static_inputs_every_call():
     for batch in batches:
         graphed(batch)
     assert len({ptr for ptr, _ in seen}) == 1
-    assert [total for _, total in seen] == pytest.approx([b.get("points").sum().item()
-                                                          for b in batches])
+    assert [total for _, total in seen] == pytest.approx(
+        [b.get("points").sum().item() for b in batches]
+    )
     with pytest.raises(ValueError):
         GraphedUpdate(fn, FakeCapture(), warmup_calls=0, device="cpu")
 
@@ -249,7 +265,7 @@ def test_updates_read_nothing_back_to_the_host(monkeypatch, mode):
     # A CPU proxy of "no host sync per update" (the CUDA test uses torch's sync debug mode).
     learner = Learner(MODEL, SAC, "g2", capture=FakeCapture() if mode == "graph" else None)
     batches = [synthetic_transitions(SAC.batch_size, "g2", seed=s) for s in range(12)]
-    for batch in batches[:GRAPH_WARMUP_CALLS + 1]:
+    for batch in batches[: GRAPH_WARMUP_CALLS + 1]:
         learner.update(batch)
     calls = []
     for name in SYNCING_METHODS:
@@ -260,7 +276,7 @@ def test_updates_read_nothing_back_to_the_host(monkeypatch, mode):
             return _original(self, *args, **kwargs)
 
         monkeypatch.setattr(torch.Tensor, name, spy)
-    for batch in batches[GRAPH_WARMUP_CALLS + 1:]:
+    for batch in batches[GRAPH_WARMUP_CALLS + 1 :]:
         learner.update(batch)
     assert calls == []
     learner.last_metrics()  # reading the metrics is the one place that syncs

@@ -10,7 +10,13 @@ import torch
 
 from dclpp_dist.benchmarks.learner import synthetic_transitions
 from dclpp_dist.config import ModelConfig, SACConfig, load_config
-from dclpp_dist.learning.learner import DCLPSACLoss, Learner, PolicyWeights, make_naive_loss, motion_lambda_at
+from dclpp_dist.learning.learner import (
+    DCLPSACLoss,
+    Learner,
+    PolicyWeights,
+    make_naive_loss,
+    motion_lambda_at,
+)
 from dclpp_dist.learning.models import Actor, Critic, QNetwork, mixture_mode
 from dclpp_dist.learning.policy import Policy
 
@@ -34,14 +40,18 @@ def _critic_params(learner):
 def test_step_gives_finite_losses_and_moves_every_parameter():
     torch.manual_seed(0)
     learner = Learner(MODEL, SAC, "b0")
-    before = {**{f"a.{k}": v.detach().clone() for k, v in learner.actor.named_parameters()},
-              **{f"c.{k}": v for k, v in _critic_params(learner).items()}}
+    before = {
+        **{f"a.{k}": v.detach().clone() for k, v in learner.actor.named_parameters()},
+        **{f"c.{k}": v for k, v in _critic_params(learner).items()},
+    }
     metrics = learner.step(_batch())
     for key in ("loss_actor", "loss_qvalue", "q1_mean", "q2_mean", "entropy", "motion_lambda"):
         assert math.isfinite(metrics[key]), key
     assert learner.updates == 1
-    after = {**{f"a.{k}": v for k, v in learner.actor.named_parameters()},
-             **{f"c.{k}": v for k, v in learner.critic.named_parameters()}}
+    after = {
+        **{f"a.{k}": v for k, v in learner.actor.named_parameters()},
+        **{f"c.{k}": v for k, v in learner.critic.named_parameters()},
+    }
     unmoved = [k for k in before if torch.equal(before[k], after[k])]
     assert unmoved == []
 
@@ -69,7 +79,7 @@ def test_target_critic_moves_by_tau():
     learner.step(_batch())
     learner.step(_batch(seed=1))
     tau = SAC.tau
-    for k, new_source in learner.critic.state_dict().items():
+    for k, _new_source in learner.critic.state_dict().items():
         assert not torch.equal(target.state_dict()[k], old[k])
     # One more step: target <- (1 - tau) target + tau critic, checked against the update rule.
     old = {k: v.detach().clone() for k, v in target.state_dict().items()}
@@ -197,13 +207,19 @@ def test_policy_acts_like_the_learner_actor():
         act = policy.act(obs["points"][i].numpy(), obs["state"][i].numpy(), deterministic=True)
         assert act.shape == (2,) and act.dtype == np.float32
         np.testing.assert_allclose(act, expected[i], rtol=1e-5, atol=1e-6)
-        draws = [policy.act(obs["points"][i].numpy(), obs["state"][i].numpy(), False,
-                            np.random.default_rng(3)) for _ in range(2)]
+        draws = [
+            policy.act(
+                obs["points"][i].numpy(), obs["state"][i].numpy(), False, np.random.default_rng(3)
+            )
+            for _ in range(2)
+        ]
         np.testing.assert_array_equal(draws[0], draws[1])
         assert np.all(np.abs(draws[0]) <= 1.0)
         g1, g2 = torch.Generator().manual_seed(5), torch.Generator().manual_seed(5)
-        np.testing.assert_array_equal(policy.act(obs["points"][i].numpy(), obs["state"][i].numpy(), False, g1),
-                                      policy.act(obs["points"][i].numpy(), obs["state"][i].numpy(), False, g2))
+        np.testing.assert_array_equal(
+            policy.act(obs["points"][i].numpy(), obs["state"][i].numpy(), False, g1),
+            policy.act(obs["points"][i].numpy(), obs["state"][i].numpy(), False, g2),
+        )
 
 
 def test_policy_rejects_mismatched_weights():
@@ -228,6 +244,7 @@ def test_policy_rejects_mismatched_weights():
 
 # --- DCLPSACLoss against torchrl's SACLoss on an unshared critic ------------------------------
 
+
 def _copy_unshared_critic(critic: Critic, params) -> None:
     """Write the two (encoder, head) halves of `critic` into SACLoss's stacked Q parameters."""
     with torch.no_grad():
@@ -235,8 +252,12 @@ def _copy_unshared_critic(critic: Critic, params) -> None:
             for name, value in critic.encoders[i].state_dict().items():
                 params.get(("module", "encoder", *name.split(".")))[i].copy_(value)
             for layer_idx, layer in enumerate(critic.heads.hidden):
-                params.get(("module", "trunk", str(2 * layer_idx), "weight"))[i].copy_(layer.weight[i])
-                params.get(("module", "trunk", str(2 * layer_idx), "bias"))[i].copy_(layer.bias[i, 0])
+                params.get(("module", "trunk", str(2 * layer_idx), "weight"))[i].copy_(
+                    layer.weight[i]
+                )
+                params.get(("module", "trunk", str(2 * layer_idx), "bias"))[i].copy_(
+                    layer.bias[i, 0]
+                )
             params.get(("module", "out", "weight"))[i].copy_(critic.heads.out.weight[i])
             params.get(("module", "out", "bias"))[i].copy_(critic.heads.out.bias[i, 0])
 
@@ -264,7 +285,7 @@ def test_dclp_loss_matches_torchrl_sacloss_on_an_unshared_critic():
     ref_batch["next", "motion_lambda"] = torch.full((64, 1), lam)
 
     results = []
-    for loss, data, critic_grads in (
+    for loss, data, _critic_grads in (
         (ours, batch, lambda: {k: p.grad for k, p in critic.named_parameters()}),
         (ref, ref_batch, None),
     ):
@@ -283,12 +304,18 @@ def test_dclp_loss_matches_torchrl_sacloss_on_an_unshared_critic():
     ref_grads = ref.qvalue_network_params.apply(lambda p: p.grad)
     for i in range(2):
         for name, p in critic.encoders[i].named_parameters():
-            torch.testing.assert_close(p.grad, ref_grads.get(("module", "encoder", *name.split(".")))[i],
-                                       rtol=1e-4, atol=1e-6)
+            torch.testing.assert_close(
+                p.grad,
+                ref_grads.get(("module", "encoder", *name.split(".")))[i],
+                rtol=1e-4,
+                atol=1e-6,
+            )
         out_w = ref_grads.get(("module", "out", "weight"))[i]
         torch.testing.assert_close(critic.heads.out.weight.grad[i], out_w, rtol=1e-4, atol=1e-6)
         first = ref_grads.get(("module", "trunk", "0", "weight"))[i]
-        torch.testing.assert_close(critic.heads.hidden[0].weight.grad[i], first, rtol=1e-4, atol=1e-6)
+        torch.testing.assert_close(
+            critic.heads.hidden[0].weight.grad[i], first, rtol=1e-4, atol=1e-6
+        )
     torch.testing.assert_close(batch["td_error"], ref_batch["td_error"], rtol=1e-5, atol=1e-5)
 
 
@@ -312,16 +339,25 @@ def test_learner_benchmark_prints_its_json_last(flags, capsys):
     assert args.handler(args) == 0
     result = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert result["updates_per_s"] > 0 and result["naive"] is ("--naive" in flags)
-    assert (result["batch_size"], result["device"], result["variant"], result["threads"]) == (100, "cpu", "f1", 1)
+    assert (result["batch_size"], result["device"], result["variant"], result["threads"]) == (
+        100,
+        "cpu",
+        "f1",
+        1,
+    )
     assert ("speedup" in result) is ("--compare" in flags)
     assert result["warmup_updates"] == 1 and result["warmup_s"] > 0
-    assert result["wall_ms_per_update"] == pytest.approx(1000 * result["seconds"] / result["updates"],
-                                                         rel=1e-3)
+    assert result["wall_ms_per_update"] == pytest.approx(
+        1000 * result["seconds"] / result["updates"], rel=1e-3
+    )
     assert 0 < result["sample_ms_per_update"] < result["wall_ms_per_update"]
     assert result["meets_goal"] is (result["updates_per_s"] >= result["goal_updates_per_s"])
     # CUDA-only figures are null on the CPU, never made up.
     assert [result[k] for k in ("gpu_ms_per_update", "kernels_per_update", "peak_memory_mib")] == [
-        None, None, None]
+        None,
+        None,
+        None,
+    ]
 
 
 def test_learner_benchmark_warms_up_past_compilation_and_capture(monkeypatch, capsys):
@@ -334,8 +370,21 @@ def test_learner_benchmark_warms_up_past_compilation_and_capture(monkeypatch, ca
     monkeypatch.setattr(Learner, "warmup_updates", property(lambda self: 7))
     parser = argparse.ArgumentParser()
     bench.register(parser.add_subparsers())
-    args = parser.parse_args(["learner", "--updates", "2", "--fill", "200", "--variant", "f1",
-                              "--set", "model.encoder_channels=[8]", "--set", "model.hidden_width=16"])
+    args = parser.parse_args(
+        [
+            "learner",
+            "--updates",
+            "2",
+            "--fill",
+            "200",
+            "--variant",
+            "f1",
+            "--set",
+            "model.encoder_channels=[8]",
+            "--set",
+            "model.hidden_width=16",
+        ]
+    )
     assert args.handler(args) == 0
     result = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert result["warmup_updates"] == 7 + bench.EAGER_WARMUP_UPDATES
@@ -343,25 +392,34 @@ def test_learner_benchmark_warms_up_past_compilation_and_capture(monkeypatch, ca
 
 # ---- CUDA (skipped without a GPU; `launch/gpu_check.sh` runs them) ----------------------------
 
-cuda = pytest.mark.skipif(not torch.cuda.is_available(),
-                          reason="needs a CUDA device (torch.cuda.is_available() is False)")
+cuda = pytest.mark.skipif(
+    not torch.cuda.is_available(), reason="needs a CUDA device (torch.cuda.is_available() is False)"
+)
 
 
 def _cuda_replay(tmp_path, variant="b0", prefetch=0):
     from dclpp_dist.config import ReplayConfig
     from dclpp_dist.learning.replay import make_replay
 
-    rb = make_replay(ReplayConfig(capacity=2000, prefetch_batches=prefetch), tmp_path / "replay",
-                     SAC.batch_size, "cuda")
+    rb = make_replay(
+        ReplayConfig(capacity=2000, prefetch_batches=prefetch),
+        tmp_path / "replay",
+        SAC.batch_size,
+        "cuda",
+    )
     rb.extend(_batch(2000, variant))
     return rb
 
 
 def _all_params(learner):
-    return {**{f"a.{k}": v.detach().cpu().clone() for k, v in learner.actor.named_parameters()},
-            **{f"c.{k}": v.detach().cpu().clone() for k, v in learner.critic.named_parameters()},
-            **{f"t.{k}": v.detach().cpu().clone()
-               for k, v in learner.loss.target_critic.named_parameters()}}
+    return {
+        **{f"a.{k}": v.detach().cpu().clone() for k, v in learner.actor.named_parameters()},
+        **{f"c.{k}": v.detach().cpu().clone() for k, v in learner.critic.named_parameters()},
+        **{
+            f"t.{k}": v.detach().cpu().clone()
+            for k, v in learner.loss.target_critic.named_parameters()
+        },
+    }
 
 
 def _unmoved(before, after):
@@ -385,8 +443,9 @@ def test_cuda_static_batch_takes_one_pinned_transfer_per_batch(tmp_path):
 
 @cuda
 @pytest.mark.parametrize("variant", ["b0", "g2"])
-def test_cuda_200_updates_stay_finite_move_everything_and_act_like_the_cpu_policy(tmp_path,
-                                                                                  variant):
+def test_cuda_200_updates_stay_finite_move_everything_and_act_like_the_cpu_policy(
+    tmp_path, variant
+):
     torch.manual_seed(0)
     learner = Learner(MODEL, SAC, variant, device="cuda")
     assert learner.device.type == "cuda" and learner.device.index is not None
@@ -405,8 +464,9 @@ def test_cuda_200_updates_stay_finite_move_everything_and_act_like_the_cpu_polic
     policy.load_weights(w)
     obs = _batch(4, variant, seed=4)
     with torch.no_grad():
-        logits, loc, _ = learner.actor(obs["points"].cuda(), obs["state"].cuda(),
-                                       torch.tensor(w.motion_lambda, device="cuda"))
+        logits, loc, _ = learner.actor(
+            obs["points"].cuda(), obs["state"].cuda(), torch.tensor(w.motion_lambda, device="cuda")
+        )
         expected = mixture_mode(logits, loc).cpu().numpy()
     for i in range(4):
         act = policy.act(obs["points"][i].numpy(), obs["state"][i].numpy(), deterministic=True)
@@ -504,6 +564,7 @@ def test_cuda_learner_state_resumes_on_the_cpu(tmp_path):
 
 # ---- collapse diagnostics (issue: the faithful B0 critic blows up on d + alpha <= 1e-8) -------
 
+
 def _clear_batch(n=100, seed=0):
     """A b0 batch whose clearances are all >= 5 cm."""
     batch = _batch(n, "b0", seed=seed)
@@ -517,7 +578,7 @@ def _clear_batch(n=100, seed=0):
 def _batch_with_return_inside_footprint(n=100, seed=0):
     batch = _clear_batch(n, seed)
     points = batch.get("points").clone()
-    points[3, 7, 2] = 0.0           # one noisy return with zero clearance
+    points[3, 7, 2] = 0.0  # one noisy return with zero clearance
     batch.set("points", points)
     return batch
 
@@ -612,16 +673,19 @@ def test_critic_gradient_clip_bounds_the_step_but_logs_the_raw_norm():
         sq[max_norm] = learner.critic_optim.state[alpha]["exp_avg_sq"].item()
         grads = [p.grad for p in learner.critic.parameters() if p.grad is not None]
         applied = torch.nn.utils.get_total_norm(grads).item()
-        assert m["grad_norm_critic"] > 1e6          # the zero-clearance return's 1e16 slope
+        assert m["grad_norm_critic"] > 1e6  # the zero-clearance return's 1e16 slope
         if max_norm:
             assert applied == pytest.approx(max_norm, rel=1e-4)
         else:
             assert applied == pytest.approx(m["grad_norm_critic"], rel=1e-4)
         assert m["grad_norm_actor"] == pytest.approx(
-            torch.nn.utils.get_total_norm([p.grad for p in learner.actor.parameters()
-                                           if p.grad is not None]).item(), rel=1e-5)
+            torch.nn.utils.get_total_norm(
+                [p.grad for p in learner.actor.parameters() if p.grad is not None]
+            ).item(),
+            rel=1e-5,
+        )
     # Adam's second moment after one step is (1 - beta2) g^2: <= 1e-3 * 10^2 with the clip.
-    assert sq[10.0] <= 1e-3 * 10.0 ** 2 * (1 + 1e-4)
+    assert sq[10.0] <= 1e-3 * 10.0**2 * (1 + 1e-4)
     assert sq[0.0] > 1e6
 
 

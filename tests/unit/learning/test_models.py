@@ -83,7 +83,7 @@ def test_power_reciprocal_initial_values():
     assert enc.p.item() == pytest.approx(1.1, abs=1e-6)
     out = enc(torch.tensor([0.5, 0.0, 1.5]))
     # (0.5 + 0.5)^0.1 / (d + 0.5)^1.1
-    expected = [1.0, 0.5 ** -1.1, 2.0 ** -1.1]
+    expected = [1.0, 0.5**-1.1, 2.0**-1.1]
     assert out.tolist() == pytest.approx(expected, rel=1e-5)
 
 
@@ -158,7 +158,10 @@ def test_max_pool_linear_matches_dense_form_in_value_and_gradient():
 @pytest.mark.parametrize("variant", sorted(VARIANT_CHANNELS))
 def test_linear_and_conv1d_encoders_compute_the_same_map(variant):
     torch.manual_seed(0)
-    lin, conv = PointEncoder(variant, point_layer="linear"), PointEncoder(variant, point_layer="conv1d")
+    lin, conv = (
+        PointEncoder(variant, point_layer="linear"),
+        PointEncoder(variant, point_layer="conv1d"),
+    )
     conv_state = {k: v.reshape(conv.state_dict()[k].shape) for k, v in lin.state_dict().items()}
     conv.load_state_dict(conv_state)
     pts, lam = _points(4, variant), torch.tensor(0.6)
@@ -171,8 +174,9 @@ def test_short_encoders_match_the_conv1d_form_in_value_and_gradient(variant, cha
     torch.manual_seed(0)
     lin = PointEncoder(variant, channels, point_layer="linear")
     conv = PointEncoder(variant, channels, point_layer="conv1d")
-    conv.load_state_dict({k: v.reshape(conv.state_dict()[k].shape)
-                          for k, v in lin.state_dict().items()})
+    conv.load_state_dict(
+        {k: v.reshape(conv.state_dict()[k].shape) for k, v in lin.state_dict().items()}
+    )
     pts, lam = _points(4, variant), torch.tensor(0.6)
     out_lin, out_conv = lin(pts, lam), conv(pts, lam)
     assert out_lin.shape == (4, channels[-1])
@@ -230,11 +234,16 @@ def test_mixture_samples_match_the_density_histogram():
     samples, log_prob = dist.rsample_and_log_prob((200_000,))
     samples = samples.reshape(-1, 2)
     # The returned log-probability is the density of the returned action.
-    torch.testing.assert_close(log_prob.reshape(-1)[:1000],
-                               dist.log_prob(samples[:1000].reshape(-1, 1, 2)).reshape(-1))
+    torch.testing.assert_close(
+        log_prob.reshape(-1)[:1000], dist.log_prob(samples[:1000].reshape(-1, 1, 2)).reshape(-1)
+    )
     bins = 10
-    counts = np.histogram2d(samples[:, 0].numpy(), samples[:, 1].numpy(), bins=bins,
-                            range=[[-1, 1], [-1, 1]])[0] / samples.shape[0]
+    counts = (
+        np.histogram2d(
+            samples[:, 0].numpy(), samples[:, 1].numpy(), bins=bins, range=[[-1, 1], [-1, 1]]
+        )[0]
+        / samples.shape[0]
+    )
     a, cell = _grid(400)
     dens = (dist.log_prob(a.reshape(-1, 1, 2)).exp() * cell).reshape(400, 400)
     expected = dens.reshape(bins, 40, bins, 40).sum((1, 3)).numpy()
@@ -246,7 +255,7 @@ def test_mixture_reparameterises_through_the_selected_component():
     loc = torch.zeros(1, 4, 2, requires_grad=True)
     scale = torch.full((1, 4, 2), 0.5, requires_grad=True)
     action, _ = TanhGaussianMixture(logits, loc, scale).rsample_and_log_prob()
-    grad_loc, = torch.autograd.grad(action.sum(), loc)
+    (grad_loc,) = torch.autograd.grad(action.sum(), loc)
     assert grad_loc[0, [0, 1, 3]].abs().max() == 0
     torch.testing.assert_close(grad_loc[0, 2], 1 - action[0].detach() ** 2)
 
@@ -256,5 +265,6 @@ def test_deterministic_action_is_squashed_mean_of_top_component():
     loc = torch.tensor([[[0.0, 0.0], [0.5, -3.0], [1.0, 1.0], [2.0, 2.0]]])
     expected = torch.tanh(torch.tensor([[0.5, -3.0]]))
     torch.testing.assert_close(mixture_mode(logits, loc), expected)
-    torch.testing.assert_close(TanhGaussianMixture(logits, loc, torch.ones(1, 4, 2)).deterministic_sample,
-                               expected)
+    torch.testing.assert_close(
+        TanhGaussianMixture(logits, loc, torch.ones(1, 4, 2)).deterministic_sample, expected
+    )

@@ -90,7 +90,9 @@ limiters = st.builds(
 @settings(max_examples=400, deadline=None)
 @given(limiters, st.integers(0, 10**7), st.integers(0, 10**7))
 def test_rate_limiter_never_deadlocks(lim, updates, inserts):
-    assert lim.learner_may_update(updates, inserts) or not lim.collection_should_pause(updates, inserts)
+    assert lim.learner_may_update(updates, inserts) or not lim.collection_should_pause(
+        updates, inserts
+    )
 
 
 @settings(max_examples=200, deadline=None)
@@ -123,5 +125,6 @@ def test_rate_limiter_keeps_an_interleaving_inside_the_buffer(lim, choices, chun
         if inserts >= lim.min_inserts and inserts > 0:
             assert updates <= lim.target_ratio * inserts + lim.error_buffer_updates
             if inserts > lim.min_inserts + chunk:
-                assert lim.lag(updates, inserts) <= (lim.error_buffer_updates
-                                                     + lim.target_ratio * chunk + 1e-9)
+                assert lim.lag(updates, inserts) <= (
+                    lim.error_buffer_updates + lim.target_ratio * chunk + 1e-9
+                )

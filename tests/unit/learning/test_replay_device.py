@@ -59,8 +59,11 @@ def test_learner_trains_from_a_device_replay_with_prefetch(tmp_path):
     cfg = ReplayConfig(capacity=300, device_storage=True, prefetch_batches=2)
     rb = make_replay(cfg, tmp_path / "replay", batch_size=16, device="cpu")
     rb.extend(synthetic_transitions(300, "f1"))
-    learner = Learner(ModelConfig(encoder_channels=(8,), hidden_width=16, n_hidden_layers=1),
-                      SACConfig(batch_size=16), "f1")
+    learner = Learner(
+        ModelConfig(encoder_channels=(8,), hidden_width=16, n_hidden_layers=1),
+        SACConfig(batch_size=16),
+        "f1",
+    )
     for _ in range(5):
         learner.update(rb.sample())
     drain_prefetch(rb)
@@ -75,8 +78,9 @@ def test_cuda_device_replay_samples_on_the_gpu_and_feeds_graph_updates(tmp_path)
     rb = make_replay(cfg, tmp_path / "replay", batch_size=100, device="cuda")
     rb.extend(synthetic_transitions(2000, "b0"))
     assert rb.sample()["points"].is_cuda
-    learner = Learner(ModelConfig(), dataclasses.replace(SACConfig(), cudagraphs=True), "b0",
-                      device="cuda")
+    learner = Learner(
+        ModelConfig(), dataclasses.replace(SACConfig(), cudagraphs=True), "b0", device="cuda"
+    )
     learner.before_capture = lambda: drain_prefetch(rb)
     for _ in range(learner.warmup_updates + 2):
         learner.update(rb.sample())

@@ -20,8 +20,10 @@ class FakeEnv:
         self.observation_spec = {"points": torch.zeros(3, 2), "state": torch.zeros(8)}
 
     def _obs(self) -> TensorDict:
-        return TensorDict({"points": torch.full((3, 2), float(self.t)),
-                           "state": torch.full((8,), float(self.t))}, batch_size=[])
+        return TensorDict(
+            {"points": torch.full((3, 2), float(self.t)), "state": torch.full((8,), float(self.t))},
+            batch_size=[],
+        )
 
     def reset(self) -> TensorDict:
         self.t = 0
@@ -65,8 +67,7 @@ def weights(version: int, epoch: int = 0):
 
 
 def make_actor(chunk: int = 5) -> Actor:
-    return Actor(FakeEnv(), FakePolicy(), FakeExpert(), actor_id=3, chunk_transitions=chunk,
-                 seed=1)
+    return Actor(FakeEnv(), FakePolicy(), FakeExpert(), actor_id=3, chunk_transitions=chunk, seed=1)
 
 
 def test_chunks_are_cut_every_t_steps_with_consecutive_indices():

@@ -8,14 +8,20 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from dclpp_dist.runtime.actor import Actor
 from dclpp_dist.runtime import actor_node
+from dclpp_dist.runtime.actor import Actor
 from dclpp_dist.runtime.actor_node import ActorNode
+from dclpp_dist.runtime.status import decode_status
 from dclpp_dist.transport.keys import Keys
 from dclpp_dist.transport.local_bus import LocalBus
-from dclpp_dist.runtime.status import decode_status
-from dclpp_dist.transport.messages import (Control, TransitionSpec, Weights, decode_transitions,
-                                           encode_control, encode_weights)
+from dclpp_dist.transport.messages import (
+    Control,
+    TransitionSpec,
+    Weights,
+    decode_transitions,
+    encode_control,
+    encode_weights,
+)
 from tests.unit.runtime.test_actor import FakeEnv, FakeExpert, FakePolicy
 
 KEYS = Keys("node")
@@ -94,7 +100,8 @@ def test_a_new_lineage_is_adopted_at_once_and_the_cut_chunk_is_sent():
 
 @pytest.mark.parametrize("uptime_s", [10.0, None], ids=["fresh-boot", "this-machine"])
 def test_every_pause_and_resume_is_published_at_once_not_at_the_next_status_period(
-        monkeypatch, uptime_s):
+    monkeypatch, uptime_s
+):
     if uptime_s is not None:
         # A machine booted 10 s ago: monotonic time is below the status period (was a bug).
         monkeypatch.setattr(actor_node, "time", SimpleNamespace(monotonic=lambda: uptime_s))
@@ -200,8 +207,10 @@ def test_the_serial_loop_builds_its_actor_without_the_silence_rule(monkeypatch, 
             built.append(self.learner_silent_s)
 
     monkeypatch.setattr(serial, "ActorNode", Spy)
-    cfg = load_config(overrides=["scenario.n_obstacles=2", "replay.capacity=1000",
-                                 "sac.batch_size=8"])
-    serial.run_serial(cfg, tmp_path / "run", out=open(tmp_path / "log", "w"),
-                      should_stop=lambda: True)
+    cfg = load_config(
+        overrides=["scenario.n_obstacles=2", "replay.capacity=1000", "sac.batch_size=8"]
+    )
+    serial.run_serial(
+        cfg, tmp_path / "run", out=open(tmp_path / "log", "w"), should_stop=lambda: True
+    )
     assert built == [None]

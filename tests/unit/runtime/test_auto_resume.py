@@ -3,17 +3,25 @@
 import pytest
 import torch
 
-from dclpp_dist.learning.checkpoint import save_checkpoint
 from dclpp_dist.cli import make_parser
 from dclpp_dist.commands.runflags import resolve_auto_resume
 from dclpp_dist.config import Config
+from dclpp_dist.learning.checkpoint import save_checkpoint
 from tests.unit.test_bad_input import run_cli
 
 
 def fake_run(run_dir, variant="b0"):
     cfg = Config()
-    save_checkpoint(run_dir, 100, {"variant": variant, "config": cfg.to_dict(), "episodes": 1,
-                                   "learner": {"w": torch.zeros(1)}})
+    save_checkpoint(
+        run_dir,
+        100,
+        {
+            "variant": variant,
+            "config": cfg.to_dict(),
+            "episodes": 1,
+            "learner": {"w": torch.zeros(1)},
+        },
+    )
     return run_dir
 
 
@@ -56,9 +64,12 @@ def test_auto_resume_and_resume_together_is_one_line_and_exit_2(tmp_path):
 
 def test_serial_auto_resume_resolves_like_the_distributed_train(tmp_path):
     run_dir = fake_run(tmp_path / "run")
-    assert resolved(["train", "--serial", "--auto-resume", "--run-dir", str(run_dir)]) == str(run_dir)
-    assert resolved(["train", "--serial", "--auto-resume", "--run-dir",
-                     str(tmp_path / "new")]) is None
+    assert resolved(["train", "--serial", "--auto-resume", "--run-dir", str(run_dir)]) == str(
+        run_dir
+    )
+    assert (
+        resolved(["train", "--serial", "--auto-resume", "--run-dir", str(tmp_path / "new")]) is None
+    )
 
 
 def test_auto_resume_checks_the_stored_run_like_resume(tmp_path):

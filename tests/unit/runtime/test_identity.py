@@ -2,9 +2,8 @@
 
 import random
 
+from dclpp_dist.runtime.identity import AUTO_ID_HIGH, AUTO_ID_LOW, draw_actor_id, new_task_stream
 from dclpp_dist.sim.env import training_task_seed
-from dclpp_dist.runtime.identity import (AUTO_ID_HIGH, AUTO_ID_LOW, draw_actor_id,
-                                        new_task_stream)
 
 
 class Scripted:
@@ -21,8 +20,10 @@ class Scripted:
 
 def test_a_drawn_id_is_never_a_live_one():
     taken = {AUTO_ID_LOW + 1, AUTO_ID_LOW + 2}
-    assert draw_actor_id(taken, Scripted([AUTO_ID_LOW + 1, AUTO_ID_LOW + 2, AUTO_ID_LOW + 7])) \
+    assert (
+        draw_actor_id(taken, Scripted([AUTO_ID_LOW + 1, AUTO_ID_LOW + 2, AUTO_ID_LOW + 7]))
         == AUTO_ID_LOW + 7
+    )
 
 
 def test_drawn_ids_lie_above_explicit_ranges_and_are_json_exact():

@@ -7,14 +7,20 @@ import torch
 
 from dclpp_dist.benchmarks.learner import synthetic_transitions
 from dclpp_dist.config import load_config
+from dclpp_dist.learning.learner import Learner
 from dclpp_dist.runtime import wiring
 from dclpp_dist.runtime.learner_node import LOG_EVERY_UPDATES, LearnerNode
-from dclpp_dist.learning.learner import Learner
 from dclpp_dist.transport.local_bus import LocalBus
 
-TINY = ["model.encoder_channels=[8]", "model.hidden_width=16", "model.n_hidden_layers=1",
-        "sac.batch_size=16", "replay.capacity=1000", "run.checkpoint_every_env_steps=1000000",
-        "run.env_steps=1000000"]
+TINY = [
+    "model.encoder_channels=[8]",
+    "model.hidden_width=16",
+    "model.n_hidden_layers=1",
+    "sac.batch_size=16",
+    "replay.capacity=1000",
+    "run.checkpoint_every_env_steps=1000000",
+    "run.env_steps=1000000",
+]
 
 
 class CountingLearner(Learner):
@@ -44,8 +50,15 @@ def test_poll_updates_without_reading_metrics_between_logs(tmp_path):
     learner = CountingLearner(cfg.model, cfg.sac, cfg.observation.variant)
     bus = LocalBus()
     recorder = ScalarRecorder()
-    node = LearnerNode(cfg, bus, learner, wiring.make_replay(cfg, tmp_path), wiring.make_limiter(cfg),
-                       tmp_path, scalar_logger=recorder)
+    node = LearnerNode(
+        cfg,
+        bus,
+        learner,
+        wiring.make_replay(cfg, tmp_path),
+        wiring.make_limiter(cfg),
+        tmp_path,
+        scalar_logger=recorder,
+    )
     try:
         node.replay.extend(synthetic_transitions(250, cfg.observation.variant))
         node.env_steps = 250  # as if the transitions had arrived from actors
@@ -71,8 +84,15 @@ def _node_with_data(tmp_path, overrides=()):
     torch.manual_seed(0)
     learner = Learner(cfg.model, cfg.sac, cfg.observation.variant)
     bus = LocalBus()
-    node = LearnerNode(cfg, bus, learner, wiring.make_replay(cfg, tmp_path),
-                       wiring.make_limiter(cfg), tmp_path, scalar_logger=ScalarRecorder())
+    node = LearnerNode(
+        cfg,
+        bus,
+        learner,
+        wiring.make_replay(cfg, tmp_path),
+        wiring.make_limiter(cfg),
+        tmp_path,
+        scalar_logger=ScalarRecorder(),
+    )
     node.replay.extend(synthetic_transitions(250, cfg.observation.variant))
     node.env_steps = 250
     return node, bus
@@ -127,16 +147,29 @@ def test_status_figures_go_to_the_scalar_logger(tmp_path):
     cfg = load_config([], TINY).checked()
     bus = LocalBus()
     recorder = ScalarRecorder()
-    node = LearnerNode(cfg, bus, wiring.make_learner(cfg), wiring.make_replay(cfg, tmp_path),
-                       wiring.make_limiter(cfg), tmp_path, scalar_logger=recorder)
+    node = LearnerNode(
+        cfg,
+        bus,
+        wiring.make_learner(cfg),
+        wiring.make_replay(cfg, tmp_path),
+        wiring.make_limiter(cfg),
+        tmp_path,
+        scalar_logger=recorder,
+    )
     try:
         node.env_steps = 120
         node.publish_status()
         node.publish_status()  # within RUN_SCALARS_EVERY_S: not logged again
         names = [name for name, _, _ in recorder.logged]
         assert names.count("run/transitions_per_s") == 1
-        assert {"run/success_rate_recent", "run/utd_ratio", "run/policy_lag_mean",
-                "run/transitions_lost", "run/messages_rejected", "run/actors_alive"} <= set(names)
+        assert {
+            "run/success_rate_recent",
+            "run/utd_ratio",
+            "run/policy_lag_mean",
+            "run/transitions_lost",
+            "run/messages_rejected",
+            "run/actors_alive",
+        } <= set(names)
         assert {step for _, _, step in recorder.logged} == {120}
     finally:
         node.close(final_checkpoint=False)
@@ -146,8 +179,14 @@ def test_status_figures_go_to_the_scalar_logger(tmp_path):
 def test_membership_is_kept_from_liveliness_events(tmp_path):
     cfg = load_config([], TINY).checked()
     bus = LocalBus()
-    node = LearnerNode(cfg, bus, wiring.make_learner(cfg), wiring.make_replay(cfg, tmp_path),
-                       wiring.make_limiter(cfg), tmp_path)
+    node = LearnerNode(
+        cfg,
+        bus,
+        wiring.make_learner(cfg),
+        wiring.make_replay(cfg, tmp_path),
+        wiring.make_limiter(cfg),
+        tmp_path,
+    )
     reads = []
     real_alive = node._alive.alive
     node._alive.alive = lambda: reads.append(1) or real_alive()
@@ -170,8 +209,15 @@ def _node_for_fake_actors(tmp_path, ingest_thread=False):
     """A node of run `utd` on a LocalBus, for `FakeActors` (chunks of 10 transitions)."""
     cfg = load_config([], [*TINY, "run.run_id=utd", "transport.chunk_transitions=10"]).checked()
     bus = LocalBus(block_timeout_s=10)
-    node = LearnerNode(cfg, bus, wiring.make_learner(cfg), wiring.make_replay(cfg, tmp_path),
-                       wiring.make_limiter(cfg), tmp_path, ingest_thread=ingest_thread)
+    node = LearnerNode(
+        cfg,
+        bus,
+        wiring.make_learner(cfg),
+        wiring.make_replay(cfg, tmp_path),
+        wiring.make_limiter(cfg),
+        tmp_path,
+        ingest_thread=ingest_thread,
+    )
     return node, bus
 
 
@@ -280,10 +326,19 @@ def test_what_a_departed_actor_sent_and_never_arrived_counts_as_lost(tmp_path):
     statuses = bus.subscribe(node.keys.status("learner", 0), capacity=8, newest_only=True)
 
     def actor_status(actor_id, sent):
-        fields = dict(env_steps=sent, env_steps_per_s=0.0, episodes=0, policy_version=0,
-                      transitions_sent=sent, mode="pid", incarnation=actors.streams[actor_id][0])
-        bus.put(node.keys.status("actor", actor_id),
-                encode_status(StatusPublisherState("utd", "actor", actor_id).message(**fields)))
+        fields = dict(
+            env_steps=sent,
+            env_steps_per_s=0.0,
+            episodes=0,
+            policy_version=0,
+            transitions_sent=sent,
+            mode="pid",
+            incarnation=actors.streams[actor_id][0],
+        )
+        bus.put(
+            node.keys.status("actor", actor_id),
+            encode_status(StatusPublisherState("utd", "actor", actor_id).message(**fields)),
+        )
 
     try:
         actors.send(2)  # 2 chunks of 10 each

@@ -2,13 +2,31 @@
 
 import math
 
-from dclpp_dist.runtime.progress import (RUN_SCALARS, Start, duration, eta_s, log_run_scalars,
-                                        progress_line)
+from dclpp_dist.runtime.progress import (
+    RUN_SCALARS,
+    Start,
+    duration,
+    eta_s,
+    log_run_scalars,
+    progress_line,
+)
 
-FIELDS = dict(env_steps=50_000, updates=49_900, episodes=321, success_rate_recent=0.25,
-              utd_ratio=0.998, policy_lag_mean=3.5, actors_alive=2, transitions_lost=4,
-              messages_rejected=1, transitions_per_s=100.0, updates_per_s=99.0,
-              utd_lag_updates=100.0, replay_size=50_000, warm_start_done=True)
+FIELDS = dict(
+    env_steps=50_000,
+    updates=49_900,
+    episodes=321,
+    success_rate_recent=0.25,
+    utd_ratio=0.998,
+    policy_lag_mean=3.5,
+    actors_alive=2,
+    transitions_lost=4,
+    messages_rejected=1,
+    transitions_per_s=100.0,
+    updates_per_s=99.0,
+    utd_lag_updates=100.0,
+    replay_size=50_000,
+    warm_start_done=True,
+)
 
 
 def test_durations():

@@ -17,8 +17,12 @@ def test_events_round_trip_and_a_torn_line_is_skipped(tmp_path):
 
 
 def test_a_failed_session_followed_by_a_resumed_one_is_no_stop():
-    log = [{"event": "start", "env_steps": 0}, {"event": "failed", "env_steps": 900, "reason": "x"},
-           {"event": "start", "env_steps": 800}, {"event": "stop", "env_steps": 3000}]
+    log = [
+        {"event": "start", "env_steps": 0},
+        {"event": "failed", "env_steps": 900, "reason": "x"},
+        {"event": "start", "env_steps": 800},
+        {"event": "stop", "env_steps": 3000},
+    ]
     assert non_finite_stop(log) is None and logged_env_steps(log) == 3000
     assert non_finite_stop(log[:2]) == (900, "x")
     assert non_finite_stop([]) is None and logged_env_steps([{"event": "start"}]) is None

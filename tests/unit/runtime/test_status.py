@@ -1,21 +1,46 @@
 import json
 
-from dclpp_dist.runtime.status import (ACTOR_FIELDS, COMMON_FIELDS, LEARNER_FIELDS, RateMeter,
-                               StatusPublisherState, decode_status, encode_status, format_table)
 import pytest
+
+from dclpp_dist.runtime.status import (
+    ACTOR_FIELDS,
+    COMMON_FIELDS,
+    LEARNER_FIELDS,
+    RateMeter,
+    StatusPublisherState,
+    decode_status,
+    encode_status,
+    format_table,
+)
 
 
 def actor_fields(**over):
-    f = dict(env_steps=10, env_steps_per_s=5.0, episodes=1, policy_version=-1, transitions_sent=10,
-             mode="pid")
+    f = dict(
+        env_steps=10,
+        env_steps_per_s=5.0,
+        episodes=1,
+        policy_version=-1,
+        transitions_sent=10,
+        mode="pid",
+    )
     f.update(over)
     return f
 
 
 def learner_fields():
-    return dict(updates=3, updates_per_s=1.5, env_steps=100, transitions_per_s=9.0, replay_size=100,
-                policy_version=2, actors_alive=2, transitions_lost=0, messages_rejected=1,
-                utd_ratio=0.03, policy_lag_mean=0.5)
+    return dict(
+        updates=3,
+        updates_per_s=1.5,
+        env_steps=100,
+        transitions_per_s=9.0,
+        replay_size=100,
+        policy_version=2,
+        actors_alive=2,
+        transitions_lost=0,
+        messages_rejected=1,
+        utd_ratio=0.03,
+        policy_lag_mean=0.5,
+    )
 
 
 def test_message_has_every_contract_field_and_round_trips():
@@ -33,8 +58,16 @@ def test_missing_role_field_is_refused():
     assert set(LEARNER_FIELDS) <= set(s.message(**learner_fields()))
 
 
-@pytest.mark.parametrize("payload", [b"\xff\xfe", b"[]", b"{}", b'{"schema": 2, "role": "actor"}',
-                                     b'{"schema": 1, "role": "nobody"}'])
+@pytest.mark.parametrize(
+    "payload",
+    [
+        b"\xff\xfe",
+        b"[]",
+        b"{}",
+        b'{"schema": 2, "role": "actor"}',
+        b'{"schema": 1, "role": "nobody"}',
+    ],
+)
 def test_decode_rejects_garbage(payload):
     assert decode_status(payload) is None
 

@@ -13,8 +13,12 @@ from dclpp_dist.runtime import supervisor
 from dclpp_dist.runtime.identity import EXIT_ID_TAKEN
 from dclpp_dist.runtime.processes import Endpoints, StopFlag
 from dclpp_dist.runtime.resume import check_fresh_run_dir, resume_config
-from dclpp_dist.runtime.supervisor import (RESTART_BACKOFF_S, STABLE_AFTER_S, ActorPool,
-                                          local_connect_endpoint)
+from dclpp_dist.runtime.supervisor import (
+    RESTART_BACKOFF_S,
+    STABLE_AFTER_S,
+    ActorPool,
+    local_connect_endpoint,
+)
 
 
 class FakeProcess:

@@ -7,21 +7,34 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from dclpp_dist.learning.checkpoint import list_checkpoints, load_checkpoint
 from dclpp_dist.config import load_config
+from dclpp_dist.learning.checkpoint import list_checkpoints, load_checkpoint
 from dclpp_dist.runtime import wiring
 from dclpp_dist.runtime.learner_node import LearnerNode
 from dclpp_dist.transport.keys import Keys
 from dclpp_dist.transport.local_bus import LocalBus
-from dclpp_dist.transport.messages import (TransitionChunk, decode_control, encode_transitions,
-                                           new_incarnation)
+from dclpp_dist.transport.messages import (
+    TransitionChunk,
+    decode_control,
+    encode_transitions,
+    new_incarnation,
+)
 
 BUFFER = 20
 CHUNK = 10
-TINY = ["model.encoder_channels=[8]", "model.hidden_width=16", "model.n_hidden_layers=1",
-        "sac.batch_size=16", "replay.capacity=5000", "run.checkpoint_every_env_steps=200",
-        "run.env_steps=1000", "run.warmup_episodes=0", f"replay.utd_error_buffer_updates={BUFFER}",
-        f"transport.chunk_transitions={CHUNK}", "run.run_id=utd"]
+TINY = [
+    "model.encoder_channels=[8]",
+    "model.hidden_width=16",
+    "model.n_hidden_layers=1",
+    "sac.batch_size=16",
+    "replay.capacity=5000",
+    "run.checkpoint_every_env_steps=200",
+    "run.env_steps=1000",
+    "run.warmup_episodes=0",
+    f"replay.utd_error_buffer_updates={BUFFER}",
+    f"transport.chunk_transitions={CHUNK}",
+    "run.run_id=utd",
+]
 
 
 def config(*more: str):
@@ -62,14 +75,21 @@ class FakeActors:
     def _frame(self, actor_id: int, stream: list[int]) -> bytes:
         incarnation, seq, first = stream
         t, r = CHUNK, self.rng
-        arrays = dict(policy_version=np.full(t, -1), points=r.random((t, 90, 3)),
-                      state=r.random((t, 8)), action=r.uniform(-1, 1, (t, 2)),
-                      next_points=r.random((t, 90, 3)), next_state=r.random((t, 8)),
-                      reward=r.random(t), terminated=np.zeros(t, bool),
-                      truncated=np.zeros(t, bool))
+        arrays = dict(
+            policy_version=np.full(t, -1),
+            points=r.random((t, 90, 3)),
+            state=r.random((t, 8)),
+            action=r.uniform(-1, 1, (t, 2)),
+            next_points=r.random((t, 90, 3)),
+            next_state=r.random((t, 8)),
+            reward=r.random(t),
+            terminated=np.zeros(t, bool),
+            truncated=np.zeros(t, bool),
+        )
         stream[1], stream[2] = seq + 1, first + t
-        return encode_transitions(TransitionChunk.from_arrays(actor_id, incarnation, seq, first,
-                                                              arrays))
+        return encode_transitions(
+            TransitionChunk.from_arrays(actor_id, incarnation, seq, first, arrays)
+        )
 
     def close(self) -> None:
         for t in self.tokens.values():
@@ -79,12 +99,26 @@ class FakeActors:
 
 def make_node(cfg, bus, run_dir, counters=None, learner=None):
     learner = learner or wiring.make_learner(cfg)
-    return LearnerNode(cfg, bus, learner, wiring.make_replay(cfg, run_dir),
-                       wiring.make_limiter(cfg), run_dir, counters=counters)
+    return LearnerNode(
+        cfg,
+        bus,
+        learner,
+        wiring.make_replay(cfg, run_dir),
+        wiring.make_limiter(cfg),
+        run_dir,
+        counters=counters,
+    )
 
 
-def run_until(node, actors, *, chunks_per_round: int, rounds_per_send: int, max_rounds: int,
-              check=lambda node: None):
+def run_until(
+    node,
+    actors,
+    *,
+    chunks_per_round: int,
+    rounds_per_send: int,
+    max_rounds: int,
+    check=lambda node: None,
+):
     for i in range(max_rounds):
         if node.finished:
             return i
@@ -92,8 +126,10 @@ def run_until(node, actors, *, chunks_per_round: int, rounds_per_send: int, max_
             actors.send(chunks_per_round)
         node.poll()
         check(node)
-    raise AssertionError(f"not finished after {max_rounds} rounds: env_steps {node.env_steps}, "
-                         f"updates {node.learner.updates}, paused {node.paused}")
+    raise AssertionError(
+        f"not finished after {max_rounds} rounds: env_steps {node.env_steps}, "
+        f"updates {node.learner.updates}, paused {node.paused}"
+    )
 
 
 def checkpoint_gaps(run_dir, ratio: float = 1.0) -> list[float]:
@@ -107,8 +143,9 @@ def checkpoint_gaps(run_dir, ratio: float = 1.0) -> list[float]:
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
-@pytest.mark.parametrize("chunks_per_round, rounds_per_send", [(3, 1), (1, 25)],
-                         ids=["actors_faster", "learner_faster"])
+@pytest.mark.parametrize(
+    "chunks_per_round, rounds_per_send", [(3, 1), (1, 25)], ids=["actors_faster", "learner_faster"]
+)
 def test_every_checkpoint_is_within_the_buffer(tmp_path, chunks_per_round, rounds_per_send):
     cfg = config()
     bus = LocalBus(block_timeout_s=10)
@@ -124,8 +161,14 @@ def test_every_checkpoint_is_within_the_buffer(tmp_path, chunks_per_round, round
             assert -BUFFER <= lag <= BUFFER + 2 * CHUNK
 
     try:
-        run_until(node, actors, chunks_per_round=chunks_per_round,
-                  rounds_per_send=rounds_per_send, max_rounds=200_000, check=check)
+        run_until(
+            node,
+            actors,
+            chunks_per_round=chunks_per_round,
+            rounds_per_send=rounds_per_send,
+            max_rounds=200_000,
+            check=check,
+        )
         node.close()
     finally:
         actors.close()
@@ -146,8 +189,9 @@ def test_resume_without_replay_snapshot_does_not_deadlock(tmp_path):
     bus = LocalBus(block_timeout_s=10)
     learner = wiring.make_learner(cfg)
     learner.updates = 390  # as restored from a checkpoint at 400 env steps
-    node = make_node(cfg, bus, tmp_path, counters={"env_steps": 400, "warm_start_done": True},
-                     learner=learner)
+    node = make_node(
+        cfg, bus, tmp_path, counters={"env_steps": 400, "warm_start_done": True}, learner=learner
+    )
     actors = FakeActors(bus, [0, 1])
     try:
         run_until(node, actors, chunks_per_round=3, rounds_per_send=1, max_rounds=100_000)
@@ -177,7 +221,8 @@ def test_actors_leaving_and_joining_mid_run(tmp_path):
         lag = node.env_steps - node.learner.updates
         assert -BUFFER <= lag <= BUFFER and not node.paused
         assert not node.limiter.learner_may_update(node.learner.updates, node.env_steps) or (
-            node.replay.__len__() < cfg.sac.batch_size)
+            node.replay.__len__() < cfg.sac.batch_size
+        )
         actors.join(0)
         actors.join(7)
         run_until(node, actors, chunks_per_round=3, rounds_per_send=1, max_rounds=100_000)

@@ -31,7 +31,9 @@ def test_more_obstacles_make_a_denser_field():
     sparse = scenario_density(Config().scenario, n_tasks=5)
     import dataclasses
 
-    dense = scenario_density(dataclasses.replace(Config().scenario, n_obstacles=40,
-                                                 n_obstacles_consider_robot=12), n_tasks=5)
+    dense = scenario_density(
+        dataclasses.replace(Config().scenario, n_obstacles=40, n_obstacles_consider_robot=12),
+        n_tasks=5,
+    )
     assert 0 < sparse["area_fraction"] < dense["area_fraction"] < 1
     assert dense["mean_free_path_m"] < sparse["mean_free_path_m"]

@@ -15,10 +15,23 @@ from tensordict import TensorDict
 from torchrl.envs.utils import check_env_specs
 
 from dclpp_dist.config import VARIANT_CHANNELS, VARIANTS, ObservationConfig, ScenarioConfig
-from dclpp_dist.sim.env import (CIRCLE_SEGMENTS, TRAINING_SEED_LOW, NavEnv, ObstacleLayout,
-                            TaskLayout, TaskSpec, accel_bounded, add_range_noise,
-                            is_validation_seed, robot_polygon, sample_task, task_for_seed,
-                            training_task_seed, validation_tasks, velocity_targets)
+from dclpp_dist.sim.env import (
+    CIRCLE_SEGMENTS,
+    TRAINING_SEED_LOW,
+    NavEnv,
+    ObstacleLayout,
+    TaskLayout,
+    TaskSpec,
+    accel_bounded,
+    add_range_noise,
+    is_validation_seed,
+    robot_polygon,
+    sample_task,
+    task_for_seed,
+    training_task_seed,
+    validation_tasks,
+    velocity_targets,
+)
 
 PAPER = ScenarioConfig()
 EMPTY = ScenarioConfig(n_obstacles=0, n_obstacles_consider_robot=0)
@@ -33,16 +46,26 @@ def make_env(scenario=PAPER, variant="b0", **kw) -> NavEnv:
 
 def disc(x, y, r=0.4, speed=0.0, goal=None) -> ObstacleLayout:
     t = np.arange(CIRCLE_SEGMENTS) * (2 * math.pi / CIRCLE_SEGMENTS)
-    return ObstacleLayout(vertices=np.column_stack((r * np.cos(t), r * np.sin(t))),
-                          position=np.array([x, y], float),
-                          goal=np.array(goal if goal is not None else (x, y), float),
-                          speed_mps=speed, is_circle=True, radius_m=r)
+    return ObstacleLayout(
+        vertices=np.column_stack((r * np.cos(t), r * np.sin(t))),
+        position=np.array([x, y], float),
+        goal=np.array(goal if goal is not None else (x, y), float),
+        speed_mps=speed,
+        is_circle=True,
+        radius_m=r,
+    )
 
 
 def layout(start, goal, obstacles=(), seed=1, accel=(5.0, 2 * math.pi)) -> TaskLayout:
-    return TaskLayout(seed=seed, speed_limit_mps=1.0, accel_v_mps2=accel[0],
-                      accel_omega_radps2=accel[1], start=np.array(start, float),
-                      goal=np.array(goal, float), obstacles=tuple(obstacles))
+    return TaskLayout(
+        seed=seed,
+        speed_limit_mps=1.0,
+        accel_v_mps2=accel[0],
+        accel_omega_radps2=accel[1],
+        start=np.array(start, float),
+        goal=np.array(goal, float),
+        obstacles=tuple(obstacles),
+    )
 
 
 def step(env, td, action):
@@ -63,6 +86,7 @@ def run_until_done(env, td, action, limit=500):
 
 
 # ------------------------------------------------------------------------------ tasks and seeds
+
 
 def test_validation_tasks_are_the_100_paper_seeds_split_33_33_34():
     tasks = validation_tasks()
@@ -101,11 +125,14 @@ def test_a_reset_without_seed_takes_the_next_task_of_the_actor_stream():
     first = env.episode_summary()["task_seed"]
     env.reset()
     assert (first, env.episode_summary()["task_seed"]) == (
-        training_task_seed(3, 2, 0), training_task_seed(3, 2, 1))
+        training_task_seed(3, 2, 0),
+        training_task_seed(3, 2, 1),
+    )
     assert env.layout.speed_limit_mps in (1.0, 2.0, 3.0)
 
 
 # --------------------------------------------------------------------------------------- layout
+
 
 def test_layout_is_a_pure_function_of_the_seed_and_l_only_scales_speeds():
     a, b = sample_task(PAPER, TaskSpec(99)), sample_task(PAPER, TaskSpec(99))
@@ -119,7 +146,8 @@ def test_layout_is_a_pure_function_of_the_seed_and_l_only_scales_speeds():
     assert [o.speed_mps for o in a.obstacles] == [o.speed_mps for o in b.obstacles]
     ratio = c.speed_limit_mps / a.speed_limit_mps
     assert [o.speed_mps * ratio for o in a.obstacles] == pytest.approx(
-        [o.speed_mps for o in c.obstacles])
+        [o.speed_mps for o in c.obstacles]
+    )
     assert sample_task(PAPER, TaskSpec(100)).start.tolist() != a.start.tolist()
 
 
@@ -147,10 +175,13 @@ def test_start_goal_and_obstacles_meet_the_constraints_over_many_seeds():
 
 
 def test_max_start_goal_distance_is_honoured():
-    scenario = ScenarioConfig(n_obstacles=0, n_obstacles_consider_robot=0,
-                              max_start_goal_distance_m=4.0)
-    d = [np.hypot(*(t.goal - t.start[:2])) for t in
-         (sample_task(scenario, TaskSpec(s)) for s in range(300))]
+    scenario = ScenarioConfig(
+        n_obstacles=0, n_obstacles_consider_robot=0, max_start_goal_distance_m=4.0
+    )
+    d = [
+        np.hypot(*(t.goal - t.start[:2]))
+        for t in (sample_task(scenario, TaskSpec(s)) for s in range(300))
+    ]
     assert min(d) >= 2.0 and max(d) <= 4.0 and max(d) > 3.8
 
 
@@ -164,6 +195,7 @@ def test_the_world_starts_with_the_sampled_clearance():
 
 
 # -------------------------------------------------------------------------------------- obstacles
+
 
 def test_twelve_obstacles_consider_the_robot_and_eight_ignore_it():
     roles = [o.obj_behavior.behavior_dict["target_roles"] for o in make_env().world.obstacles]
@@ -219,8 +251,9 @@ def test_obstacles_stay_inside_the_world_and_under_their_speed():
 
 def test_an_obstacle_driven_at_the_border_is_held_inside():
     env = make_env(ONE)
-    env.reset_layout(layout((5, 5, 0), (5, 8), [disc(18.0, 10.0, r=0.5, speed=3.0,
-                                                     goal=(30.0, 10.0))]))
+    env.reset_layout(
+        layout((5, 5, 0), (5, 8), [disc(18.0, 10.0, r=0.5, speed=3.0, goal=(30.0, 10.0))])
+    )
     obj = env.world.obstacles[0]
     for _ in range(20):
         env.world.step(0.0, 0.0)
@@ -229,6 +262,7 @@ def test_an_obstacle_driven_at_the_border_is_held_inside():
 
 
 # ---------------------------------------------------------------------------- actions and state
+
 
 def test_action_mapping():
     assert velocity_targets((-1, -1), 1.0, math.pi) == (0.0, -math.pi)
@@ -275,6 +309,7 @@ def test_state_vector_has_goal_bearing_in_the_body_frame():
 
 # ------------------------------------------------------------------------- reward and episodes
 
+
 def test_arrival_terminates_with_plus_ten_after_progress_rewards():
     env = make_env(EMPTY)
     td = env.reset_layout(layout((10, 10, 0), (11.5, 10)))
@@ -282,8 +317,9 @@ def test_arrival_terminates_with_plus_ten_after_progress_rewards():
     assert bool(nxt["arrived"]) and bool(nxt["terminated"]) and not bool(nxt["truncated"])
     assert rewards[-1] == 10.0 and states[-1][0] < 0.2
     d = [s[0] for s in states]
-    assert rewards[:-1] == pytest.approx([2 * (d[i] - d[i + 1]) for i in range(len(d) - 2)],
-                                         abs=1e-5)
+    assert rewards[:-1] == pytest.approx(
+        [2 * (d[i] - d[i + 1]) for i in range(len(d) - 2)], abs=1e-5
+    )
     summary = env.episode_summary()
     assert summary["arrived"] and not summary["collided"] and summary["steps"] == len(rewards)
     assert summary["time_s"] == pytest.approx(0.1 * len(rewards))
@@ -317,12 +353,14 @@ def test_the_step_limit_truncates():
 
 # --------------------------------------------------------------------------------- lidar / noise
 
+
 def test_range_noise_has_the_paper_statistics():
     rng = np.random.default_rng(0)
     clean = rng.uniform(0.5, 14.0, 400_000)
     valid = np.ones_like(clean, bool)
-    noisy, ok = add_range_noise(clean, valid, rng, uniform_m=0.01, relative_std=0.01,
-                                range_min_m=0.02, range_max_m=15.0)
+    noisy, ok = add_range_noise(
+        clean, valid, rng, uniform_m=0.01, relative_std=0.01, range_min_m=0.02, range_max_m=15.0
+    )
     assert ok.all()
     e = noisy - clean
     assert abs(e.mean()) < 4 * e.std() / math.sqrt(e.size)
@@ -338,8 +376,9 @@ def test_noise_pushing_a_return_out_of_band_loses_it():
     valid = np.array([True, True, True, False])
     rng = np.random.default_rng(1)
     for _ in range(50):
-        noisy, ok = add_range_noise(clean, valid, rng, uniform_m=0.01, relative_std=0.01,
-                                    range_min_m=0.02, range_max_m=15.0)
+        noisy, ok = add_range_noise(
+            clean, valid, rng, uniform_m=0.01, relative_std=0.01, range_min_m=0.02, range_max_m=15.0
+        )
         assert np.all((noisy >= 0.02) & (noisy <= 15.0))
         assert not ok[3] and noisy[3] == 15.0
         assert ok[0] == (noisy[0] < 15.0) and ok[1] == (noisy[1] > 0.02)
@@ -375,8 +414,11 @@ def test_vectorised_hit_resolution_matches_irsims_own():
     for fast in (False, True):
         world.use_fast_hits(fast)
         world.lidar.step(pose)
-        out[fast] = (world.lidar.range_data.copy(), world.lidar.valid.copy(),
-                     world.lidar.radial_velocity.copy())
+        out[fast] = (
+            world.lidar.range_data.copy(),
+            world.lidar.valid.copy(),
+            world.lidar.radial_velocity.copy(),
+        )
     assert out[True][1].sum() > 50
     assert np.array_equal(out[True][0], out[False][0])
     assert np.array_equal(out[True][1], out[False][1])
@@ -416,6 +458,7 @@ def test_g2_oracle_velocity_is_the_hit_obstacles_relative_to_the_robot_in_body_a
 
 
 # ------------------------------------------------------------------------ determinism and specs
+
 
 def _trajectory_digest(env, seed, n_steps=80) -> str:
     """Hash of observations, rewards and every obstacle state; the robot mostly turns in place
@@ -458,8 +501,18 @@ def test_same_task_seed_gives_bit_identical_episodes_in_a_fresh_process():
         print(_trajectory_digest(make_env(variant="g2"), 4_000_099))
     """).format(tests=os.path.dirname(__file__))
     env_vars = dict(os.environ, OPENBLAS_NUM_THREADS="1", MPLBACKEND="Agg")
-    fresh = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
-                           env=env_vars, timeout=120, check=True).stdout.strip().splitlines()[-1]
+    fresh = (
+        subprocess.run(
+            [sys.executable, "-c", script],
+            capture_output=True,
+            text=True,
+            env=env_vars,
+            timeout=120,
+            check=True,
+        )
+        .stdout.strip()
+        .splitlines()[-1]
+    )
     here = make_env(variant="g2")
     here.reset_task(5)
     assert fresh == _trajectory_digest(here, 4_000_099)
@@ -486,8 +539,17 @@ def test_episode_summary_has_the_evaluator_fields():
     env = make_env(EMPTY)
     env.reset_task(TaskSpec(8, 2.0))
     s = env.episode_summary()
-    assert set(s) == {"task_seed", "speed_limit_mps", "steps", "time_s", "path_length_m",
-                      "arrived", "collided", "left_world", "truncated"}
+    assert set(s) == {
+        "task_seed",
+        "speed_limit_mps",
+        "steps",
+        "time_s",
+        "path_length_m",
+        "arrived",
+        "collided",
+        "left_world",
+        "truncated",
+    }
     assert s["task_seed"] == 8 and s["speed_limit_mps"] == 2.0 and s["steps"] == 0
 
 
@@ -506,9 +568,21 @@ def test_bench_sim_prints_the_speed_fields(monkeypatch, capsys):
         monkeypatch.setenv(var, "1")
     parser = argparse.ArgumentParser()
     sim.register(parser.add_subparsers())
-    args = parser.parse_args(["sim", "--steps", "20", "--blocks", "2", "--variant", "g2",
-                              "--set", "scenario.n_obstacles=0",
-                              "--set", "scenario.n_obstacles_consider_robot=0"])
+    args = parser.parse_args(
+        [
+            "sim",
+            "--steps",
+            "20",
+            "--blocks",
+            "2",
+            "--variant",
+            "g2",
+            "--set",
+            "scenario.n_obstacles=0",
+            "--set",
+            "scenario.n_obstacles_consider_robot=0",
+        ]
+    )
     threads = torch.get_num_threads()
     try:
         assert args.handler(args) == 0

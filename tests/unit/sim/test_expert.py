@@ -46,8 +46,12 @@ def test_reset_clears_the_derivative_history():
     assert np.array_equal(e.act(state(phi=0.3)), first)
 
 
-@given(st.floats(0, 30), st.floats(-math.pi, math.pi), st.floats(0.5, 5),
-       st.floats(math.pi / 6, 2 * math.pi))
+@given(
+    st.floats(0, 30),
+    st.floats(-math.pi, math.pi),
+    st.floats(0.5, 5),
+    st.floats(math.pi / 6, 2 * math.pi),
+)
 def test_actions_are_normalised(d, phi, a_v, a_w):
     a = PIDExpert().act(state(d=d, phi=phi, a_v=a_v, a_w=a_w))
     assert a.shape == (2,) and a.dtype == np.float32
@@ -57,8 +61,9 @@ def test_actions_are_normalised(d, phi, a_v, a_w):
 def test_pid_reaches_the_goal_in_an_empty_world():
     from dclpp_dist.sim.env import NavEnv
 
-    scenario = ScenarioConfig(n_obstacles=0, n_obstacles_consider_robot=0,
-                              max_start_goal_distance_m=4.0)
+    scenario = ScenarioConfig(
+        n_obstacles=0, n_obstacles_consider_robot=0, max_start_goal_distance_m=4.0
+    )
     env = NavEnv(scenario, ObservationConfig(variant="b0"))
     expert = PIDExpert()
     for seed in range(1, 21):

@@ -8,24 +8,33 @@ import shapely.geometry as sg
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from dclpp_dist.sim.geometry import (Circle, Polygon, Rectangle, clearance, rollout_clearance,
-                                 scan_to_points)
+from dclpp_dist.sim.geometry import (
+    Circle,
+    Polygon,
+    Rectangle,
+    clearance,
+    rollout_clearance,
+    scan_to_points,
+)
 
 ROBOT = Rectangle(0.30, 0.25)
 L_SHAPE = [(0, 0), (2, 0), (2, 1), (1, 1), (1, 2), (0, 2)]  # non-convex, CCW
 
 
-@pytest.mark.parametrize("point, expected", [
-    ((1.0, 0.0), 0.7),            # front face
-    ((0.0, -0.5), 0.25),          # side face
-    ((-0.9, 0.1), 0.6),           # rear face, off-axis: still a face distance
-    ((0.6, 0.65), 0.5),           # corner region: sqrt(0.3² + 0.4²)
-    ((-0.6, -0.65), 0.5),         # opposite corner
-    ((0.1, 0.1), 0.0),            # inside
-    ((0.0, 0.0), 0.0),            # centre
-    ((0.3, 0.1), 0.0),            # on a face
-    ((0.3, -0.25), 0.0),          # on a corner
-])
+@pytest.mark.parametrize(
+    "point, expected",
+    [
+        ((1.0, 0.0), 0.7),  # front face
+        ((0.0, -0.5), 0.25),  # side face
+        ((-0.9, 0.1), 0.6),  # rear face, off-axis: still a face distance
+        ((0.6, 0.65), 0.5),  # corner region: sqrt(0.3² + 0.4²)
+        ((-0.6, -0.65), 0.5),  # opposite corner
+        ((0.1, 0.1), 0.0),  # inside
+        ((0.0, 0.0), 0.0),  # centre
+        ((0.3, 0.1), 0.0),  # on a face
+        ((0.3, -0.25), 0.0),  # on a corner
+    ],
+)
 def test_rectangle_hand_cases(point, expected):
     assert clearance(np.array(point), ROBOT) == pytest.approx(expected, abs=1e-12)
 
@@ -37,26 +46,36 @@ def test_rectangle_is_not_range_minus_radius():
     assert clearance(p, ROBOT) != pytest.approx(np.linalg.norm(p) - math.hypot(0.3, 0.25))
 
 
-@pytest.mark.parametrize("point, expected", [
-    ((3.0, 4.0), 4.5), ((0.1, 0.0), 0.0), ((0.0, -0.5), 0.0), ((-0.3, 0.4), 0.0),
-    ((0.0, 0.0), 0.0), ((-1.0, 0.0), 0.5),
-])
+@pytest.mark.parametrize(
+    "point, expected",
+    [
+        ((3.0, 4.0), 4.5),
+        ((0.1, 0.0), 0.0),
+        ((0.0, -0.5), 0.0),
+        ((-0.3, 0.4), 0.0),
+        ((0.0, 0.0), 0.0),
+        ((-1.0, 0.0), 0.5),
+    ],
+)
 def test_circle_hand_cases(point, expected):
     assert clearance(np.array(point), Circle(0.5)) == pytest.approx(expected, abs=1e-12)
 
 
 @pytest.mark.parametrize("vertices", [L_SHAPE, L_SHAPE[::-1]], ids=["ccw", "cw"])
-@pytest.mark.parametrize("point, expected", [
-    ((1.5, 1.5), 0.5),            # in the notch: outside the filled L
-    ((1.2, 1.1), 0.1),            # notch, nearer the lower notch edge
-    ((3.0, 0.5), 1.0),            # beside the right face
-    ((3.0, 3.0), math.hypot(2, 1)),  # nearest is vertex (1, 2)
-    ((0.5, 1.5), 0.0),            # inside the upper arm
-    ((1.5, 0.5), 0.0),            # inside the lower arm
-    ((1.0, 1.5), 0.0),            # on an inner edge
-    ((1.0, 1.0), 0.0),            # on the reflex vertex
-    ((2.0, 0.0), 0.0),            # on a convex vertex
-])
+@pytest.mark.parametrize(
+    "point, expected",
+    [
+        ((1.5, 1.5), 0.5),  # in the notch: outside the filled L
+        ((1.2, 1.1), 0.1),  # notch, nearer the lower notch edge
+        ((3.0, 0.5), 1.0),  # beside the right face
+        ((3.0, 3.0), math.hypot(2, 1)),  # nearest is vertex (1, 2)
+        ((0.5, 1.5), 0.0),  # inside the upper arm
+        ((1.5, 0.5), 0.0),  # inside the lower arm
+        ((1.0, 1.5), 0.0),  # on an inner edge
+        ((1.0, 1.0), 0.0),  # on the reflex vertex
+        ((2.0, 0.0), 0.0),  # on a convex vertex
+    ],
+)
 def test_non_convex_polygon_hand_cases(vertices, point, expected):
     assert clearance(np.array(point), Polygon(vertices)) == pytest.approx(expected, abs=1e-12)
 
@@ -103,8 +122,9 @@ def test_scan_to_points_then_clearance_sees_the_offset():
     r, th = np.array([1.0]), np.array([0.0])
     assert clearance(scan_to_points(r, th), ROBOT)[0] == pytest.approx(0.7)
     assert clearance(scan_to_points(r, th, (0.3, 0.0, 0.0)), ROBOT)[0] == pytest.approx(1.0)
-    assert clearance(scan_to_points(r, th, (0.0, 0.0, math.pi / 2)), ROBOT)[0] \
-        == pytest.approx(0.75)
+    assert clearance(scan_to_points(r, th, (0.0, 0.0, math.pi / 2)), ROBOT)[0] == pytest.approx(
+        0.75
+    )
 
 
 def test_rollout_clearance_head_on():
@@ -123,6 +143,7 @@ def test_rollout_clearance_crossing_and_static():
 
 
 # ---- property tests against shapely -------------------------------------------------------
+
 
 def shapely_distance(points, geom):
     return np.array([sg.Point(p).distance(geom) for p in points])
@@ -147,16 +168,22 @@ def test_circle_matches_shapely_buffer(radius, seed):
     pts = random_points(seed, 4.0)
     disc = sg.Point(0.0, 0.0).buffer(radius, quad_segs=256)
     # The 1024-gon lies inside the circle by at most R (1 - cos(π/1024)) < 5e-6 R.
-    assert np.allclose(clearance(pts, Circle(radius)), shapely_distance(pts, disc),
-                       atol=1e-5 * radius)
+    assert np.allclose(
+        clearance(pts, Circle(radius)), shapely_distance(pts, disc), atol=1e-5 * radius
+    )
 
 
 @st.composite
 def star_polygons(draw):
     """Simple, usually non-convex polygons: sorted distinct angles, random radii, offset."""
     n = draw(st.integers(3, 12))
-    angles = sorted(draw(st.lists(st.floats(0.0, 2 * math.pi, exclude_max=True),
-                                  min_size=n, max_size=n, unique=True)))
+    angles = sorted(
+        draw(
+            st.lists(
+                st.floats(0.0, 2 * math.pi, exclude_max=True), min_size=n, max_size=n, unique=True
+            )
+        )
+    )
     assume(np.min(np.diff(angles + [angles[0] + 2 * math.pi])) > 0.05)
     radii = draw(st.lists(st.floats(0.1, 2.0), min_size=n, max_size=n))
     centre = draw(st.tuples(st.floats(-1, 1), st.floats(-1, 1)))
@@ -192,5 +219,6 @@ def test_convex_polygon_matches_shapely(seed, n):
 def test_rectangle_polygon_fast_path_agree(a, b, seed):
     pts = random_points(seed, 3.0)
     corners = [(-a, -b), (a, -b), (a, b), (-a, b)]
-    assert np.allclose(clearance(pts, Rectangle(a, b)), clearance(pts, Polygon(corners)),
-                       atol=1e-12)
+    assert np.allclose(
+        clearance(pts, Rectangle(a, b)), clearance(pts, Polygon(corners)), atol=1e-12
+    )

@@ -12,8 +12,17 @@ from hypothesis import strategies as st
 
 from dclpp_dist.config import VARIANT_CHANNELS, VARIANTS
 from dclpp_dist.sim.geometry import Circle, Rectangle, clearance, scan_to_points
-from dclpp_dist.sim.observation import (PAPER_FOOTPRINT, b0_features, b0_prec_features, e3_features,
-                                    empty_scan, f1_features, g2_features, observe, pool_scan)
+from dclpp_dist.sim.observation import (
+    PAPER_FOOTPRINT,
+    b0_features,
+    b0_prec_features,
+    e3_features,
+    empty_scan,
+    f1_features,
+    g2_features,
+    observe,
+    pool_scan,
+)
 
 N_BEAMS = 540
 HALF_SPAN = math.pi * (N_BEAMS - 1) / N_BEAMS
@@ -37,6 +46,7 @@ def single_beam_scan(points):
 
 
 # ---- pooling -----------------------------------------------------------------------------
+
 
 def test_min_range_valid_beam_wins_each_bin():
     angles = np.linspace(-0.3, 0.8, 12)
@@ -69,8 +79,9 @@ def test_empty_bin_gets_mean_bearing_and_virtual_max_range_point():
         assert p.beam[10] == -1 and p.beam[11] == -1 and (p.beam[~p.empty] >= 0).all()
         assert p.bearing[10] == pytest.approx(ANGLES[60:66].mean())
         assert p.range[11] == 15.0
-        assert np.allclose(p.points[10], 15.0 * np.array([np.cos(p.bearing[10]),
-                                                           np.sin(p.bearing[10])]))
+        assert np.allclose(
+            p.points[10], 15.0 * np.array([np.cos(p.bearing[10]), np.sin(p.bearing[10])])
+        )
     ranged = pool_scan(ranges, ANGLES, valid, rule="range")
     assert ranged.clearance[10] == pytest.approx(clearance(ranged.points[10], PAPER_FOOTPRINT))
     sentinel = pool_scan(ranges, ANGLES, valid, rule="clearance")
@@ -79,8 +90,9 @@ def test_empty_bin_gets_mean_bearing_and_virtual_max_range_point():
 
 def test_empty_bin_mean_bearing_across_the_pi_seam():
     angles = np.array([3.1, -3.1, 0.0, 0.1])
-    p = pool_scan(np.ones(4), angles, np.array([False, False, True, True]), n_bins=2,
-                  range_max=10.0)
+    p = pool_scan(
+        np.ones(4), angles, np.array([False, False, True, True]), n_bins=2, range_max=10.0
+    )
     assert abs(abs(p.bearing[0]) - math.pi) < 1e-9  # not the arithmetic mean 0
     assert np.allclose(p.points[0], [-10.0, 0.0], atol=1e-8)
 
@@ -105,8 +117,9 @@ def test_range_and_clearance_rules_differ():
 def test_pooling_invariant_to_beam_order_within_bins(seed, rule):
     ranges, valid, radial, relative = random_scan(seed)
     rng = np.random.default_rng(seed + 1)
-    perm = (np.arange(0, N_BEAMS, 6)[:, None] + rng.permuted(np.tile(np.arange(6), (90, 1)),
-                                                             axis=1)).ravel()
+    perm = (
+        np.arange(0, N_BEAMS, 6)[:, None] + rng.permuted(np.tile(np.arange(6), (90, 1)), axis=1)
+    ).ravel()
     a = pool_scan(ranges, ANGLES, valid, rule=rule)
     b = pool_scan(ranges[perm], ANGLES[perm], valid[perm], rule=rule)
     assert np.array_equal(a.points[~a.empty], b.points[~b.empty])
@@ -115,8 +128,15 @@ def test_pooling_invariant_to_beam_order_within_bins(seed, rule):
     assert np.array_equal(perm[b.beam[~b.empty]], a.beam[~a.empty])
     for variant in ("f1", "g2"):
         fa = observe(variant, ranges, ANGLES, valid, radial, relative, rule=rule)
-        fb = observe(variant, ranges[perm], ANGLES[perm], valid[perm], radial[perm],
-                     relative[perm], rule=rule)
+        fb = observe(
+            variant,
+            ranges[perm],
+            ANGLES[perm],
+            valid[perm],
+            radial[perm],
+            relative[perm],
+            rule=rule,
+        )
         assert np.allclose(fa, fb, atol=1e-6)  # empty bins' mean bearing may differ by ulps
 
 
@@ -152,6 +172,7 @@ def test_other_footprints_pass_through():
 
 # ---- features ----------------------------------------------------------------------------
 
+
 def test_e3_and_b0_channels():
     ranges, valid, _, _ = random_scan(11)
     p = pool_scan(ranges, ANGLES, valid)
@@ -173,8 +194,8 @@ def test_f1_hand_cases():
     f = f1_features(p, r_dot)
     assert f.shape == (4, 4) and f.dtype == np.float32
     assert np.allclose(f[:, 2], [0.55, 0.5, 1.0, 2.0])
-    assert f[0, 3] == pytest.approx(math.exp(-0.6 / 0.8), rel=1e-6)     # δ_min 0 at τ* = 0.6
-    assert f[1, 3] == pytest.approx(math.exp(-0.5 / 0.8), rel=1e-6)     # earliest of the zeros
+    assert f[0, 3] == pytest.approx(math.exp(-0.6 / 0.8), rel=1e-6)  # δ_min 0 at τ* = 0.6
+    assert f[1, 3] == pytest.approx(math.exp(-0.5 / 0.8), rel=1e-6)  # earliest of the zeros
     assert f[2, 3] == pytest.approx(0.1 / 1.3 * math.exp(-0.1 / 0.8), rel=1e-6)  # τ* = Δτ
     assert f[3, 3] == pytest.approx(0.1 / 2.1 * math.exp(-0.1 / 0.8), rel=1e-6)
 
@@ -196,14 +217,16 @@ def test_g2_hand_cases():
     p = pool_scan(ranges, angles, valid, n_bins=len(pts))
     f = g2_features(p, u)
     assert f.shape == (6, 6) and f.dtype == np.float32
-    expected = np.array([
-        [0.0, 1 - 0.05, 0.0],   # approaching, stops short: δ_min = 0.05, no entry
-        [0.0, 1 - 0.55, 0.0],   # receding: δ_min at k = 1
-        [1.0, 1.0, 0.25],       # crossing into the body: entry at t_e = 0.3 s
-        [0.0, 1 - 0.2, 0.0],    # crossing in front at 0.2 m: no entry
-        [1.0, 1.0, 0.0],        # entry only at the last sample: c (1 - 1) = 0
-        [0.0, 0.0, 0.0],        # static, 2.7 m away: δ̄_min clipped to 1
-    ])
+    expected = np.array(
+        [
+            [0.0, 1 - 0.05, 0.0],  # approaching, stops short: δ_min = 0.05, no entry
+            [0.0, 1 - 0.55, 0.0],  # receding: δ_min at k = 1
+            [1.0, 1.0, 0.25],  # crossing into the body: entry at t_e = 0.3 s
+            [0.0, 1 - 0.2, 0.0],  # crossing in front at 0.2 m: no entry
+            [1.0, 1.0, 0.0],  # entry only at the last sample: c (1 - 1) = 0
+            [0.0, 0.0, 0.0],  # static, 2.7 m away: δ̄_min clipped to 1
+        ]
+    )
     assert np.allclose(f[:, 3:], expected, atol=1e-6)
     assert np.allclose(f[:, 2], clearance(p.points, PAPER_FOOTPRINT))
 
@@ -245,18 +268,25 @@ def test_empty_scan_is_every_bin_empty_at_range_max_with_no_motion():
     ranges, _, radial, relative = random_scan(3)
     none = np.zeros(N_BEAMS, dtype=bool)
     for variant in VARIANTS:
-        assert np.array_equal(empty_scan(variant, ANGLES, range_max=9.0, n_bins=30),
-                              observe(variant, ranges, ANGLES, none, radial, relative,
-                                      range_max=9.0, n_bins=30))
+        assert np.array_equal(
+            empty_scan(variant, ANGLES, range_max=9.0, n_bins=30),
+            observe(variant, ranges, ANGLES, none, radial, relative, range_max=9.0, n_bins=30),
+        )
 
 
 # ---- observe -----------------------------------------------------------------------------
 
+
 def test_observe_shapes_match_config_and_feature_functions():
     ranges, valid, radial, relative = random_scan(13)
     p = pool_scan(ranges, ANGLES, valid)
-    direct = {"e3": e3_features(p), "b0": b0_features(p), "b0_prec": b0_prec_features(p),
-              "f1": f1_features(p, radial), "g2": g2_features(p, relative)}
+    direct = {
+        "e3": e3_features(p),
+        "b0": b0_features(p),
+        "b0_prec": b0_prec_features(p),
+        "f1": f1_features(p, radial),
+        "g2": g2_features(p, relative),
+    }
     assert set(direct) == set(VARIANTS)
     for variant in VARIANTS:
         obs = observe(variant, ranges, ANGLES, valid, radial, relative)
@@ -287,8 +317,12 @@ def test_observe_footprint_changes_only_clearance_channels():
 
 
 def test_bench_obs_cli_prints_json_last():
-    r = subprocess.run([sys.executable, "-m", "dclpp_dist", "bench", "obs", "--scans", "50"],
-                       capture_output=True, text=True, timeout=120)
+    r = subprocess.run(
+        [sys.executable, "-m", "dclpp_dist", "bench", "obs", "--scans", "50"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert r.returncode == 0, r.stderr
     result = json.loads(r.stdout.strip().splitlines()[-1])
     assert set(result["us_per_scan"]) == set(VARIANTS)

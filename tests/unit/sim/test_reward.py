@@ -2,15 +2,30 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from dclpp_dist.sim.reward import (ARRIVAL_REWARD, FAILURE_REWARD, StepEvents, inside_world,
-                               progress_reward, step_events, step_reward)
+from dclpp_dist.sim.reward import (
+    ARRIVAL_REWARD,
+    FAILURE_REWARD,
+    StepEvents,
+    inside_world,
+    progress_reward,
+    step_events,
+    step_reward,
+)
 
 W = 20.0
 
 
 def events(d=5.0, collided=False, x=10.0, y=10.0, step=1, max_steps=400):
-    return step_events(d, collided, x, y, world_size_m=W, goal_threshold_m=0.2, step_count=step,
-                       max_steps=max_steps)
+    return step_events(
+        d,
+        collided,
+        x,
+        y,
+        world_size_m=W,
+        goal_threshold_m=0.2,
+        step_count=step,
+        max_steps=max_steps,
+    )
 
 
 def test_progress_reward_is_twice_the_decrease_in_goal_distance():
@@ -64,8 +79,14 @@ def test_a_terminal_event_on_the_last_step_is_not_truncation():
     assert e.arrived and not e.truncated
 
 
-@given(st.floats(0, 30), st.floats(0, 30), st.booleans(), st.floats(-5, 25), st.floats(-5, 25),
-       st.integers(1, 500))
+@given(
+    st.floats(0, 30),
+    st.floats(0, 30),
+    st.booleans(),
+    st.floats(-5, 25),
+    st.floats(-5, 25),
+    st.integers(1, 500),
+)
 def test_events_are_consistent(d_prev, d, collided, x, y, step):
     e = events(d=d, collided=collided, x=x, y=y, step=step)
     assert not (e.terminated and e.truncated)

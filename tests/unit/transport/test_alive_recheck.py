@@ -39,15 +39,15 @@ def event(kind):
 
 def test_a_stale_withdrawal_is_overruled_by_the_token_that_answers():
     w, live = watcher(answering={KEY})
-    w._on_sample(event(zenoh.SampleKind.PUT))        # the reconnected client's token
-    w._on_sample(event(zenoh.SampleKind.DELETE))     # the old link's lease expires later
+    w._on_sample(event(zenoh.SampleKind.PUT))  # the reconnected client's token
+    w._on_sample(event(zenoh.SampleKind.DELETE))  # the old link's lease expires later
     assert w.alive() == {KEY} and live.gets == 1
-    assert w.alive() == {KEY} and live.gets == 1     # asked once per withdrawal, not per call
+    assert w.alive() == {KEY} and live.gets == 1  # asked once per withdrawal, not per call
 
 
 def test_a_real_withdrawal_removes_the_key():
     w, live = watcher(answering=set())
     w._on_sample(event(zenoh.SampleKind.PUT))
-    assert w.alive() == {KEY} and live.gets == 0     # no withdrawal: no get
+    assert w.alive() == {KEY} and live.gets == 0  # no withdrawal: no get
     w._on_sample(event(zenoh.SampleKind.DELETE))
     assert w.alive() == set() and live.gets == 1

@@ -13,11 +13,16 @@ from dclpp_dist.transport.codec import HEADER, HEADER_BYTES, CodecError, decode,
 DTYPES = ["float32", "float64", "int64", "int32", "uint8", "bool"]
 
 json_values = st.recursive(
-    st.none() | st.booleans() | st.integers(-2**63, 2**63) | st.text(max_size=8)
+    st.none()
+    | st.booleans()
+    | st.integers(-(2**63), 2**63)
+    | st.text(max_size=8)
     | st.floats(allow_nan=False, allow_infinity=False),
-    lambda inner: st.lists(inner, max_size=3) | st.dictionaries(st.text(max_size=5), inner,
-                                                                max_size=3),
-    max_leaves=10)
+    lambda inner: (
+        st.lists(inner, max_size=3) | st.dictionaries(st.text(max_size=5), inner, max_size=3)
+    ),
+    max_leaves=10,
+)
 metas = st.dictionaries(st.text(max_size=8), json_values, max_size=5)
 
 
@@ -33,8 +38,12 @@ def array_dicts(draw):
 
 
 @settings(max_examples=150, deadline=None)
-@given(kind=st.integers(0, 255), meta=metas, arrays=array_dicts(),
-       secret=st.none() | st.binary(min_size=1, max_size=16))
+@given(
+    kind=st.integers(0, 255),
+    meta=metas,
+    arrays=array_dicts(),
+    secret=st.none() | st.binary(min_size=1, max_size=16),
+)
 def test_round_trip(kind, meta, arrays, secret):
     frame = encode(kind, meta, arrays, secret=secret)
     msg = decode(frame, secret=secret)
@@ -61,18 +70,31 @@ def test_arrays_are_aligned_and_little_endian():
     frame = encode(1, {"a": 1}, {"b": np.ones(3, np.bool_), "x": np.arange(3, dtype=">i8")})
     msg = decode(frame)
     assert msg.arrays["x"].dtype.str == "<i8" and msg.arrays["x"].tolist() == [0, 1, 2]
-    doc = json.loads(frame[HEADER_BYTES:HEADER_BYTES + HEADER.unpack_from(frame)[4]])
+    doc = json.loads(frame[HEADER_BYTES : HEADER_BYTES + HEADER.unpack_from(frame)[4]])
     assert [d["offset"] % 8 for d in doc["arrays"]] == [0, 0]
 
 
-def _frame(meta_doc=None, data=b"", version=codec.SCHEMA_VERSION, kind=1, flags=0, reserved=0,
-           magic=codec.MAGIC, meta_raw=None, data_len=None):
+def _frame(
+    meta_doc=None,
+    data=b"",
+    version=codec.SCHEMA_VERSION,
+    kind=1,
+    flags=0,
+    reserved=0,
+    magic=codec.MAGIC,
+    meta_raw=None,
+    data_len=None,
+):
     """A hand-built frame (no tag) for the malformed cases."""
-    raw = meta_raw if meta_raw is not None else json.dumps(
-        meta_doc if meta_doc is not None else {"meta": {}, "arrays": []}).encode()
+    raw = (
+        meta_raw
+        if meta_raw is not None
+        else json.dumps(meta_doc if meta_doc is not None else {"meta": {}, "arrays": []}).encode()
+    )
     pad = -(HEADER_BYTES + len(raw)) % 8
-    header = HEADER.pack(magic, version, kind, flags, len(raw), reserved,
-                         len(data) if data_len is None else data_len)
+    header = HEADER.pack(
+        magic, version, kind, flags, len(raw), reserved, len(data) if data_len is None else data_len
+    )
     return header + raw + bytes(pad) + data
 
 
@@ -89,54 +111,72 @@ good = encode(3, {"k": 1}, {"x": np.zeros(2, np.float32)})
 tagged = encode(3, {"k": 1}, {"x": np.zeros(2, np.float32)}, secret=b"s3cret")
 
 
-@pytest.mark.parametrize("reason,payload,kwargs", [
-    ("not_bytes", "a string", {}),
-    ("oversized", good, {"max_bytes": len(good) - 1}),
-    ("truncated", good[:10], {}),
-    ("truncated", good[:-1], {}),
-    ("truncated", b"", {}),
-    ("bad_magic", b"XXXX" + good[4:], {}),
-    ("unknown_schema", _frame(version=1), {}),  # schema 1 had no weights lineage
-    ("unknown_schema", _frame(version=3), {}),
-    ("unknown_schema", _frame(version=0), {}),
-    ("bad_flags", _frame(flags=0x8000), {}),
-    ("bad_flags", _frame(reserved=1), {}),
-    ("bad_length", good + b"\0", {}),
-    ("oversized", _frame(meta_raw=b" " * (codec.MAX_META_BYTES + 1)), {}),
-    ("missing_tag", good, {"secret": b"s3cret"}),
-    ("unexpected_tag", tagged, {}),
-    ("bad_tag", tagged, {"secret": b"wrong"}),
-    ("bad_tag", tagged[:40] + bytes([tagged[40] ^ 1]) + tagged[41:], {"secret": b"s3cret"}),
-    ("bad_tag", tagged[:-1] + bytes([tagged[-1] ^ 1]), {"secret": b"s3cret"}),
-    ("bad_json", _frame(meta_raw=b"{not json"), {}),
-    ("bad_json", _frame(meta_raw=b"\xff\xfe"), {}),
-    ("bad_json", _frame(meta_raw=b'{"meta": {"x": NaN}, "arrays": []}'), {}),
-    ("bad_json", _frame(meta_raw=b"[" * 100_000), {}),
-    ("bad_meta", _frame([]), {}),
-    ("bad_meta", _frame({"meta": {}}), {}),
-    ("bad_meta", _frame({"meta": [], "arrays": []}), {}),
-    ("bad_meta", _frame({"meta": {}, "arrays": [{"name": "x"}]}), {}),
-    ("bad_name", _frame({"meta": {}, "arrays": [
-        {"name": "x", "dtype": "uint8", "shape": [0], "offset": 0},
-        {"name": "x", "dtype": "uint8", "shape": [0], "offset": 0}]}), {}),
-    ("bad_name", _frame({"meta": {}, "arrays": [
-        {"name": 5, "dtype": "uint8", "shape": [0], "offset": 0}]}), {}),
-    ("bad_dtype", _frame(_one(dtype="object"), bytes(8)), {}),
-    ("bad_dtype", _frame(_one(dtype="<f4"), bytes(8)), {}),
-    ("bad_dtype", _frame(_one(dtype=None), bytes(8)), {}),
-    ("bad_shape", _frame(_one(shape=[-1]), bytes(8)), {}),
-    ("bad_shape", _frame(_one(shape=[2.0]), bytes(8)), {}),
-    ("bad_shape", _frame(_one(shape=[True]), bytes(8)), {}),
-    ("bad_shape", _frame(_one(shape=2), bytes(8)), {}),
-    ("bad_shape", _frame(_one(shape=[1] * 9), bytes(8)), {}),
-    ("bad_shape", _frame(_one(shape=[0, 2**62]), bytes(0)), {}),
-    ("bad_layout", _frame(_one(shape=[3]), bytes(8)), {}),
-    ("bad_layout", _frame(_one(shape=[1]), bytes(8)), {}),
-    ("bad_layout", _frame(_one(offset=4), bytes(12)), {}),
-    ("bad_layout", _frame(_one(shape=[2**40]), bytes(8)), {}),
-    ("truncated", _frame(_one(), bytes(8), data_len=2**40), {"max_bytes": 2**41}),
-    ("bad_value", _frame(_one(dtype="bool", shape=[2]), b"\x01\x02"), {}),
-])
+@pytest.mark.parametrize(
+    "reason,payload,kwargs",
+    [
+        ("not_bytes", "a string", {}),
+        ("oversized", good, {"max_bytes": len(good) - 1}),
+        ("truncated", good[:10], {}),
+        ("truncated", good[:-1], {}),
+        ("truncated", b"", {}),
+        ("bad_magic", b"XXXX" + good[4:], {}),
+        ("unknown_schema", _frame(version=1), {}),  # schema 1 had no weights lineage
+        ("unknown_schema", _frame(version=3), {}),
+        ("unknown_schema", _frame(version=0), {}),
+        ("bad_flags", _frame(flags=0x8000), {}),
+        ("bad_flags", _frame(reserved=1), {}),
+        ("bad_length", good + b"\0", {}),
+        ("oversized", _frame(meta_raw=b" " * (codec.MAX_META_BYTES + 1)), {}),
+        ("missing_tag", good, {"secret": b"s3cret"}),
+        ("unexpected_tag", tagged, {}),
+        ("bad_tag", tagged, {"secret": b"wrong"}),
+        ("bad_tag", tagged[:40] + bytes([tagged[40] ^ 1]) + tagged[41:], {"secret": b"s3cret"}),
+        ("bad_tag", tagged[:-1] + bytes([tagged[-1] ^ 1]), {"secret": b"s3cret"}),
+        ("bad_json", _frame(meta_raw=b"{not json"), {}),
+        ("bad_json", _frame(meta_raw=b"\xff\xfe"), {}),
+        ("bad_json", _frame(meta_raw=b'{"meta": {"x": NaN}, "arrays": []}'), {}),
+        ("bad_json", _frame(meta_raw=b"[" * 100_000), {}),
+        ("bad_meta", _frame([]), {}),
+        ("bad_meta", _frame({"meta": {}}), {}),
+        ("bad_meta", _frame({"meta": [], "arrays": []}), {}),
+        ("bad_meta", _frame({"meta": {}, "arrays": [{"name": "x"}]}), {}),
+        (
+            "bad_name",
+            _frame(
+                {
+                    "meta": {},
+                    "arrays": [
+                        {"name": "x", "dtype": "uint8", "shape": [0], "offset": 0},
+                        {"name": "x", "dtype": "uint8", "shape": [0], "offset": 0},
+                    ],
+                }
+            ),
+            {},
+        ),
+        (
+            "bad_name",
+            _frame(
+                {"meta": {}, "arrays": [{"name": 5, "dtype": "uint8", "shape": [0], "offset": 0}]}
+            ),
+            {},
+        ),
+        ("bad_dtype", _frame(_one(dtype="object"), bytes(8)), {}),
+        ("bad_dtype", _frame(_one(dtype="<f4"), bytes(8)), {}),
+        ("bad_dtype", _frame(_one(dtype=None), bytes(8)), {}),
+        ("bad_shape", _frame(_one(shape=[-1]), bytes(8)), {}),
+        ("bad_shape", _frame(_one(shape=[2.0]), bytes(8)), {}),
+        ("bad_shape", _frame(_one(shape=[True]), bytes(8)), {}),
+        ("bad_shape", _frame(_one(shape=2), bytes(8)), {}),
+        ("bad_shape", _frame(_one(shape=[1] * 9), bytes(8)), {}),
+        ("bad_shape", _frame(_one(shape=[0, 2**62]), bytes(0)), {}),
+        ("bad_layout", _frame(_one(shape=[3]), bytes(8)), {}),
+        ("bad_layout", _frame(_one(shape=[1]), bytes(8)), {}),
+        ("bad_layout", _frame(_one(offset=4), bytes(12)), {}),
+        ("bad_layout", _frame(_one(shape=[2**40]), bytes(8)), {}),
+        ("truncated", _frame(_one(), bytes(8), data_len=2**40), {"max_bytes": 2**41}),
+        ("bad_value", _frame(_one(dtype="bool", shape=[2]), b"\x01\x02"), {}),
+    ],
+)
 def test_every_reason(reason, payload, kwargs):
     with pytest.raises(CodecError) as err:
         decode(payload, **kwargs)

@@ -23,8 +23,9 @@ def test_bad_run_ids_are_refused(run_id):
         Keys(run_id)
 
 
-@pytest.mark.parametrize("role,ident", [("critic", 0), ("learner", 1), ("actor", -1),
-                                        ("actor", True), ("actor", 1.0)])
+@pytest.mark.parametrize(
+    "role,ident", [("critic", 0), ("learner", 1), ("actor", -1), ("actor", True), ("actor", 1.0)]
+)
 def test_bad_roles_and_ids_are_refused(role, ident):
     with pytest.raises(KeyFormatError):
         Keys("r").status(role, ident)
@@ -38,20 +39,36 @@ def test_parsers_round_trip():
     assert k.parse_alive(k.alive("actor", 0)) == ("actor", 0)
 
 
-@pytest.mark.parametrize("key", [
-    "dclpp/r/transitions/", "dclpp/r/transitions/x", "dclpp/r/transitions/07",
-    "dclpp/r/transitions/-1", "dclpp/r/transitions/1/2", "dclpp/other/transitions/1",
-    "dclpp/r/weights", "dclpp/r/transitions/+1", "dclpp/r/transitions/١",
-])
+@pytest.mark.parametrize(
+    "key",
+    [
+        "dclpp/r/transitions/",
+        "dclpp/r/transitions/x",
+        "dclpp/r/transitions/07",
+        "dclpp/r/transitions/-1",
+        "dclpp/r/transitions/1/2",
+        "dclpp/other/transitions/1",
+        "dclpp/r/weights",
+        "dclpp/r/transitions/+1",
+        "dclpp/r/transitions/١",
+    ],
+)
 def test_malformed_transition_keys_are_refused(key):
     with pytest.raises(KeyFormatError):
         Keys("r").parse_transitions(key)
 
 
-@pytest.mark.parametrize("key", [
-    "dclpp/r/status/actor", "dclpp/r/status/critic/1", "dclpp/r/status/learner/1",
-    "dclpp/r/status/actor/1/x", "dclpp/r/alive/actor/1", "dclpp/r/status//1",
-])
+@pytest.mark.parametrize(
+    "key",
+    [
+        "dclpp/r/status/actor",
+        "dclpp/r/status/critic/1",
+        "dclpp/r/status/learner/1",
+        "dclpp/r/status/actor/1/x",
+        "dclpp/r/alive/actor/1",
+        "dclpp/r/status//1",
+    ],
+)
 def test_malformed_status_keys_are_refused(key):
     with pytest.raises(KeyFormatError):
         Keys("r").parse_status(key)

@@ -16,10 +16,13 @@ def test_has_every_method_of_the_protocols():
     from dclpp_dist.transport import bus as protocol
     from dclpp_dist.transport import local_bus
 
-    pairs = [(protocol.Bus, LocalBus), (protocol.Subscription, local_bus.LocalSubscription),
-             (protocol.AliveWatcher, local_bus.LocalAliveWatcher)]
+    pairs = [
+        (protocol.Bus, LocalBus),
+        (protocol.Subscription, local_bus.LocalSubscription),
+        (protocol.AliveWatcher, local_bus.LocalAliveWatcher),
+    ]
     for proto, impl in pairs:
-        for name, fn in inspect.getmembers(proto, inspect.isfunction):
+        for name, _fn in inspect.getmembers(proto, inspect.isfunction):
             if not name.startswith("_"):
                 assert callable(getattr(impl, name, None)), (impl, name)
 

@@ -4,8 +4,18 @@ import pytest
 from dclpp_dist.transport import messages as m
 from dclpp_dist.transport.codec import CodecError, encode
 from dclpp_dist.transport.messages import (
-    Control, Kind, MessageError, SequenceTracker, TransitionChunk, TransitionSpec, Weights,
-    decode_control, decode_transitions, decode_weights, encode_control, encode_transitions,
+    Control,
+    Kind,
+    MessageError,
+    SequenceTracker,
+    TransitionChunk,
+    TransitionSpec,
+    Weights,
+    decode_control,
+    decode_transitions,
+    decode_weights,
+    encode_control,
+    encode_transitions,
     encode_weights,
 )
 
@@ -15,13 +25,20 @@ SPEC = TransitionSpec(n_bins=90, channels=3, state_dim=8, max_transitions=100)
 def make_chunk(t=5, actor_id=2, seq=0, first=0, incarnation=123, **over):
     rng = np.random.default_rng(0)
     arrays = dict(
-        policy_version=np.full(t, 4), points=rng.random((t, 90, 3)), state=rng.random((t, 8)),
-        action=rng.uniform(-1, 1, (t, 2)), next_points=rng.random((t, 90, 3)),
-        next_state=rng.random((t, 8)), reward=rng.random(t), terminated=np.zeros(t, bool),
-        truncated=np.zeros(t, bool))
+        policy_version=np.full(t, 4),
+        points=rng.random((t, 90, 3)),
+        state=rng.random((t, 8)),
+        action=rng.uniform(-1, 1, (t, 2)),
+        next_points=rng.random((t, 90, 3)),
+        next_state=rng.random((t, 8)),
+        reward=rng.random(t),
+        terminated=np.zeros(t, bool),
+        truncated=np.zeros(t, bool),
+    )
     arrays.update(over)
-    return TransitionChunk.from_arrays(actor_id, incarnation, seq, first, arrays,
-                                       episodes=[{"return": 1.5, "length": 3}])
+    return TransitionChunk.from_arrays(
+        actor_id, incarnation, seq, first, arrays, episodes=[{"return": 1.5, "length": 3}]
+    )
 
 
 def reason_of(fn, *args, **kwargs):
@@ -49,30 +66,35 @@ def test_b0_chunk_of_50_is_about_100_kb():
     assert 100_000 < len(encode_transitions(make_chunk(t=50))) < 115_000
 
 
-@pytest.mark.parametrize("reason,kwargs", [
-    ("bad_shape", {"points": np.zeros((5, 90, 4))}),
-    ("bad_shape", {"state": np.zeros((5, 7))}),
-    ("bad_shape", {"action": np.zeros((5, 3))}),
-    ("bad_shape", {"next_points": np.zeros((5, 45, 3))}),
-    ("bad_shape", {"reward": np.zeros((5, 1))}),
-    ("bad_shape", {"terminated": np.zeros(4, bool)}),
-    ("bad_shape", {"policy_version": np.zeros(6)}),
-    ("non_finite", {"reward": np.array([0, 0, np.nan, 0, 0])}),
-    ("non_finite", {"points": np.full((5, 90, 3), np.inf)}),
-    ("non_finite", {"next_state": np.full((5, 8), -np.inf)}),
-    ("action_out_of_range", {"action": np.full((5, 2), 1.01)}),
-    ("bad_version", {"policy_version": np.full(5, -2)}),
-])
+@pytest.mark.parametrize(
+    "reason,kwargs",
+    [
+        ("bad_shape", {"points": np.zeros((5, 90, 4))}),
+        ("bad_shape", {"state": np.zeros((5, 7))}),
+        ("bad_shape", {"action": np.zeros((5, 3))}),
+        ("bad_shape", {"next_points": np.zeros((5, 45, 3))}),
+        ("bad_shape", {"reward": np.zeros((5, 1))}),
+        ("bad_shape", {"terminated": np.zeros(4, bool)}),
+        ("bad_shape", {"policy_version": np.zeros(6)}),
+        ("non_finite", {"reward": np.array([0, 0, np.nan, 0, 0])}),
+        ("non_finite", {"points": np.full((5, 90, 3), np.inf)}),
+        ("non_finite", {"next_state": np.full((5, 8), -np.inf)}),
+        ("action_out_of_range", {"action": np.full((5, 2), 1.01)}),
+        ("bad_version", {"policy_version": np.full(5, -2)}),
+    ],
+)
 def test_transition_validation_reasons(reason, kwargs):
     frame = encode_transitions(make_chunk(**kwargs))
     assert reason_of(decode_transitions, frame, SPEC) == reason
 
 
 def test_chunk_length_bounds():
-    assert reason_of(decode_transitions, encode_transitions(make_chunk(t=0)),
-                     SPEC) == "chunk_length"
-    assert reason_of(decode_transitions, encode_transitions(make_chunk(t=101)),
-                     SPEC) == "chunk_length"
+    assert (
+        reason_of(decode_transitions, encode_transitions(make_chunk(t=0)), SPEC) == "chunk_length"
+    )
+    assert (
+        reason_of(decode_transitions, encode_transitions(make_chunk(t=101)), SPEC) == "chunk_length"
+    )
     decode_transitions(encode_transitions(make_chunk(t=100)), SPEC)
 
 
@@ -83,31 +105,40 @@ def test_actor_id_must_match_the_key():
 
 def _raw_transitions(meta_over=None, arrays_over=None, drop=()):
     chunk = make_chunk()
-    meta = {"actor_id": 2, "incarnation": 1, "seq": 0, "first_transition_index": 0,
-            "episodes": [], "policy_epoch": 0}
+    meta = {
+        "actor_id": 2,
+        "incarnation": 1,
+        "seq": 0,
+        "first_transition_index": 0,
+        "episodes": [],
+        "policy_epoch": 0,
+    }
     meta.update(meta_over or {})
     arrays = {n: getattr(chunk, n) for n in m.TRANSITION_ARRAYS if n not in drop}
     arrays.update(arrays_over or {})
     return encode(Kind.TRANSITIONS, meta, arrays)
 
 
-@pytest.mark.parametrize("reason,frame", [
-    ("bad_meta", _raw_transitions({"actor_id": -1})),
-    ("bad_meta", _raw_transitions({"actor_id": True})),
-    ("bad_meta", _raw_transitions({"seq": "0"})),
-    ("bad_meta", _raw_transitions({"incarnation": 2**64})),
-    ("bad_meta", _raw_transitions({"seq": 3, "first_transition_index": 2})),
-    ("bad_meta", _raw_transitions({"episodes": [1]})),
-    ("bad_meta", _raw_transitions({"actor_id": None})),
-    ("bad_meta", _raw_transitions({"policy_epoch": None})),  # a schema-1 sender has none
-    ("bad_meta", _raw_transitions({"policy_epoch": -1})),
-    ("missing_array", _raw_transitions(drop=("truncated",))),
-    ("unexpected_array", _raw_transitions(arrays_over={"extra": np.zeros(5)})),
-    ("bad_dtype", _raw_transitions(arrays_over={"reward": np.zeros(5, np.float64)})),
-    ("bad_dtype", _raw_transitions(arrays_over={"terminated": np.zeros(5, np.uint8)})),
-    ("bad_dtype", _raw_transitions(arrays_over={"policy_version": np.zeros(5, np.int32)})),
-    ("wrong_kind", encode_weights(Weights(0, 0.0, False))),
-])
+@pytest.mark.parametrize(
+    "reason,frame",
+    [
+        ("bad_meta", _raw_transitions({"actor_id": -1})),
+        ("bad_meta", _raw_transitions({"actor_id": True})),
+        ("bad_meta", _raw_transitions({"seq": "0"})),
+        ("bad_meta", _raw_transitions({"incarnation": 2**64})),
+        ("bad_meta", _raw_transitions({"seq": 3, "first_transition_index": 2})),
+        ("bad_meta", _raw_transitions({"episodes": [1]})),
+        ("bad_meta", _raw_transitions({"actor_id": None})),
+        ("bad_meta", _raw_transitions({"policy_epoch": None})),  # a schema-1 sender has none
+        ("bad_meta", _raw_transitions({"policy_epoch": -1})),
+        ("missing_array", _raw_transitions(drop=("truncated",))),
+        ("unexpected_array", _raw_transitions(arrays_over={"extra": np.zeros(5)})),
+        ("bad_dtype", _raw_transitions(arrays_over={"reward": np.zeros(5, np.float64)})),
+        ("bad_dtype", _raw_transitions(arrays_over={"terminated": np.zeros(5, np.uint8)})),
+        ("bad_dtype", _raw_transitions(arrays_over={"policy_version": np.zeros(5, np.int32)})),
+        ("wrong_kind", encode_weights(Weights(0, 0.0, False))),
+    ],
+)
 def test_malformed_transition_frames(reason, frame):
     assert reason_of(decode_transitions, frame, SPEC) == reason
 
@@ -133,8 +164,13 @@ def test_weights_round_trip():
     assert (back.version, back.motion_lambda, back.warm_start_done) == (7, 0.25, True)
     assert back.arrays["enc.w"].dtype == np.float32 and back.arrays["enc.w"].shape == (4, 3)
     assert decode_weights(encode_weights(make_weights())).version == 7
-    lineage = Weights(version=3, motion_lambda=0.0, warm_start_done=False,
-                      arrays=make_weights().arrays, epoch=1_765_000_000_123)
+    lineage = Weights(
+        version=3,
+        motion_lambda=0.0,
+        warm_start_done=False,
+        arrays=make_weights().arrays,
+        epoch=1_765_000_000_123,
+    )
     assert decode_weights(encode_weights(lineage), SHAPES).epoch == 1_765_000_000_123
 
 
@@ -143,28 +179,58 @@ def test_chunk_carries_its_policy_epoch():
     assert decode_transitions(encode_transitions(chunk), SPEC).policy_epoch == 99
 
 
-@pytest.mark.parametrize("reason,frame", [
-    ("bad_version", encode(Kind.WEIGHTS, {"version": -1, "motion_lambda": 0.0,
-                                          "warm_start_done": False}, {})),
-    ("bad_version", encode(Kind.WEIGHTS, {"version": 1.5, "motion_lambda": 0.0,
-                                          "warm_start_done": False}, {})),
-    ("bad_meta", encode(Kind.WEIGHTS, {"version": 1, "motion_lambda": 1.5,
-                                       "warm_start_done": False}, {})),
-    ("bad_meta", encode(Kind.WEIGHTS, {"version": 1, "motion_lambda": 0.5,
-                                       "warm_start_done": 1}, {})),
-    ("bad_meta", encode(Kind.WEIGHTS, {"version": 1, "motion_lambda": 0.5,
-                                       "warm_start_done": True}, {})),  # no epoch
-    ("bad_meta", encode(Kind.WEIGHTS, {"version": 1, "motion_lambda": 0.5,
-                                       "warm_start_done": True, "epoch": -3}, {})),
-    ("bad_dtype", encode(Kind.WEIGHTS, {"version": 1, "motion_lambda": 0.5,
-                                        "warm_start_done": True, "epoch": 0},
-                         {"enc.w": np.ones((4, 3)), "enc.b": np.zeros(4)})),
-    ("non_finite", encode_weights(make_weights(**{"enc.b": np.array([0, np.nan, 0, 0])}))),
-    ("bad_shape", encode_weights(make_weights(**{"enc.b": np.zeros(5)}))),
-    ("missing_array", encode_weights(Weights(1, 0.0, False, {"enc.w": np.ones((4, 3))}))),
-    ("unexpected_array", encode_weights(make_weights(extra=np.zeros(1)))),
-    ("wrong_kind", encode_control(Control(False, 0, 0))),
-])
+@pytest.mark.parametrize(
+    "reason,frame",
+    [
+        (
+            "bad_version",
+            encode(
+                Kind.WEIGHTS, {"version": -1, "motion_lambda": 0.0, "warm_start_done": False}, {}
+            ),
+        ),
+        (
+            "bad_version",
+            encode(
+                Kind.WEIGHTS, {"version": 1.5, "motion_lambda": 0.0, "warm_start_done": False}, {}
+            ),
+        ),
+        (
+            "bad_meta",
+            encode(
+                Kind.WEIGHTS, {"version": 1, "motion_lambda": 1.5, "warm_start_done": False}, {}
+            ),
+        ),
+        (
+            "bad_meta",
+            encode(Kind.WEIGHTS, {"version": 1, "motion_lambda": 0.5, "warm_start_done": 1}, {}),
+        ),
+        (
+            "bad_meta",
+            encode(Kind.WEIGHTS, {"version": 1, "motion_lambda": 0.5, "warm_start_done": True}, {}),
+        ),  # no epoch
+        (
+            "bad_meta",
+            encode(
+                Kind.WEIGHTS,
+                {"version": 1, "motion_lambda": 0.5, "warm_start_done": True, "epoch": -3},
+                {},
+            ),
+        ),
+        (
+            "bad_dtype",
+            encode(
+                Kind.WEIGHTS,
+                {"version": 1, "motion_lambda": 0.5, "warm_start_done": True, "epoch": 0},
+                {"enc.w": np.ones((4, 3)), "enc.b": np.zeros(4)},
+            ),
+        ),
+        ("non_finite", encode_weights(make_weights(**{"enc.b": np.array([0, np.nan, 0, 0])}))),
+        ("bad_shape", encode_weights(make_weights(**{"enc.b": np.zeros(5)}))),
+        ("missing_array", encode_weights(Weights(1, 0.0, False, {"enc.w": np.ones((4, 3))}))),
+        ("unexpected_array", encode_weights(make_weights(extra=np.zeros(1)))),
+        ("wrong_kind", encode_control(Control(False, 0, 0))),
+    ],
+)
 def test_weights_validation_reasons(reason, frame):
     assert reason_of(decode_weights, frame, SHAPES) == reason
 
@@ -176,11 +242,17 @@ def test_control_round_trip_and_validation():
     assert decode_control(encode_control(done)).run_finished is True
     no_flag = encode(Kind.CONTROL, {"pause": True, "learner_updates": 0, "learner_inserts": 0}, {})
     assert reason_of(decode_control, no_flag) == "bad_meta"
-    bad = encode(Kind.CONTROL, {"pause": "yes", "learner_updates": 0, "learner_inserts": 0,
-                                "run_finished": False}, {})
+    bad = encode(
+        Kind.CONTROL,
+        {"pause": "yes", "learner_updates": 0, "learner_inserts": 0, "run_finished": False},
+        {},
+    )
     assert reason_of(decode_control, bad) == "bad_meta"
-    arr = encode(Kind.CONTROL, {"pause": True, "learner_updates": 0, "learner_inserts": 0,
-                                "run_finished": False}, {"x": np.zeros(1)})
+    arr = encode(
+        Kind.CONTROL,
+        {"pause": True, "learner_updates": 0, "learner_inserts": 0, "run_finished": False},
+        {"x": np.zeros(1)},
+    )
     assert reason_of(decode_control, arr) == "unexpected_array"
 
 
@@ -190,6 +262,7 @@ def test_new_incarnations_differ():
 
 
 # ---- SequenceTracker ---------------------------------------------------------------------------
+
 
 def test_in_order_stream_is_accepted_without_loss():
     tr = SequenceTracker()

@@ -16,6 +16,7 @@ def expected_index(tracker):
     def index(actor_id, incarnation):
         got = tracker.expected(actor_id, incarnation)
         return None if got is None else got[1]
+
     return index
 
 
