@@ -41,10 +41,11 @@ def register(subparsers) -> None:
         help="evaluate checkpoints (or the PID expert) on the validation tasks",
         description="Plays the first --tasks of the 100 fixed validation tasks (seeds "
         "4000001-4000100) with the deterministic policy in parallel worker processes "
-        "and writes <checkpoint>.eval.json and .eval.csv beside each checkpoint. PATH "
-        "is one checkpoint (always evaluated) or a run directory (every checkpoint "
-        "without an evaluation on --tasks tasks, or all with --force). Results do "
-        "not depend on --workers.",
+        "and writes <checkpoint>.eval.json and .eval.csv beside each checkpoint "
+        "(.eval.Ntasks.json/.csv for N < 100 tasks, so a quick look never replaces the "
+        "protocol's result). PATH is one checkpoint or a run directory (every checkpoint "
+        "without an evaluation on --tasks tasks). An existing evaluation on as many tasks is "
+        "kept unless --force. Results do not depend on --workers.",
     )
     parser.add_argument("path", nargs="?", metavar="PATH", help="checkpoint file or run directory")
     parser.add_argument(
@@ -75,7 +76,9 @@ def register(subparsers) -> None:
         help="worker processes (default min(4, CPU count))",
     )
     parser.add_argument(
-        "--force", action="store_true", help="re-evaluate checkpoints that already have results"
+        "--force",
+        action="store_true",
+        help="replace an existing evaluation on the same number of tasks",
     )
     parser.add_argument(
         "--empty-scan",
@@ -154,7 +157,7 @@ def _result_entry(path: Path, doc: dict[str, Any]) -> dict[str, Any]:
         "run_seed": doc["run_seed"],
         "n_tasks": doc["n_tasks"],
         "metrics": doc["metrics"],
-        "eval_json": str(eval_json_path(path)),
+        "eval_json": str(eval_json_path(path, doc["n_tasks"])),
     }
 
 
@@ -225,7 +228,7 @@ def run(args: argparse.Namespace) -> int:
 
     results = []
     for checkpoint in todo:
-        doc = ev.evaluate_checkpoint(checkpoint, args.tasks, workers, progress)
+        doc = ev.evaluate_checkpoint(checkpoint, args.tasks, workers, progress, force=args.force)
         results.append(_result_entry(checkpoint, doc))
         if not args.json:
             out.write("\n".join(_summary_lines(checkpoint.name, doc)) + "\n")

@@ -1,11 +1,15 @@
 """Evaluation result files: `<checkpoint>.eval.json` and `.eval.csv` beside each checkpoint.
 
-`checkpoints/step_000010000.pt` is evaluated into `checkpoints/step_000010000.eval.json`:
+`checkpoints/step_000010000.pt` evaluated on the protocol's 100 validation tasks is written to
+`checkpoints/step_000010000.eval.json`; on the first N < 100 of them to
+`step_000010000.eval.Ntasks.json` beside it, so that a quick look never replaces the protocol's
+result (and a second evaluation on the same tasks replaces the first only when asked):
 
     {"schema": 1, "checkpoint": "step_000010000.pt", "env_steps": 10000, "variant": "b0",
      "run_seed": 1, "n_tasks": 100, "metrics": summarize_episodes(episodes),
      "episodes": [{task_seed, speed_limit_mps, steps, time_s, path_length_m, arrived, collided,
-                   left_world, truncated}, ...]}
+                   left_world, truncated}, ...],
+     "code_commit": ..., "package_version": ..., "host": ..., "cpu_model": ...}
 
 plus any extra `meta` keys the evaluator adds (e.g. "device"), which readers ignore. The CSV holds
 one row per episode (`CSV_COLUMNS`). Both are written atomically, the CSV first: a JSON file
@@ -54,24 +58,31 @@ CSV_COLUMNS = (
     "left_world",
     "truncated",
 )
-_EVAL_NAME = re.compile(r"^step_(\d{9})\.eval\.json$")
+PROTOCOL_TASKS = 100
+"""The protocol's task count: its evaluation file has no task count in its name."""
+_EVAL_NAME = re.compile(r"^step_(\d{9})\.eval(?:\.(\d+)tasks)?\.json$")
 _INT_FIELDS = ("task_seed", "steps")
 _FLOAT_FIELDS = ("speed_limit_mps", "time_s", "path_length_m")
 _BOOL_FIELDS = ("arrived", "collided", "left_world", "truncated")
 
 
-def eval_json_path(checkpoint_path: str | Path) -> Path:
-    """`.../step_000010000.pt` -> `.../step_000010000.eval.json`."""
-    return Path(checkpoint_path).with_suffix(".eval.json")
+def _suffix(n_tasks: int) -> str:
+    return "" if int(n_tasks) == PROTOCOL_TASKS else f".{int(n_tasks)}tasks"
 
 
-def eval_csv_path(checkpoint_path: str | Path) -> Path:
-    """`.../step_000010000.pt` -> `.../step_000010000.eval.csv`."""
-    return Path(checkpoint_path).with_suffix(".eval.csv")
+def eval_json_path(checkpoint_path: str | Path, n_tasks: int = PROTOCOL_TASKS) -> Path:
+    """`.../step_000010000.pt` -> `.../step_000010000.eval.json` (100 tasks) or
+    `.../step_000010000.eval.10tasks.json` (the first 10)."""
+    return Path(checkpoint_path).with_suffix(f".eval{_suffix(n_tasks)}.json")
+
+
+def eval_csv_path(checkpoint_path: str | Path, n_tasks: int = PROTOCOL_TASKS) -> Path:
+    """`.../step_000010000.pt` -> `.../step_000010000.eval.csv` (or `.eval.10tasks.csv`)."""
+    return Path(checkpoint_path).with_suffix(f".eval{_suffix(n_tasks)}.csv")
 
 
 def list_eval_results(run_dir: str | Path) -> list[Path]:
-    """The run's evaluation JSON files, oldest checkpoint first."""
+    """The run's evaluation JSON files (every task count), oldest checkpoint first."""
     directory = Path(run_dir) / CHECKPOINT_DIR
     if not directory.is_dir():
         return []
@@ -100,18 +111,42 @@ def _write_atomic(path: Path, text: str) -> None:
     write_atomic(path, lambda f: f.write(text), binary=False)
 
 
+def refuse_replacing(json_path: Path, checkpoint_name: str, n_tasks: int) -> None:
+    """UserError when `json_path` holds a readable evaluation (one hours of play may have made)."""
+    if not json_path.exists():
+        return
+    try:
+        read_eval_results(json_path)
+    except UserError:
+        return  # unreadable: nothing in it to lose
+    raise UserError(
+        f"{json_path} exists: {checkpoint_name} is already evaluated on {n_tasks} tasks; "
+        f"--force replaces that evaluation"
+    )
+
+
 def write_eval_results(
-    checkpoint_path: str | Path, meta: dict[str, Any], summaries: list[dict[str, Any]]
+    checkpoint_path: str | Path,
+    meta: dict[str, Any],
+    summaries: list[dict[str, Any]],
+    overwrite: bool = False,
 ) -> tuple[Path, Path]:
     """Write the evaluation of one checkpoint; returns (json_path, csv_path).
 
-    `meta` needs env_steps, variant and run_seed; its other keys are stored as they are.
+    `meta` needs env_steps, variant and run_seed; its other keys are stored as they are. The
+    file name carries the task count (`eval_json_path`); an existing evaluation on the same
+    number of tasks is a UserError unless `overwrite` (`evaluate --force`); an unreadable one
+    (a torn or hand-damaged file) holds no result and is replaced.
     """
     checkpoint_path = Path(checkpoint_path)
     missing = [k for k in REQUIRED_META if k not in meta]
     if missing:
         raise ValueError(f"evaluation meta lacks {', '.join(missing)}")
     episodes = [_plain_episode(s) for s in summaries]
+    json_path = eval_json_path(checkpoint_path, len(episodes))
+    csv_path = eval_csv_path(checkpoint_path, len(episodes))
+    if not overwrite:
+        refuse_replacing(json_path, checkpoint_path.name, len(episodes))
     doc = {
         **meta,
         "schema": EVAL_SCHEMA,
@@ -138,7 +173,6 @@ def write_eval_results(
                 "outcome": outcome(episode),
             }
         )
-    json_path, csv_path = eval_json_path(checkpoint_path), eval_csv_path(checkpoint_path)
     _write_atomic(csv_path, buf.getvalue())
     _write_atomic(json_path, json.dumps(doc, indent=1, default=_json_default) + "\n")
     return json_path, csv_path

@@ -401,14 +401,18 @@ def evaluate_checkpoint(
     expected_variant: str | None = None,
     write: bool = True,
     empty_scan: bool = False,
+    force: bool = False,
 ) -> dict[str, Any]:
-    """Evaluate one checkpoint; writes `<checkpoint>.eval.json/.csv` and returns the document.
+    """Evaluate one checkpoint; writes `<checkpoint>.eval.json/.csv` (`.eval.Ntasks.*` on N < 100
+    tasks) and returns the document. An existing evaluation on as many tasks is a UserError,
+    checked before playing, unless `force` replaces it.
 
     `empty_scan`: the policy sees only empty bins (an ablation, never written: `write` False).
     """
     from dclpp_dist.evaluation.eval_results import (
         eval_json_path,
         read_eval_results,
+        refuse_replacing,
         write_eval_results,
     )
     from dclpp_dist.evaluation.metrics import summarize_episodes
@@ -419,6 +423,9 @@ def evaluate_checkpoint(
         )
     task_list = select_tasks(tasks)
     loaded = load_for_evaluation(path, expected_variant)
+    target = eval_json_path(loaded.path, len(task_list))
+    if write and not force:
+        refuse_replacing(target, loaded.path.name, len(task_list))
     summaries = play_tasks(
         loaded.config,
         loaded.path,
@@ -437,8 +444,10 @@ def evaluate_checkpoint(
             "metrics": summarize_episodes(summaries),
             "episodes": summaries,
         }
-    write_eval_results(loaded.path, loaded.meta, summaries)
-    return read_eval_results(eval_json_path(loaded.path))
+    from dclpp_dist.provenance import provenance
+
+    write_eval_results(loaded.path, {**loaded.meta, **provenance()}, summaries, overwrite=force)
+    return read_eval_results(target)
 
 
 def evaluate_expert(
@@ -470,7 +479,10 @@ def evaluate_baseline(
         label=label,
         baseline=name,
     )
+    from dclpp_dist.provenance import provenance
+
     return {
+        **provenance(),
         "agent": label,
         "baseline": name,
         "n_tasks": len(summaries),
@@ -486,7 +498,7 @@ def is_evaluated(checkpoint_path: str | Path, tasks: int) -> bool:
     """Whether a readable evaluation of this checkpoint on `tasks` tasks exists beside it."""
     from dclpp_dist.evaluation.eval_results import eval_json_path, read_eval_results
 
-    json_path = eval_json_path(checkpoint_path)
+    json_path = eval_json_path(checkpoint_path, tasks)
     if not json_path.is_file():
         return False
     try:
@@ -523,7 +535,7 @@ def evaluate_run(
 ) -> list[dict[str, Any]]:
     """Evaluate every not yet evaluated checkpoint of a run, oldest first; returns the documents."""
     return [
-        evaluate_checkpoint(c, tasks, workers, progress)
+        evaluate_checkpoint(c, tasks, workers, progress, force=force)
         for c in pending_checkpoints(run_dir, tasks, force)
     ]
 

@@ -56,7 +56,8 @@ def plot_success_curves(
                 ys,
                 color=colour,
                 linewidth=2.6,
-                label=f"{labels.get(variant, variant)} (mean of {len(runs)} seeds)",
+                label=f"{labels.get(variant, variant)} "
+                + ("(1 seed)" if len(runs) == 1 else f"(mean of {len(runs)} seeds)"),
             )
     ax.set_xlabel("environment steps")
     ax.set_ylabel("success on validation tasks (%)")

@@ -1,47 +1,43 @@
-"""The paper's results from evaluated runs: success curves (Fig. 2) and Table I, over all seeds.
+"""The paper's results from evaluated runs: success curves (Fig. 2) and Table I, over all seeds,
+with the statistics a reviewer asks for, one section per scenario.
 
-Each run directory contributes its `checkpoints/*.eval.json`; the variant and seed come from the
-files' meta, not from the directory name. A run's "final" result is its evaluated checkpoint with
-the most env steps. Every run given enters the table: no seed is dropped or selected. A run with
-no evaluation but a session log (`run_log.jsonl`: it started, then stopped non-finite before its
-first checkpoint) is reported too, its variant and seed read from its `config.json`: it has a
-cell in Table I ("no checkpoint") but no success value, so it is not in any mean, and the text
-says how many such runs there are.
+Every run given enters the tables (`runs.py` reads them): no seed is dropped or selected. Table I
+gives each run's final success with its Wilson 95 % interval on its tasks (the task count when
+it is not the protocol's 100), the value across seeds (a t interval from 3 seeds on; with 1 or 2
+seeds the values and their range only), and the mean of each run's last five evaluated
+checkpoints beside the final one. Arms are compared task by task with E3 on the same seeds
+(`paired.py`: exact McNemar per seed, bootstrap over tasks and seeds of the mean difference).
+† marks only an outcome: success that fell more than 30 points below its best and stayed there
+(`learning/collapse.py`); what happened inside the optimiser is listed apart, as diagnostics.
 
-Runs are grouped into *arms*: the variant plus any deliberate option that departs from the
-paper (`DELIBERATE_OPTIONS`, read from the run's `config.json`), so that a stabilised B0 is a row
-of its own next to the faithful one. Each run is checked for collapse (`collapse.py`) from its
-success curve and the optimiser health saved beside its checkpoints. Baseline documents
-(`evaluate --baseline NAME --out FILE`) and the scenario's obstacle density join the tables.
-
-Outputs in `out_dir`: `success_curves.png`, `results.md` (Table I and final outcome rates) and
-`results.csv` (one row per run and evaluated checkpoint, `RESULTS_COLUMNS`, the final ones flagged).
+Outputs in `out_dir`: `success_curves.png` (the first scenario's; further scenarios get
+`success_curves_scenario<k>.png`), `results.md` and `results.csv` (one row per run and
+evaluated checkpoint, `RESULTS_COLUMNS`, the final ones flagged).
 """
 
 from __future__ import annotations
 
 import csv
+import functools
 import json
-import re
-from dataclasses import dataclass, field
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-from dclpp_dist.config import VARIANTS, Config
 from dclpp_dist.errors import UserError
-from dclpp_dist.evaluation.eval_results import list_eval_results, read_eval_results
-from dclpp_dist.evaluation.metrics import OUTCOMES, confidence_interval_95
-from dclpp_dist.learning.collapse import CollapseVerdict, collapse_verdict
-from dclpp_dist.runtime.run_log import logged_env_steps, non_finite_stop, read_run_log
+from dclpp_dist.evaluation.metrics import OUTCOMES
+from dclpp_dist.evaluation.paired import compare_arms
+from dclpp_dist.evaluation.runs import (
+    VARIANT_LABELS,
+    RunResults,
+    by_arm,
+    by_scenario,
+    load_runs,
+    scenario_key,
+    scenario_label,
+)
+from dclpp_dist.evaluation.statistics import last_k_mean, seed_summary, wilson_interval
 
-VARIANT_LABELS = {
-    "e3": "Range (E3)",
-    "b0": "Clearance (B0)",
-    "b0_prec": "Power reciprocal (B0-Prec)",
-    "f1": "Radial motion (F1)",
-    "g2": "Oracle motion (G2)",
-}
-"""Table I's row names."""
 RESULTS_COLUMNS = (
     "variant",
     "run_seed",
@@ -56,256 +52,59 @@ RESULTS_COLUMNS = (
     "is_final",
     "arm",
     "collapsed",
+    "scenario",
 )
-DELIBERATE_OPTIONS = {
-    ("model", "reciprocal_floor_m"): ("floor", "floor", " m"),
-    ("sac", "critic_max_grad_norm"): ("gradclip", "critic grad-norm clip", ""),
-}
-"""Config fields that make a run an arm of its own when they differ from the default:
-(key in the arm's name, words in its label, unit)."""
-PROFILE_VALUES = {("model", "reciprocal_floor_m", 1e-8): ("paper-exact", "paper-exact ε = 1e-8")}
-"""Values of a deliberate option that are a named profile (`config.PROFILES`): the arm is named
-after the profile (key, label) instead of the bare value."""
 BASELINE_LABELS = {
     "pid_expert": "PID expert (no obstacle avoidance)",
     "random_actions": "Uniformly random actions",
     "standing_still": "Standing still",
 }
-_HEALTH_NAME = re.compile(r"^step_(\d{9})\.health\.json$")
+LAST_K = 5
+"""Checkpoints averaged in the 'last 5' column."""
+PROTOCOL_TASKS = 100
 
 
-def run_arm(run_dir: Path, variant: str) -> tuple[str, str]:
-    """(arm key, label) of a run: its variant plus each deliberate option that departs from the
-    default, read from `<run_dir>/config.json` (the variant alone when there is none)."""
-    try:
-        stored = json.loads((Path(run_dir) / "config.json").read_text())
-    except (OSError, ValueError):
-        stored = {}
-    default = Config().to_dict()
-    key, label = variant, VARIANT_LABELS.get(variant, variant)
-    for (section, name), (short, words, unit) in DELIBERATE_OPTIONS.items():
-        value = stored.get(section, {}).get(name)
-        if value is not None and value != default[section][name]:
-            profile = PROFILE_VALUES.get((section, name, value))
-            if profile is not None:
-                key += f"+{profile[0]}"
-                label += f", {profile[1]}"
-            else:
-                key += f"+{short}={value:g}"
-                label += f", {words} {value:g}{unit}"
-    return key, label
+def _success(e: dict[str, Any]) -> float:
+    return 100.0 * e["metrics"]["rates"]["success"]
 
 
-def read_health(run_dir: Path) -> dict[int, dict[str, float]]:
-    """{env_steps: optimiser health} from `checkpoints/step_*.health.json` (empty when none)."""
-    out: dict[int, dict[str, float]] = {}
-    directory = Path(run_dir) / "checkpoints"
-    if directory.is_dir():
-        for p in directory.iterdir():
-            m = _HEALTH_NAME.match(p.name)
-            if m:
-                try:
-                    out[int(m.group(1))] = json.loads(p.read_text())
-                except (OSError, ValueError):
-                    continue
-    return out
-
-
-def run_target_env_steps(run_dir: Path) -> int | None:
-    try:
-        return int(json.loads((Path(run_dir) / "config.json").read_text())["run"]["env_steps"])
-    except (OSError, ValueError, KeyError, TypeError):
-        return None
-
-
-@dataclass
-class RunResults:
-    """The evaluations of one run directory, oldest checkpoint first."""
-
-    run_dir: Path
-    variant: str
-    run_seed: int
-    evals: list[dict[str, Any]] = field(default_factory=list)
-    arm: str = ""
-    label: str = ""
-    target_env_steps: int | None = None
-    health: dict[int, dict[str, float]] = field(default_factory=dict)
-    non_finite_stop: tuple[int, str] | None = None
-    """(env steps, reason) when `run.stop_on_nonfinite` ended the run (its run log says so)."""
-    logged_env_steps: int | None = None
-    """The most env steps its run log records (what a run without checkpoints reached)."""
-
-    @property
-    def verdict(self) -> CollapseVerdict:
-        return collapse_verdict(
-            self.success_curve(), self.health, stopped_non_finite=self.non_finite_stop
-        )
-
-    @property
-    def evaluated(self) -> bool:
-        return bool(self.evals)
-
-    @property
-    def status(self) -> str:
-        """'finished', 'stopped at N of M env steps' when short of the target, 'stopped
-        non-finite at N of M env steps' after a non-finite stop."""
-        target = f" of {self.target_env_steps:,}" if self.target_env_steps is not None else ""
-        if self.non_finite_stop is not None:
-            where = (
-                "before its first checkpoint"
-                if not self.evals
-                else f"newest evaluated checkpoint {self.final['env_steps']:,}"
-            )
-            return f"stopped non-finite at {self.non_finite_stop[0]:,}{target} env steps ({where})"
-        if not self.evals:
-            return (
-                f"stopped at {self.logged_env_steps or 0:,}{target} env steps, before its "
-                f"first checkpoint"
-            )
-        final = self.final["env_steps"]
-        if self.target_env_steps is None or final >= self.target_env_steps:
-            return "finished"
-        return f"stopped at {final:,}{target} env steps"
-
-    @property
-    def final(self) -> dict[str, Any] | None:
-        """The evaluation with the most env steps, None for a run without evaluations."""
-        return self.evals[-1] if self.evals else None
-
-    def success_curve(self) -> list[tuple[int, float]]:
-        """[(env_steps, success %)] of every evaluated checkpoint."""
-        return [(e["env_steps"], 100.0 * e["metrics"]["rates"]["success"]) for e in self.evals]
-
-
-def load_run(run_dir: str | Path) -> RunResults:
-    """The run's evaluations, or a UserError when they disagree on variant/seed or when it has
-    none and is not a run that stopped before its first checkpoint (`_load_unevaluated`)."""
-    d = Path(run_dir)
-    if not d.is_dir():
-        raise UserError(f"run directory not found: {d}")
-    paths = list_eval_results(d)
-    log = read_run_log(d)
-    if not paths:
-        return _load_unevaluated(d, log)
-    evals = sorted((read_eval_results(p) for p in paths), key=lambda e: e["env_steps"])
-    identities = {(e["variant"], e["run_seed"]) for e in evals}
-    if len(identities) > 1:
-        found = ", ".join(f"{v} seed {s}" for v, s in sorted(identities))
-        raise UserError(f"{d}: evaluation results of different runs in one directory ({found})")
-    steps = [e["env_steps"] for e in evals]
-    if len(set(steps)) != len(steps):
-        raise UserError(f"{d}: two evaluation results for the same env steps")
-    variant, seed = identities.pop()
-    arm, label = run_arm(d, variant)
-    return RunResults(
-        run_dir=d,
-        variant=variant,
-        run_seed=seed,
-        evals=evals,
-        arm=arm,
-        label=label,
-        target_env_steps=run_target_env_steps(d),
-        health=read_health(d),
-        non_finite_stop=non_finite_stop(log),
-        logged_env_steps=logged_env_steps(log),
-    )
-
-
-def _load_unevaluated(d: Path, log: list[dict[str, Any]]) -> RunResults:
-    """A run without evaluations: reported only when its run log shows that it started and it
-    has no checkpoint of the evaluation grid (`run.checkpoint_every_env_steps`) to evaluate: it
-    stopped, or was stopped, before its first one. A final checkpoint that a stop wrote off the
-    grid is not a point of the curve, so it does not count."""
-    try:
-        stored = json.loads((d / "config.json").read_text())
-    except (OSError, ValueError):
-        stored = None
-    # Imported here: checkpoint.py brings torch, which the rest of the report never needs.
-    from dclpp_dist.learning.checkpoint import checkpoint_steps, list_checkpoints
-
-    every = _checkpoint_every(stored)
-    if not log or any(checkpoint_steps(p) % every == 0 for p in list_checkpoints(d)):
-        raise UserError(f"{d}: no evaluation results; run `dclpp-dist evaluate {d}` first")
-    try:
-        variant, seed = str(stored["observation"]["variant"]), int(stored["run"]["seed"])
-    except (KeyError, TypeError, ValueError):
-        raise UserError(
-            f"{d}: no evaluation results and no readable config.json to say which "
-            f"variant and seed it ran"
-        ) from None
-    arm, label = run_arm(d, variant)
-    return RunResults(
-        run_dir=d,
-        variant=variant,
-        run_seed=seed,
-        evals=[],
-        arm=arm,
-        label=label,
-        target_env_steps=run_target_env_steps(d),
-        health=read_health(d),
-        non_finite_stop=non_finite_stop(log),
-        logged_env_steps=logged_env_steps(log),
-    )
-
-
-def _checkpoint_every(stored: Any) -> int:
-    """The run's checkpoint grid [env steps], from its stored config (else the default)."""
-    try:
-        every = int(stored["run"]["checkpoint_every_env_steps"])
-    except (KeyError, TypeError, ValueError):
-        every = Config().run.checkpoint_every_env_steps
-    return max(every, 1)
-
-
-def load_runs(run_dirs: list[str | Path]) -> list[RunResults]:
-    """All runs, in variant order, arm, then seed; a UserError if two are the same arm and seed."""
-    runs = [load_run(d) for d in run_dirs]
-    seen: dict[tuple[str, int], Path] = {}
-    for run in runs:
-        key = (run.arm, run.run_seed)
-        if key in seen:
-            raise UserError(
-                f"{seen[key]} and {run.run_dir} are both {run.label} seed "
-                f"{run.run_seed}; give each run once"
-            )
-        seen[key] = run.run_dir
-    return sorted(runs, key=lambda r: (_variant_order(r.variant), r.arm, r.run_seed))
-
-
-def _variant_order(variant: str) -> tuple[int, str]:
-    return (VARIANTS.index(variant) if variant in VARIANTS else len(VARIANTS), variant)
-
-
-def _by_variant(runs: list[RunResults]) -> dict[str, list[RunResults]]:
-    """Runs grouped by arm (the variant plus deliberate options), in `load_runs` order."""
-    grouped: dict[str, list[RunResults]] = {}
-    for run in runs:
-        grouped.setdefault(run.arm or run.variant, []).append(run)
-    return grouped
+def _successes(e: dict[str, Any]) -> int:
+    return int(round(e["metrics"]["rates"]["success"] * e["n_tasks"]))
 
 
 def table_rows(runs: list[RunResults]) -> list[dict[str, Any]]:
-    """One row per variant: {variant, label, seeds: {seed: final success %}, mean, ci_low,
-    ci_high, n_seeds (evaluated), final_env_steps: sorted distinct final env steps,
-    collapsed_seeds, unevaluated_seeds: seeds without any evaluation (in no mean)}."""
+    """One row per arm: {variant, arm, label, seeds: {seed: final success %}, tasks: {seed: n},
+    wilson: {seed: (low %, high %)}, last5: {seed: (mean %, k)}, mean, ci_low, ci_high (None
+    below 3 seeds), summary (statistics.SeedSummary), last5_mean, n_seeds (evaluated),
+    final_env_steps, collapsed_seeds (the outcome flag), diagnosed_seeds, unevaluated_seeds}."""
     rows = []
-    for arm, group in _by_variant(runs).items():
+    for arm, group in by_arm(runs).items():
         evaluated = [r for r in group if r.evaluated]
-        finals = {r.run_seed: 100.0 * r.final["metrics"]["rates"]["success"] for r in evaluated}
-        mean, low, high = (
-            confidence_interval_95(list(finals.values())) if finals else (None, None, None)
-        )
+        finals = {r.run_seed: _success(r.final) for r in evaluated}
+        summary = seed_summary(list(finals.values())) if finals else None
+        last5 = {r.run_seed: last_k_mean(r.success_curve(), LAST_K) for r in evaluated}
         rows.append(
             {
                 "variant": group[0].variant,
                 "arm": arm,
                 "label": group[0].label or VARIANT_LABELS.get(arm, arm),
                 "seeds": finals,
-                "mean": mean,
-                "ci_low": low,
-                "ci_high": high,
+                "tasks": {r.run_seed: r.final["n_tasks"] for r in evaluated},
+                "wilson": {
+                    r.run_seed: tuple(
+                        100.0 * x for x in wilson_interval(_successes(r.final), r.final["n_tasks"])
+                    )
+                    for r in evaluated
+                },
+                "last5": last5,
+                "summary": summary,
+                "mean": summary.mean if summary else None,
+                "ci_low": summary.low if summary else None,
+                "ci_high": summary.high if summary else None,
+                "last5_mean": (sum(m for m, _ in last5.values()) / len(last5) if last5 else None),
                 "n_seeds": len(evaluated),
                 "collapsed_seeds": sorted(r.run_seed for r in group if r.verdict.collapsed),
+                "diagnosed_seeds": sorted(r.run_seed for r in group if r.verdict.diagnostics()),
                 "unevaluated_seeds": sorted(r.run_seed for r in group if not r.evaluated),
                 "final_env_steps": sorted({r.final["env_steps"] for r in evaluated}),
             }
@@ -320,52 +119,72 @@ def _pct(value: float | None) -> str:
 def _seed_cell(row: dict[str, Any], seed: int) -> str:
     mark = " †" if seed in set(row.get("collapsed_seeds", ())) else ""
     if seed in row["seeds"]:
-        return _pct(row["seeds"][seed]) + mark
+        low, high = row["wilson"][seed]
+        n = row["tasks"][seed]
+        tasks = "" if n == PROTOCOL_TASKS else f", {n} tasks"
+        return f"{row['seeds'][seed]:.1f} [{low:.1f}, {high:.1f}{tasks}]{mark}"
     return "no checkpoint" + mark if seed in set(row.get("unevaluated_seeds", ())) else "—"
 
 
+def _table(head: list[str], lines: list[list[str]], align: str = "") -> str:
+    align = align or ":---" + "|---:" * (len(head) - 1)
+    return (
+        "\n".join(
+            ["| " + " | ".join(head) + " |", "|" + align + "|"]
+            + ["| " + " | ".join(cells) + " |" for cells in lines]
+        )
+        + "\n"
+    )
+
+
 def markdown_table(rows: list[dict[str, Any]]) -> str:
-    """Table I in Markdown: a column per seed seen in any run ("—" where a variant lacks it)."""
+    """Table I in Markdown: a column per seed seen in any run ("—" where an arm lacks it)."""
     seeds = sorted({s for row in rows for s in [*row["seeds"], *row.get("unevaluated_seeds", ())]})
-    head = ["Variant", *(f"Seed {s}" for s in seeds), "Mean", "95 % CI", "n seeds", "Env steps"]
-    lines = [
-        "| " + " | ".join(head) + " |",
-        "|" + "|".join([":---"] + ["---:"] * (len(head) - 1)) + "|",
+    head = [
+        "Arm",
+        *(f"Seed {s}" for s in seeds),
+        "Across seeds",
+        "Last 5 (mean)",
+        "n seeds",
+        "Env steps",
     ]
+    lines = []
     for row in rows:
-        per_seed = [_seed_cell(row, s) for s in seeds]
-        ci = "n/a" if row["ci_low"] is None else f"[{row['ci_low']:.1f}, {row['ci_high']:.1f}]"
         fs = row["final_env_steps"]
         steps = "—" if not fs else f"{fs[0]:,}" if len(fs) == 1 else f"{fs[0]:,}–{fs[-1]:,}"
-        cells = [row["label"], *per_seed, _pct(row["mean"]), ci, str(row["n_seeds"]), steps]
-        lines.append("| " + " | ".join(cells) + " |")
-    return "\n".join(lines) + "\n"
+        across = row["summary"].describe() if row["summary"] else "n/a"
+        lines.append(
+            [
+                row["label"],
+                *(_seed_cell(row, s) for s in seeds),
+                across,
+                _pct(row["last5_mean"]),
+                str(row["n_seeds"]),
+                steps,
+            ]
+        )
+    return _table(head, lines)
+
+
+def _mean_over(group: list[RunResults], value: Callable[[dict[str, Any]], float]) -> float:
+    return sum(value(r.final) for r in group) / len(group)
+
+
+def _rate_pct(evaluation: dict[str, Any], outcome: str) -> float:
+    return 100.0 * evaluation["metrics"]["rates"][outcome]
 
 
 def outcome_table(runs: list[RunResults]) -> str:
-    """Final outcome rates (%) per variant, mean over its seeds, in Markdown."""
-    head = ["Variant", *(o.replace("_", " ") for o in OUTCOMES), "n seeds"]
+    """Final outcome rates (%) per arm, mean over its seeds."""
     lines = [
-        "| " + " | ".join(head) + " |",
-        "|" + "|".join([":---"] + ["---:"] * (len(head) - 1)) + "|",
-    ]
-    for arm, group in _by_variant([r for r in runs if r.evaluated]).items():
-        means = [
-            100.0 * sum(r.final["metrics"]["rates"][o] for r in group) / len(group)
-            for o in OUTCOMES
+        [
+            g[0].label or arm,
+            *(f"{_mean_over(g, functools.partial(_rate_pct, outcome=o)):.1f}" for o in OUTCOMES),
+            str(len(g)),
         ]
-        lines.append(
-            "| "
-            + " | ".join(
-                [
-                    group[0].label or VARIANT_LABELS.get(arm, arm),
-                    *(f"{m:.1f}" for m in means),
-                    str(len(group)),
-                ]
-            )
-            + " |"
-        )
-    return "\n".join(lines) + "\n"
+        for arm, g in by_arm([r for r in runs if r.evaluated]).items()
+    ]
+    return _table(["Arm", *(o.replace("_", " ") for o in OUTCOMES), "n seeds"], lines)
 
 
 def _speed_limits(metrics_list: list[dict[str, Any]]) -> list[str]:
@@ -373,15 +192,11 @@ def _speed_limits(metrics_list: list[dict[str, Any]]) -> list[str]:
 
 
 def speed_limit_table(runs: list[RunResults]) -> str:
-    """Final success (%) per obstacle speed limit L, mean over each arm's seeds, in Markdown."""
+    """Final success (%) per obstacle speed limit L, mean over each arm's seeds."""
     runs = [r for r in runs if r.evaluated]
     limits = _speed_limits([r.final["metrics"] for r in runs])
-    head = ["Arm", *(f"L = {v} m/s" for v in limits), "n seeds"]
-    lines = [
-        "| " + " | ".join(head) + " |",
-        "|" + "|".join([":---"] + ["---:"] * (len(head) - 1)) + "|",
-    ]
-    for arm, group in _by_variant(runs).items():
+    lines = []
+    for arm, group in by_arm(runs).items():
         cells = []
         for v in limits:
             vals = [
@@ -390,36 +205,32 @@ def speed_limit_table(runs: list[RunResults]) -> str:
                 if v in r.final["metrics"].get("by_speed_limit", {})
             ]
             cells.append(f"{sum(vals) / len(vals):.1f}" if vals else "—")
-        lines.append("| " + " | ".join([group[0].label or arm, *cells, str(len(group))]) + " |")
-    return "\n".join(lines) + "\n"
+        lines.append([group[0].label or arm, *cells, str(len(group))])
+    return _table(["Arm", *(f"L = {v} m/s" for v in limits), "n seeds"], lines)
 
 
 def checkpoint_table(runs: list[RunResults]) -> str:
     """Success (%) of every arm at every evaluated env-step count (mean over the seeds that have
     it, with their number), so that arms compare at the same checkpoints."""
-    groups = _by_variant([r for r in runs if r.evaluated])
-    steps = sorted({e["env_steps"] for r in runs for e in r.evals})
-    head = ["Env steps", *(g[0].label or arm for arm, g in groups.items())]
-    lines = ["| " + " | ".join(head) + " |", "|" + "|".join(["---:"] * len(head)) + "|"]
-    for n in steps:
+    groups = by_arm([r for r in runs if r.evaluated])
+    lines = []
+    for n in sorted({e["env_steps"] for r in runs for e in r.evals}):
         cells = []
         for group in groups.values():
-            vals = [
-                100.0 * e["metrics"]["rates"]["success"]
-                for r in group
-                for e in r.evals
-                if e["env_steps"] == n
-            ]
+            vals = [_success(e) for r in group for e in r.evals if e["env_steps"] == n]
             cells.append(f"{sum(vals) / len(vals):.1f} ({len(vals)})" if vals else "—")
-        lines.append("| " + " | ".join([f"{n:,}", *cells]) + " |")
-    return "\n".join(lines) + "\n"
+        lines.append([f"{n:,}", *cells])
+    head = ["Env steps", *(g[0].label or arm for arm, g in groups.items())]
+    return _table(head, lines, "|".join(["---:"] * len(head)))
+
+
+def _reference_arms(runs: list[RunResults]) -> list[str]:
+    return [arm for arm, g in by_arm(runs).items() if g[0].variant == "e3"]
 
 
 def paired_table(runs: list[RunResults], reference: str = "e3") -> str:
-    """Each arm against the `reference` arm (E3) on the same seed, over the checkpoints both
-    evaluated: the mean success of each and their difference, in points. A single checkpoint
-    is one draw of 100 tasks (a standard error of about 5 points near 50 %); the mean over
-    shared checkpoints is the steadier comparison at equal steps. '' when nothing pairs."""
+    """Each arm against the `reference` arm on the same seed, over the checkpoints both
+    evaluated: the mean success of each and their difference, in points. '' when nothing pairs."""
     evaluated = [r for r in runs if r.evaluated]
     refs = {r.run_seed: r for r in evaluated if r.arm == reference}
     lines = []
@@ -427,8 +238,8 @@ def paired_table(runs: list[RunResults], reference: str = "e3") -> str:
         ref = refs.get(r.run_seed)
         if r.arm == reference or ref is None:
             continue
-        mine = {e["env_steps"]: 100.0 * e["metrics"]["rates"]["success"] for e in r.evals}
-        theirs = {e["env_steps"]: 100.0 * e["metrics"]["rates"]["success"] for e in ref.evals}
+        mine = dict(r.success_curve())
+        theirs = dict(ref.success_curve())
         common = sorted(set(mine) & set(theirs))
         if not common:
             continue
@@ -436,8 +247,15 @@ def paired_table(runs: list[RunResults], reference: str = "e3") -> str:
         b = sum(theirs[n] for n in common) / len(common)
         wins = sum(1 for n in common if mine[n] > theirs[n])
         lines.append(
-            f"| {r.label} | {r.run_seed} | {common[0]:,}–{common[-1]:,} ({len(common)}) "
-            f"| {a:.1f} | {b:.1f} | {a - b:+.1f} | {wins} of {len(common)} |"
+            [
+                r.label,
+                str(r.run_seed),
+                f"{common[0]:,}–{common[-1]:,} ({len(common)})",
+                f"{a:.1f}",
+                f"{b:.1f}",
+                f"{a - b:+.1f}",
+                f"{wins} of {len(common)}",
+            ]
         )
     if not lines:
         return ""
@@ -451,16 +269,68 @@ def paired_table(runs: list[RunResults], reference: str = "e3") -> str:
         "Difference (points)",
         "Checkpoints where the arm is higher",
     ]
-    return (
-        "\n".join(
-            [
-                "| " + " | ".join(head) + " |",
-                "|" + "|".join([":---", "---:", ":---"] + ["---:"] * 4) + "|",
-                *lines,
-            ]
-        )
-        + "\n"
-    )
+    return _table(head, lines, "|".join([":---", "---:", ":---"] + ["---:"] * 4))
+
+
+def per_task_table(runs: list[RunResults]) -> str:
+    """Every arm against every E3 arm, task by task: exact McNemar per seed at the latest
+    checkpoint both evaluated, and the bootstrap of the mean difference over tasks and seeds."""
+    groups = by_arm([r for r in runs if r.evaluated])
+    lines = []
+    for ref in _reference_arms(runs):
+        for arm, group in groups.items():
+            if arm == ref:
+                continue
+            rows, overall = compare_arms(group, groups[ref])
+            for p in rows:
+                lines.append(
+                    [
+                        group[0].label,
+                        groups[ref][0].label,
+                        str(p.seed),
+                        f"{p.env_steps:,}",
+                        str(p.n_tasks),
+                        f"{100.0 * p.a_successes / p.n_tasks:.1f}",
+                        f"{100.0 * p.b_successes / p.n_tasks:.1f}",
+                        str(p.only_a),
+                        str(p.only_b),
+                        f"{p.p_value:.3g}",
+                        "",
+                    ]
+                )
+            if overall is not None:
+                lines.append(
+                    [
+                        group[0].label,
+                        groups[ref][0].label,
+                        f"all {overall.n_seeds}",
+                        "",
+                        str(overall.n_tasks),
+                        "",
+                        "",
+                        "",
+                        "",
+                        "",
+                        f"{overall.mean_diff_points:+.1f} "
+                        f"[{overall.low_points:+.1f}, {overall.high_points:+.1f}]",
+                    ]
+                )
+    if not lines:
+        return ""
+    head = [
+        "Arm A",
+        "Arm B",
+        "Seed",
+        "Checkpoint",
+        "Tasks",
+        "A success",
+        "B success",
+        "Only A",
+        "Only B",
+        "McNemar p",
+        "A − B (points), 95 % bootstrap",
+    ]
+    return _table(head, lines, "|".join([":---", ":---"] + ["---:"] * 9))
 
 
 def load_baselines(paths: list[str | Path]) -> list[dict[str, Any]]:
@@ -480,20 +350,13 @@ def load_baselines(paths: list[str | Path]) -> list[dict[str, Any]]:
 
 
 def baseline_table(baselines: list[dict[str, Any]]) -> str:
-    """Outcome rates (%) and success per L of each baseline, in Markdown."""
+    """Outcome rates (%), success with its Wilson interval, and success per L of each baseline."""
     limits = _speed_limits([b["metrics"] for b in baselines])
-    head = [
-        "Baseline",
-        *(o.replace("_", " ") for o in OUTCOMES),
-        *(f"success L = {v}" for v in limits),
-        "tasks",
-    ]
-    lines = [
-        "| " + " | ".join(head) + " |",
-        "|" + "|".join([":---"] + ["---:"] * (len(head) - 1)) + "|",
-    ]
+    lines = []
     for b in baselines:
         m = b["metrics"]
+        n = int(b.get("n_tasks", m.get("n_tasks")))
+        low, high = wilson_interval(int(round(m["rates"]["success"] * n)), n)
         per_l = [
             f"{100.0 * m['by_speed_limit'][v]['rates']['success']:.1f}"
             if v in m.get("by_speed_limit", {})
@@ -501,89 +364,143 @@ def baseline_table(baselines: list[dict[str, Any]]) -> str:
             for v in limits
         ]
         lines.append(
-            "| "
-            + " | ".join(
-                [
-                    BASELINE_LABELS.get(b.get("agent"), str(b.get("agent"))),
-                    *(f"{100.0 * m['rates'][o]:.1f}" for o in OUTCOMES),
-                    *per_l,
-                    str(b.get("n_tasks", m.get("n_tasks"))),
-                ]
-            )
-            + " |"
+            [
+                BASELINE_LABELS.get(b.get("agent"), str(b.get("agent"))),
+                *(f"{100.0 * m['rates'][o]:.1f}" for o in OUTCOMES),
+                f"[{100 * low:.1f}, {100 * high:.1f}]",
+                *per_l,
+                str(n),
+            ]
         )
-    return "\n".join(lines) + "\n"
+    head = [
+        "Baseline",
+        *(o.replace("_", " ") for o in OUTCOMES),
+        "success 95 % (Wilson)",
+        *(f"success L = {v}" for v in limits),
+        "tasks",
+    ]
+    return _table(head, lines)
+
+
+def _health_section(runs: list[RunResults]) -> str:
+    collapsed = [r for r in runs if r.verdict.collapsed]
+    diagnosed = [r for r in runs if r.verdict.diagnostics()]
+    if not collapsed and not diagnosed:
+        return ""
+    out = ["### Training health\n\n"]
+    if collapsed:
+        out.append("Collapsed (†: success fell more than 30 points below its best and stayed):\n\n")
+        out += [f"- {r.label} seed {r.run_seed}: {r.verdict.describe()}\n" for r in collapsed]
+        out.append("\n")
+    if diagnosed:
+        out.append(
+            "Diagnostics (inside the optimiser; not an outcome, a run that learned is "
+            "not marked †):\n\n"
+        )
+        for r in diagnosed:
+            out += [f"- {r.label} seed {r.run_seed}: {d}\n" for d in r.verdict.diagnostics()]
+        out.append("\n")
+    return "".join(out)
+
+
+def scenario_section(
+    runs: list[RunResults],
+    baselines: Sequence[dict[str, Any]],
+    density: dict | None,
+    png_name: str,
+) -> str:
+    """Everything about one scenario's runs, in Markdown (Table I first)."""
+    table = markdown_table(table_rows(runs))
+    parts = [f"{table}\nCurves: `{png_name}`.\n\n"]
+    if baselines:
+        parts += ["### Baselines on the same tasks\n\n", baseline_table(list(baselines)), "\n"]
+    if density is not None:
+        parts.append(
+            f"Obstacle density (initial layouts of {density['n_tasks']} validation tasks, "
+            f"{density['n_obstacles']} obstacles in a {density['world_size_m']:g} m world): area "
+            f"fraction {100 * density['area_fraction']:.1f} %, mean free path "
+            f"{density['mean_free_path_m']:.1f} m (pi x free area / total obstacle perimeter).\n\n"
+        )
+    parts += [
+        "### Final outcomes (% of tasks, mean over seeds)\n\n",
+        "Each episode has exactly one outcome; precedence collision > left world > success > "
+        "timeout.\n\n",
+        f"{outcome_table(runs)}\n",
+        "### Final success per obstacle speed limit L (%, mean over seeds)\n\n",
+        f"{speed_limit_table(runs)}\n",
+        "### Success at each checkpoint (%, mean over the seeds evaluated there, their number "
+        "in brackets)\n\n",
+        f"{checkpoint_table(runs)}\n",
+    ]
+    per_task = per_task_table(runs)
+    if per_task:
+        parts += [
+            "### Task by task against E3\n\n"
+            "Each seed's two runs at the latest checkpoint both evaluated, on the tasks both "
+            "played. Only A / only B: tasks one arm solved and the other did not; McNemar p: "
+            "exact two-sided test on those. The 'all' row: mean difference in success points "
+            "and its 95 % percentile interval from 10,000 bootstrap resamples of seeds and, "
+            "within each, of tasks.\n\n",
+            f"{per_task}\n",
+        ]
+    for ref in _reference_arms(runs):
+        paired = paired_table(runs, ref)
+        if paired:
+            parts += [
+                f"### Mean over shared checkpoints against {by_arm(runs)[ref][0].label}\n\n"
+                "One checkpoint is one draw of the tasks (±5 points of standard error near 50 % "
+                "on 100 tasks); the mean over shared checkpoints is steadier.\n\n",
+                f"{paired}\n",
+            ]
+    parts.append(_health_section(runs))
+    return "".join(parts)
+
+
+INTRO = (
+    "Success rate (%) on the fixed validation tasks at each run's final evaluated checkpoint, "
+    "with its Wilson 95 % interval on that run's tasks (the task count when it is not "
+    "{protocol}). 'Across seeds': the mean, with a Student's t 95 % interval from 3 seeds on; "
+    "with 1 or 2 seeds the values' range instead (a t interval on one degree of freedom says "
+    "nothing). 'Last 5': each run's mean over its last five evaluated checkpoints, averaged "
+    "over seeds. Every run given is included ({covered}); none was dropped or selected. † marks "
+    "an outcome only: success more than 30 points below its best, to the end.\n\n"
+)
 
 
 def results_markdown(
     runs: list[RunResults],
-    table: str,
-    baselines: list[dict[str, Any]] = (),
-    density: dict[str, float] | None = None,
+    baselines: Sequence[dict[str, Any]] = (),
+    densities: dict[str, dict] | None = None,
+    png_names: dict[str, str] | None = None,
 ) -> str:
     evaluated = [r for r in runs if r.evaluated]
-    n_tasks = sorted({r.final["n_tasks"] for r in evaluated})
-    tasks = f" ({' or '.join(str(n) for n in n_tasks)} tasks)" if n_tasks else ""
-    collapsed = [r for r in runs if r.verdict.collapsed]
     unevaluated = len(runs) - len(evaluated)
     covered = (
-        f"all {len(runs)} runs given"
+        f"all {len(runs)} runs"
         if not unevaluated
-        else f"all {len(evaluated)} evaluated runs of the {len(runs)} given; the "
-        f'{unevaluated} that stopped before a first checkpoint ("no checkpoint") '
-        f"have no success value and are in no mean"
+        else f"{len(evaluated)} evaluated runs of the {len(runs)} given; the {unevaluated} that "
+        f'stopped before a first checkpoint ("no checkpoint") are in no mean'
     )
-    parts = [
-        "# Results\n\n",
-        f"Success rate (%) at each run's final evaluated checkpoint on the fixed validation set"
-        f"{tasks}. Mean and 95 % confidence interval (Student's t over seeds) cover "
-        f"{covered}; none was dropped or selected. The interval is not clipped to "
-        f"[0, 100]; with few seeds it is wide. † marks a run the collapse rule flags (success "
-        f"more than 30 points below its best to the end, a non-finite critic optimiser "
-        f"state, or a stop on a non-finite value).\n\n",
-        f"{table}\n",
-    ]
-    if baselines:
-        parts += ["## Baselines on the same tasks\n\n", baseline_table(list(baselines)), "\n"]
-    if density is not None:
+    parts = ["# Results\n\n", INTRO.format(protocol=PROTOCOL_TASKS, covered=covered)]
+    for key, group in by_scenario(runs).items():
+        mine = [b for b in baselines if scenario_key(b.get("scenario")) == key]
+        parts.append(f"## On {scenario_label(key)}\n\n")
         parts.append(
-            f"Scenario obstacle density (initial layouts of {density['n_tasks']} validation "
-            f"tasks, {density['n_obstacles']} obstacles in a {density['world_size_m']:g} m "
-            f"world): area fraction {100 * density['area_fraction']:.1f} %, mean free path "
-            f"{density['mean_free_path_m']:.1f} m (pi x free area / total obstacle perimeter)."
-            f"\n\n"
-        )
-    parts += [
-        "## Final outcomes (% of tasks, mean over seeds)\n\n",
-        "Each episode has exactly one outcome; precedence collision > left world > success > "
-        "timeout.\n\n",
-        f"{outcome_table(runs)}\n",
-        "## Final success per obstacle speed limit L (%, mean over seeds)\n\n",
-        f"{speed_limit_table(runs)}\n",
-        "## Success at each checkpoint (%, mean over the seeds evaluated there, their number in "
-        "brackets)\n\n",
-        f"{checkpoint_table(runs)}\n",
-    ]
-    paired = paired_table(runs)
-    if paired:
-        parts += [
-            "## Against E3 on the same seed, at the same checkpoints\n\n"
-            "Mean success over the checkpoints both runs evaluated (one checkpoint is one "
-            "draw of the tasks, ±5 points of standard error near 50 % on 100 tasks).\n\n",
-            f"{paired}\n",
-        ]
-    if collapsed:
-        parts.append(
-            "## Collapsed runs\n\n"
-            + "".join(f"- {r.label} seed {r.run_seed}: {r.verdict.describe()}\n" for r in collapsed)
-            + "\n"
+            scenario_section(
+                group,
+                mine,
+                (densities or {}).get(key),
+                (png_names or {}).get(key, "success_curves.png"),
+            )
         )
     parts.append(
         "## Runs\n\n"
         + "".join(
-            f"- {r.label} seed {r.run_seed}: `{r.run_dir}`, {r.status} "
+            f"- {r.label} seed {r.run_seed} ({scenario_label(r.scenario)}): `{r.run_dir}`, "
+            f"{r.status} "
             + (
-                f"({len(r.evals)} checkpoints evaluated, final {r.final['checkpoint']})\n"
+                f"({len(r.evals)} checkpoints evaluated, final {r.final['checkpoint']} on "
+                f"{r.final['n_tasks']} tasks)\n"
                 if r.evaluated
                 else "(no checkpoint, nothing evaluated)\n"
             )
@@ -612,18 +529,20 @@ def write_results_csv(runs: list[RunResults], path: Path) -> None:
                         "is_final": e is run.final,
                         "arm": run.arm,
                         "collapsed": run.verdict.collapsed,
+                        "scenario": run.scenario,
                     }
                 )
 
 
 def make_report(
-    run_dirs: list[str | Path],
+    run_dirs: Sequence[str | Path],
     out_dir: str | Path,
-    baseline_files: list[str | Path] = (),
-    density: dict[str, float] | None = None,
+    baseline_files: Sequence[str | Path] = (),
+    density: Callable[[dict[str, Any]], dict] | None = None,
 ) -> dict[str, Any]:
     """Read the runs (and baseline documents) and write the three outputs; returns
-    {table, png, markdown, csv, runs}. `density`: `density.scenario_density(...)`, optional."""
+    {table, png, markdown, csv, runs}. `density(stored scenario dict)`: the scenario's obstacle
+    density (`sim.density.scenario_density`), optional. `table` is the first scenario's."""
     from dclpp_dist.evaluation.plots import plot_success_curves
 
     if not run_dirs:
@@ -634,21 +553,40 @@ def make_report(
     if out.exists() and not out.is_dir():
         raise UserError(f"--out {out} exists and is not a directory")
     out.mkdir(parents=True, exist_ok=True)
-    curves: dict[str, dict[int, list[tuple[int, float]]]] = {}
-    labels = dict(VARIANT_LABELS)
-    for run in runs:
-        if run.evaluated:
-            curves.setdefault(run.arm, {})[run.run_seed] = run.success_curve()
-        labels[run.arm] = run.label
-    png = plot_success_curves(
-        curves,
-        out / "success_curves.png",
-        labels=labels,
-        title="Offline success on the validation tasks",
-    )
-    table = markdown_table(table_rows(runs))
+    scenarios = by_scenario(runs)
+    png_names, pngs, densities = {}, [], {}
+    for i, (key, group) in enumerate(scenarios.items()):
+        png_names[key] = "success_curves.png" if i == 0 else f"success_curves_scenario{i + 1}.png"
+        curves: dict[str, dict[int, list[tuple[int, float]]]] = {}
+        labels = dict(VARIANT_LABELS)
+        for run in group:
+            if run.evaluated:
+                curves.setdefault(run.arm, {})[run.run_seed] = run.success_curve()
+            labels[run.arm] = run.label
+        title = "Offline success on the validation tasks" + (
+            "" if len(scenarios) == 1 else f" ({scenario_label(key)})"
+        )
+        pngs.append(plot_success_curves(curves, out / png_names[key], labels=labels, title=title))
+        if density is not None:
+            densities[key] = density(_stored_scenario(group[0]))
     md = out / "results.md"
-    md.write_text(results_markdown(runs, table, baselines, density), encoding="utf-8")
+    md.write_text(results_markdown(runs, baselines, densities, png_names), encoding="utf-8")
     csv_path = out / "results.csv"
     write_results_csv(runs, csv_path)
-    return {"table": table, "png": png, "markdown": md, "csv": csv_path, "runs": runs}
+    tables = {key: markdown_table(table_rows(group)) for key, group in scenarios.items()}
+    return {
+        "table": next(iter(tables.values())),
+        "tables": tables,
+        "png": pngs[0],
+        "pngs": pngs,
+        "markdown": md,
+        "csv": csv_path,
+        "runs": runs,
+    }
+
+
+def _stored_scenario(run: RunResults) -> dict[str, Any]:
+    try:
+        return json.loads((run.run_dir / "config.json").read_text()).get("scenario") or {}
+    except (OSError, ValueError):
+        return {}

@@ -19,6 +19,7 @@ run log, logs and a `run_info.json` from the log, so that every run started can 
 from __future__ import annotations
 
 import json
+import re
 import shutil
 from pathlib import Path
 from typing import Any
@@ -43,7 +44,8 @@ POLICY_KEYS = (
     "health",
 )
 """What the policy-only checkpoint keeps; `learner` (networks, optimisers) becomes empty."""
-SMALL_SUFFIXES = (".eval.json", ".eval.csv", ".health.json")
+# Every evaluation (100 tasks, or `.eval.Ntasks.*` on fewer) and every health file.
+SMALL_FILE = re.compile(r"^step_\d+\.(eval(\.\d+tasks)?\.(json|csv)|health\.json)$")
 
 
 def run_info(run_dir: Path, final: dict[str, Any]) -> dict[str, Any]:
@@ -102,7 +104,7 @@ def collect_run(run_dir: str | Path, out_dir: str | Path) -> dict[str, Any]:
     out_ckpt = out_dir / CHECKPOINT_DIR
     out_ckpt.mkdir(parents=True, exist_ok=True)
     for p in sorted((run_dir / CHECKPOINT_DIR).iterdir()):
-        if p.name.endswith(SMALL_SUFFIXES):
+        if SMALL_FILE.match(p.name):
             shutil.copy2(p, out_ckpt / p.name)
     for old in out_ckpt.glob("step_*.pt"):
         old.unlink()  # only the newest policy is kept

@@ -15,6 +15,7 @@ from __future__ import annotations
 import copy
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 import torch
@@ -412,17 +413,28 @@ class Learner:
         )
 
     def health(self) -> dict[str, float]:
-        """Per-network optimiser health for checkpoints: non-finite state elements, largest
-        second moment, and every encoder's learned encoding parameters."""
+        """Per-network optimiser health for checkpoints: non-finite second-moment elements (and
+        how many of them belong to the reciprocal encodings), the largest second moment, and
+        every encoder's learned encoding parameters."""
         out: dict[str, float] = {"updates": float(self.updates)}
+        encoding_params = {
+            id(p)
+            for _, encoder in self._encoders()
+            for p in cast(torch.nn.Module, encoder.encoding).parameters()
+        }
         for net_name, optim in (("actor", self.actor_optim), ("critic", self.critic_optim)):
-            nonfinite, largest = 0, 0.0
-            for state in optim.state.values():
+            nonfinite, in_encoding, largest = 0, 0, 0.0
+            for param, state in optim.state.items():
                 t = state.get("exp_avg_sq")
                 if torch.is_tensor(t):
-                    nonfinite += int((~torch.isfinite(t)).sum())
+                    bad = int((~torch.isfinite(t)).sum())
+                    nonfinite += bad
+                    in_encoding += bad if id(param) in encoding_params else 0
                     largest = max(largest, float(t.max()))
             out[f"{net_name}_optim_nonfinite"] = float(nonfinite)
+            # Of those, the elements of eq. 5/9's encoding parameters (alpha; beta, p): the
+            # report's diagnostic tells an overflowed alpha from a critic that blew up.
+            out[f"{net_name}_optim_nonfinite_encoding"] = float(in_encoding)
             out[f"{net_name}_exp_avg_sq_max"] = largest
         for prefix, encoder in self._encoders():
             for name, value in _encoding_metrics(prefix, encoder).items():

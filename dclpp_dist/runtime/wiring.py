@@ -14,6 +14,7 @@ from pathlib import Path
 
 from dclpp_dist.config import Config
 from dclpp_dist.errors import UserError
+from dclpp_dist.provenance import code_commit
 
 
 def make_env(cfg: Config, actor_id: int, task_stream: int = 0, first_episode: int = 0):
@@ -103,34 +104,6 @@ def make_scalar_logger(cfg: Config, run_dir: Path):
 
 RUN_LOG = "run_log.jsonl"
 """One JSON line per session start and end of a run: time, counters, code commit, host."""
-
-
-def code_commit() -> str:
-    """The package's git commit: $DCLPP_GIT_COMMIT, else `git rev-parse` of its checkout."""
-    import subprocess
-
-    if os.environ.get("DCLPP_GIT_COMMIT"):
-        return os.environ["DCLPP_GIT_COMMIT"]
-    try:
-        out = subprocess.run(
-            ["git", "rev-parse", "HEAD"],
-            cwd=Path(__file__).resolve().parent,
-            capture_output=True,
-            text=True,
-            timeout=10,
-        )
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
-    if out.returncode != 0:
-        return "unknown"
-    dirty = subprocess.run(
-        ["git", "status", "--porcelain", "--untracked-files=no"],
-        cwd=Path(__file__).resolve().parent,
-        capture_output=True,
-        text=True,
-        timeout=10,
-    ).stdout.strip()
-    return out.stdout.strip() + ("-dirty" if dirty else "")
 
 
 def append_run_log(run_dir: Path, event: str, **fields) -> None:

@@ -7,7 +7,7 @@ import json
 import sys
 from pathlib import Path
 
-from dclpp_dist.evaluation.report import load_run
+from dclpp_dist.evaluation.runs import load_run
 
 
 def row(run_dir: Path) -> str:

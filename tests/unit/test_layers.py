@@ -16,6 +16,7 @@ FLOORS = {
     "errors": 0,
     "atomic": 0,
     "config": 0,
+    "provenance": 0,
     "__init__": 0,
     "transport": 1,
     "sim": 2,

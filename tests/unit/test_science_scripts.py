@@ -98,3 +98,66 @@ def test_stop_sh_sends_sigterm_to_the_named_run_only_and_waits(tmp_path):
         timeout=30,
     )
     assert r.returncode == 0 and "no science run is training" in r.stdout
+
+
+def _stability_run(root, name, reached, health, failed=None):
+    import json
+
+    run = root / name
+    (run / "checkpoints").mkdir(parents=True)
+    cfg = {
+        "observation": {"variant": "b0"},
+        "run": {"seed": 3, "env_steps": 20_000},
+        "model": {"reciprocal_floor_m": 0.01},
+    }
+    (run / "config.json").write_text(json.dumps(cfg))
+    events = [{"event": "start", "env_steps": 0}, {"event": "checkpoint", "env_steps": reached}]
+    if failed:
+        events.append({"event": "failed", "env_steps": reached, "reason": failed})
+    (run / "run_log.jsonl").write_text("".join(json.dumps(e) + "\n" for e in events))
+    for step, doc in health.items():
+        (run / "checkpoints" / f"step_{step:09d}.health.json").write_text(json.dumps(doc))
+        (run / "checkpoints" / f"step_{step:09d}.pt").write_bytes(b"")
+    return run
+
+
+def test_stability_table_fails_a_stop_a_non_finite_health_file_and_a_short_run(tmp_path):
+    import json
+    import sys
+
+    fine = {"critic_alpha": -0.03, "critic_optim_nonfinite": 0.0, "critic_exp_avg_sq_max": 2.0}
+    runs = [
+        _stability_run(tmp_path, "good", 20_000, {10_000: fine, 20_000: fine}),
+        _stability_run(tmp_path, "stopped", 20_000, {10_000: fine}, failed="non-finite critic"),
+        # json.dumps writes Infinity, as the learner's health files do
+        _stability_run(
+            tmp_path, "inf", 20_000, {20_000: {**fine, "critic_exp_avg_sq_max": float("inf")}}
+        ),
+        _stability_run(
+            tmp_path, "counted", 20_000, {20_000: {**fine, "critic_optim_nonfinite": 1}}
+        ),
+        _stability_run(tmp_path, "short", 10_000, {10_000: fine}),
+    ]
+    out = tmp_path / "table.json"
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "launch/science/stability_table.py"), "--json", str(out)]
+        + [str(r) for r in runs],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert proc.returncode == 1, proc.stderr
+    rows = {r["run"]: r for r in json.loads(out.read_text())["runs"]}
+    assert [n for n, r in rows.items() if r["passed"]] == ["good"]
+    assert rows["stopped"]["stops"] == ["non-finite critic"]
+    assert rows["inf"]["health_not_finite"] == ["20000: critic_exp_avg_sq_max"]
+    assert rows["counted"]["health_not_finite"] == ["20000: critic_optim_nonfinite"]
+    assert rows["short"]["env_steps_reached"] == 10_000
+    assert "1 of 5 runs passed." in proc.stdout
+    only_good = subprocess.run(
+        [sys.executable, str(ROOT / "launch/science/stability_table.py"), str(runs[0])],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert only_good.returncode == 0 and "| yes |" in only_good.stdout

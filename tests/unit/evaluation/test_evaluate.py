@@ -12,7 +12,11 @@ import torch
 from dclpp_dist.cli import main
 from dclpp_dist.config import load_config
 from dclpp_dist.errors import UserError
-from dclpp_dist.evaluation.eval_results import eval_json_path, write_eval_results
+from dclpp_dist.evaluation.eval_results import (
+    eval_json_path,
+    list_eval_results,
+    write_eval_results,
+)
 from dclpp_dist.evaluation.evaluate import (
     evaluate_checkpoint,
     is_evaluated,
@@ -113,7 +117,7 @@ def test_evaluate_rejects_corrupt_or_mismatched_checkpoints(tmp_path, capsys, ca
     code, out, err = cli(capsys, "evaluate", str(path), "--tasks", "2", "--workers", "1")
     assert code == 2 and out == ""
     assert len(err.strip().splitlines()) == 1 and err.startswith("dclpp-dist: error: ")
-    assert not eval_json_path(path).exists()
+    assert not eval_json_path(path, 2).exists()
 
 
 def test_usage_mistakes_exit_2_with_one_line(tmp_path, capsys):
@@ -155,13 +159,29 @@ def test_run_dir_skips_checkpoints_evaluated_on_the_same_task_count(tmp_path, ca
     assert pending_checkpoints(tmp_path, 4) == [b]
     assert pending_checkpoints(tmp_path, 5) == [a, b]
     assert pending_checkpoints(tmp_path, 4, force=True) == [a, b]
-    eval_json_path(b).write_text("{corrupt")
+    eval_json_path(b, 4).write_text("{corrupt")
     assert pending_checkpoints(tmp_path / "checkpoints", 4) == [b]
     write_eval_results(b, {**meta, "env_steps": 200}, _fake_episodes(4))
     code, out, _err = cli(capsys, "evaluate", str(tmp_path), "--tasks", "4", "--json")
     assert code == 0
     doc = json.loads(out.strip().splitlines()[-1])
     assert doc["results"] == [] and doc["skipped"] == [str(a), str(b)]
+
+
+def test_an_existing_evaluation_is_never_replaced_without_force(tmp_path, capsys):
+    path = write_checkpoint(tmp_path, env_steps=100)
+    meta = {"env_steps": 100, "variant": "b0", "run_seed": 7}
+    write_eval_results(path, meta, _fake_episodes(4))
+    before = eval_json_path(path, 4).read_text()
+    with pytest.raises(UserError, match="already"):
+        write_eval_results(path, meta, _fake_episodes(4)[:3] + _fake_episodes(1))
+    code, out, err = cli(capsys, "evaluate", str(path), "--tasks", "4", "--workers", "1")
+    assert code == 2 and out == "" and len(err.strip().splitlines()) == 1
+    assert "--force" in err
+    assert eval_json_path(path, 4).read_text() == before
+    # A quick look on fewer tasks goes to its own file and leaves the protocol's name free.
+    assert eval_json_path(path, 4).name == "step_000000100.eval.4tasks.json"
+    assert not eval_json_path(path).exists()
 
 
 # ------------------------------------------------------------------------- real episodes (slow)
@@ -179,7 +199,7 @@ def test_same_checkpoint_gives_identical_results_with_1_or_2_workers(tmp_path):
     assert [e["task_seed"] for e in two["episodes"]] == [4_000_001 + i for i in range(4)]
     assert all(e["steps"] <= 50 for e in two["episodes"])
     assert [s[1] for s in seen] == [1, 2, 3, 4] and all(s[2] == 4 for s in seen)
-    stored = json.loads(eval_json_path(path).read_text())
+    stored = json.loads(eval_json_path(path, 4).read_text())
     assert stored["episodes"] == two["episodes"] and stored["n_tasks"] == 4
     assert stored["env_steps"] == 100 and stored["run_seed"] == 7
 
@@ -236,9 +256,9 @@ def test_watcher_evaluates_a_checkpoint_written_after_it_started_and_stops(tmp_p
         time.sleep(0.5)
         path = write_checkpoint(tmp_path, env_steps=100)
         deadline = time.monotonic() + 60
-        while not eval_json_path(path).exists() and time.monotonic() < deadline:
+        while not eval_json_path(path, 2).exists() and time.monotonic() < deadline:
             time.sleep(0.2)
-        assert eval_json_path(path).exists()
+        assert eval_json_path(path, 2).exists()
     finally:
         stop.set()
         thread.join(30)
@@ -332,7 +352,7 @@ def test_empty_scan_flag_mistakes_are_one_line_and_nothing_is_written(tmp_path, 
         assert err.startswith("dclpp-dist: error: ")
     with pytest.raises(UserError, match="write=False"):
         evaluate_checkpoint(path, tasks=1, workers=1, empty_scan=True)
-    assert not eval_json_path(path).exists()
+    assert list_eval_results(tmp_path) == []
 
 
 @pytest.mark.slow
@@ -341,14 +361,14 @@ def test_empty_scan_evaluation_of_a_checkpoint_prints_and_writes_nothing(tmp_pat
     code, out, _err = cli(
         capsys, "evaluate", str(path), "--empty-scan", "--tasks", "2", "--workers", "1", "--json"
     )
-    assert code == 0 and not eval_json_path(path).exists()
+    assert code == 0 and list_eval_results(tmp_path) == []
     result = json.loads(out.strip().splitlines()[-1])["results"][0]
     assert result["empty_scan"] is True and result["n_tasks"] == 2
     assert result["eval_json"] is None
     code, out, _err = cli(
         capsys, "evaluate", str(path), "--empty-scan", "--tasks", "1", "--workers", "1"
     )
-    assert code == 0 and "(empty scan)" in out and not eval_json_path(path).exists()
+    assert code == 0 and "(empty scan)" in out and list_eval_results(tmp_path) == []
 
 
 def test_baseline_flag_mistakes_are_one_line(capsys):

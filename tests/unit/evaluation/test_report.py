@@ -10,12 +10,13 @@ from dclpp_dist.errors import UserError
 from dclpp_dist.evaluation.eval_results import write_eval_results
 from dclpp_dist.evaluation.metrics import summarize_episodes
 from dclpp_dist.evaluation.report import (
-    load_runs,
     make_report,
     markdown_table,
     paired_table,
+    per_task_table,
     table_rows,
 )
+from dclpp_dist.evaluation.runs import load_runs
 
 # Final successes match the paper's Table I rows for E3 and B0; earlier checkpoints are lower.
 SUCCESS = {
@@ -82,27 +83,46 @@ def test_table_rows_use_final_checkpoint_of_every_seed(runs):
     assert list(rows) == ["e3", "b0"]  # the package's variant order, not the argument order
     assert rows["b0"]["seeds"] == {1: 64.0, 3: 76.0}
     assert rows["b0"]["mean"] == pytest.approx(70.0)
-    # n = 2: half width = t(0.975, 1) * sd / sqrt(2) = 12.706205 * 6
-    assert rows["b0"]["ci_high"] == pytest.approx(70.0 + 76.23723, abs=1e-4)
+    # Two seeds: no t interval (one degree of freedom), the range instead.
+    assert rows["b0"]["ci_low"] is None and rows["b0"]["ci_high"] is None
+    assert rows["b0"]["summary"].describe() == "70.0 (range 64.0–76.0)"
+    # Wilson 95 % for 64 of 100: [54.2, 72.7] (Newcombe 1998's formula, hand-checked).
+    assert rows["b0"]["wilson"][1] == pytest.approx((54.24, 72.73), abs=0.01)
+    assert rows["b0"]["last5"][1] == (pytest.approx((30 + 50 + 64) / 3), 3)
     assert rows["e3"]["seeds"] == {1: 42.0, 3: 42.0}
-    assert (rows["e3"]["ci_low"], rows["e3"]["ci_high"]) == (42.0, 42.0)
     assert rows["e3"]["n_seeds"] == 2 and rows["e3"]["final_env_steps"] == [30_000]
+
+
+def test_three_seeds_give_a_t_interval(tmp_path, runs):
+    third = write_run(tmp_path / "b0_s5", "b0", 5, (10, 20, 70))
+    row = {r["variant"]: r for r in table_rows(load_runs([*runs, third]))}["b0"]
+    # mean 70, sd 6, n 3: half width = t(0.975, 2) * 6 / sqrt(3) = 4.302653 * 3.4641016
+    assert row["mean"] == pytest.approx(70.0)
+    assert row["ci_high"] - 70.0 == pytest.approx(14.905, abs=1e-3)
 
 
 def test_markdown_table_lines(runs):
     table = markdown_table(table_rows(load_runs(runs)))
     lines = table.strip().splitlines()
-    assert lines[0] == ("| Variant | Seed 1 | Seed 3 | Mean | 95 % CI | n seeds | Env steps |")
-    assert lines[2] == "| Range (E3) | 42.0 | 42.0 | 42.0 | [42.0, 42.0] | 2 | 30,000 |"
-    assert lines[3] == "| Clearance (B0) | 64.0 | 76.0 | 70.0 | [-6.2, 146.2] | 2 | 30,000 |"
+    assert lines[0] == (
+        "| Arm | Seed 1 | Seed 3 | Across seeds | Last 5 (mean) | n seeds | Env steps |"
+    )
+    assert lines[2] == (
+        "| Range (E3) | 42.0 [32.8, 51.8] | 42.0 [32.8, 51.8] | 42.0 (range 42.0–42.0) | 32.3 "
+        "| 2 | 30,000 |"
+    )
+    assert lines[3] == (
+        "| Clearance (B0) | 64.0 [54.2, 72.7] | 76.0 [66.8, 83.3] | 70.0 (range 64.0–76.0) "
+        "| 53.3 | 2 | 30,000 |"
+    )
     assert len(lines) == 4
 
 
 def test_seed_missing_from_one_variant_and_single_seed(tmp_path, runs):
     extra = write_run(tmp_path / "g2_seed7", "g2", 7, (50, 70), steps=(10_000, 20_000))
     table = markdown_table(table_rows(load_runs([*runs, extra])))
-    assert "| Oracle motion (G2) | — | — | 70.0 | 70.0 | n/a | 1 | 20,000 |" in table
-    assert "| Range (E3) | 42.0 | 42.0 | — | 42.0 |" in table
+    assert "| Oracle motion (G2) | — | — | 70.0 [60.4, 78.1] | 70.0 (1 seed) | 60.0 | 1 |" in table
+    assert "| Range (E3) | 42.0 [32.8, 51.8] | 42.0 [32.8, 51.8] | — |" in table
 
 
 def test_make_report_writes_png_markdown_csv(tmp_path, runs):
@@ -116,7 +136,7 @@ def test_make_report_writes_png_markdown_csv(tmp_path, runs):
     height, width = matplotlib.image.imread(png).shape[:2]
     assert (width, height) == (1200, 750)
     md = (out / "results.md").read_text()
-    assert result["table"] in md and "none was dropped" in md and "100 tasks" in md
+    assert result["table"] in md and "none was dropped" in md and "Wilson" in md
     rows = list(csv.DictReader((out / "results.csv").open()))
     assert len(rows) == 4 * 3
     finals = [r for r in rows if r["is_final"] == "True"]
@@ -136,7 +156,7 @@ def test_same_run_twice_is_an_error(runs):
 def test_cli_report_prints_table(tmp_path, runs):
     r = run_cli("report", *runs, "--out", tmp_path / "out")
     assert r.returncode == 0, r.stderr
-    assert "| Clearance (B0) | 64.0 | 76.0 | 70.0 |" in r.stdout
+    assert "| Clearance (B0) | 64.0 [54.2, 72.7] | 76.0 [66.8, 83.3] | 70.0 (range" in r.stdout
     assert (tmp_path / "out" / "success_curves.png").is_file()
 
 
@@ -151,6 +171,20 @@ def test_cli_run_without_evaluations_is_one_line_exit_2(tmp_path):
     r = run_cli("report", tmp_path / "run", "--out", tmp_path / "out")
     assert r.returncode == 2
     assert r.stderr.strip().count("\n") == 0 and "dclpp-dist evaluate" in r.stderr
+
+
+def test_cli_run_with_checkpoints_but_no_evaluation_says_to_evaluate_it(tmp_path):
+    # `train --env-steps 1500` leaves one checkpoint off the 10k grid; today's report drew an
+    # empty plot and exited 0. It must say what to do, in one line, and exit non-zero.
+    run = tmp_path / "run"
+    (run / "checkpoints").mkdir(parents=True)
+    (run / "checkpoints" / "step_000001500.pt").write_bytes(b"")
+    (run / "config.json").write_text(json.dumps(Config().to_dict()))
+    _log(run, {"event": "start", "env_steps": 0}, {"event": "stop", "env_steps": 1500})
+    r = run_cli("report", run, "--out", tmp_path / "out")
+    assert r.returncode == 2 and r.stderr.strip().count("\n") == 0
+    assert f"run `dclpp-dist evaluate {run}` first" in r.stderr
+    assert not (tmp_path / "out" / "success_curves.png").exists()
 
 
 def test_cli_corrupt_evaluation_is_one_line_exit_2(tmp_path, runs):
@@ -220,8 +254,28 @@ def test_deliberate_option_makes_an_arm_of_its_own_and_collapse_is_flagged(tmp_p
     assert faithful_run.status == "stopped at 30,000 of 200,000 env steps"
     out = make_report([faithful, floor, e3], tmp_path / "out")
     md = out["markdown"].read_text()
-    assert "0.0 †" in md and "## Collapsed runs" in md and "frozen" in md
+    assert "0.0 [0.0, 3.7] †" in md and "Collapsed (†" in md
+    assert "critic: optimiser state non-finite in 1 element(s) from 10,000" in md
     assert "| 20,000 | 50.0 (1) | 55.0 (1) | 5.0 (1) |" in md
+
+
+def test_a_run_that_learned_is_not_marked_although_its_alpha_overflowed(tmp_path):
+    # Faithful B0 seed 2 at 30k: 0 / 56 / 59 % with alpha's Adam state non-finite from 10k.
+    learned = _with_config(write_run(tmp_path / "a", "b0", 2, [0, 56, 59]), reciprocal_floor_m=1e-8)
+    for steps in (10_000, 20_000, 30_000):
+        (learned / "checkpoints" / f"step_{steps:09d}.health.json").write_text(
+            json.dumps({"critic_optim_nonfinite": 1.0, "critic_optim_nonfinite_encoding": 1.0})
+        )
+    (run,) = load_runs([learned])
+    assert not run.verdict.collapsed
+    out = make_report([learned], tmp_path / "out")
+    md = out["markdown"].read_text()
+    assert "†" not in out["table"] and "Collapsed (†" not in md
+    assert "| 59.0 [49.2, 68.1] |" in out["table"]
+    assert (
+        "alpha's optimiser state overflowed (1 element(s)) from 10,000 env steps; the rest "
+        "of the critic finite"
+    ) in md
 
 
 def test_baselines_and_density_enter_the_report(tmp_path, runs):
@@ -235,7 +289,9 @@ def test_baselines_and_density_enter_the_report(tmp_path, runs):
         "world_size_m": 20.0,
         "n_tasks": 100,
     }
-    md = make_report(runs, tmp_path / "out", [path], density)["markdown"].read_text()
+    md = make_report(runs, tmp_path / "out", [path], lambda scenario: density)[
+        "markdown"
+    ].read_text()
     assert "PID expert (no obstacle avoidance) | 59.0 |" in md
     assert "area fraction 2.6 %, mean free path 23.4 m" in md
     bad = tmp_path / "bad.json"
@@ -273,31 +329,32 @@ def test_a_run_stopped_before_its_first_checkpoint_is_reported_but_in_no_mean(tm
     rows = {r["variant"]: r for r in table_rows(loaded)}
     assert rows["b0"]["seeds"] == {1: 64.0, 3: 76.0} and rows["b0"]["n_seeds"] == 2
     assert rows["b0"]["mean"] == pytest.approx(70.0)  # the stopped seed is in no mean
-    assert rows["b0"]["unevaluated_seeds"] == [2] and rows["b0"]["collapsed_seeds"] == [2]
+    assert rows["b0"]["unevaluated_seeds"] == [2] and rows["b0"]["collapsed_seeds"] == []
+    assert rows["b0"]["diagnosed_seeds"] == [2]  # the stop is a diagnostic, not an outcome
     table = markdown_table(table_rows(loaded))
-    assert "| Clearance (B0) | 64.0 | no checkpoint † | 76.0 | 70.0 |" in table
-    assert "| Range (E3) | 42.0 | — | 42.0 | 42.0 |" in table
+    assert "| Clearance (B0) | 64.0 [54.2, 72.7] | no checkpoint | 76.0 [66.8, 83.3] |" in table
+    assert "| Range (E3) | 42.0 [32.8, 51.8] | — | 42.0 [32.8, 51.8] |" in table
     out = make_report([*runs, died], tmp_path / "out")
     md = out["markdown"].read_text()
-    assert "all 4 evaluated runs of the 5 given" in md
+    assert "4 evaluated runs of the 5 given" in md
     assert "stopped non-finite at 5,029 of 200,000 env steps (before its first checkpoint)" in md
-    assert REASON in md.split("## Collapsed runs")[1]
+    assert REASON in md.split("Diagnostics")[1]
     with open(out["csv"]) as f:
         assert {row["run_seed"] for row in csv.DictReader(f) if row["variant"] == "b0"} == {
             "1",
             "3",
         }
-    alone = make_report([died], tmp_path / "alone")  # nothing evaluated at all: still a report
-    assert "| Clearance (B0) | no checkpoint † | n/a | n/a | 0 | — |" in alone["table"]
+    with pytest.raises(UserError, match="none of the runs given has an evaluation"):
+        make_report([died], tmp_path / "alone")  # nothing to plot: one line, not an empty plot
     # Without a run log it is not a run that started: the one-line hint to evaluate stays.
     (died / "run_log.jsonl").unlink()
     with pytest.raises(UserError, match="dclpp-dist evaluate"):
         load_runs([died])
 
 
-def test_a_run_stopped_with_only_an_off_grid_final_checkpoint_is_reported(tmp_path, runs):
-    # SIGTERM at 6,902 env steps writes a final checkpoint there, off the 10k grid: there is
-    # nothing to evaluate, and the run is still reported (every seed started is).
+def test_a_run_stopped_with_only_an_off_grid_final_checkpoint_says_to_evaluate_it(tmp_path, runs):
+    # SIGTERM at 6,902 env steps writes a final checkpoint there, off the 10k grid: it can be
+    # evaluated, and until it is the report says so instead of showing an empty run.
     stopped = tmp_path / "stopped"
     (stopped / "checkpoints").mkdir(parents=True)
     cfg = Config().to_dict()
@@ -305,13 +362,17 @@ def test_a_run_stopped_with_only_an_off_grid_final_checkpoint_is_reported(tmp_pa
     (stopped / "config.json").write_text(json.dumps(cfg))
     _log(stopped, {"event": "start", "env_steps": 0}, {"event": "stop", "env_steps": 6902})
     (stopped / "checkpoints" / "step_000006902.pt").write_bytes(b"")
+    with pytest.raises(
+        UserError, match="has checkpoints but no evaluation results; run `dclpp-dist evaluate"
+    ):
+        load_runs([*runs, stopped])
+    write_eval_results(
+        stopped / "checkpoints" / "step_000006902.pt",
+        {"env_steps": 6902, "variant": "b0", "run_seed": 2},
+        episodes(30),
+    )
     run = [r for r in load_runs([*runs, stopped]) if r.run_dir == stopped][0]
-    assert run.status == "stopped at 6,902 of 200,000 env steps, before its first checkpoint"
-    assert not run.verdict.collapsed
-    # A checkpoint of the grid is there to be evaluated: the hint to evaluate it.
-    (stopped / "checkpoints" / "step_000010000.pt").write_bytes(b"")
-    with pytest.raises(UserError, match="dclpp-dist evaluate"):
-        load_runs([stopped])
+    assert run.status == "stopped at 6,902 of 200,000 env steps"
 
 
 def test_a_non_finite_stop_after_evaluated_checkpoints_is_flagged(tmp_path):
@@ -328,11 +389,12 @@ def test_a_non_finite_stop_after_evaluated_checkpoints_is_flagged(tmp_path):
         {"event": "stop", "env_steps": 30_000},
     )
     a, b = load_runs([stopped, resumed])
-    assert a.verdict.collapsed and a.verdict.stopped_non_finite_at_env_steps == 25_100
+    assert not a.verdict.collapsed and a.verdict.stopped_non_finite_at_env_steps == 25_100
+    assert "25,100" in a.verdict.diagnostics()[0]
     assert a.status == (
         "stopped non-finite at 25,100 of 200,000 env steps (newest evaluated checkpoint 20,000)"
     )
-    assert not b.verdict.collapsed and b.status == "stopped at 20,000 of 200,000 env steps"
+    assert not b.verdict.diagnostics() and b.status == "stopped at 20,000 of 200,000 env steps"
 
 
 def test_each_arm_is_compared_with_e3_on_the_same_seed_over_shared_checkpoints(tmp_path, runs):
@@ -348,3 +410,35 @@ def test_each_arm_is_compared_with_e3_on_the_same_seed_over_shared_checkpoints(t
     assert "| Oracle motion (G2) | 3 | 20,000–20,000 (1) | 10.0 | 35.0 | -25.0 | 0 of 1 |" in lines
     assert not any("| 9 |" in line for line in lines) and len(lines) == 5
     assert paired_table(load_runs([lonely])) == ""
+
+
+def test_arms_are_compared_task_by_task_with_mcnemar_and_a_bootstrap(tmp_path, runs):
+    table = per_task_table(load_runs(runs))
+    lines = table.strip().splitlines()
+    # B0 seed 1 solves tasks 0-63, E3 seed 1 tasks 0-41 (episodes() solves the first n): 22
+    # tasks only B0 solved, none only E3; exact McNemar p = 2 / 2^22.
+    assert (
+        "| Clearance (B0) | Range (E3) | 1 | 30,000 | 100 | 64.0 | 42.0 | 22 | 0 | "
+        f"{2 / 2**22:.3g} |  |"
+    ) in lines
+    overall = [line for line in lines if "| all 2 |" in line]
+    # Seeds 1 and 3: +22 and +34 points, mean +28; the interval brackets it and stays positive
+    # (no resample of tasks can make B0 worse: no task is solved by E3 alone).
+    assert len(overall) == 1 and "| +28.0 [+" in overall[0]
+    low, high = (float(x) for x in overall[0].split("[")[1].rstrip(" |]").split(", "))
+    assert 0 < low < 28.0 < high < 60
+    assert per_task_table(load_runs(runs)) == table  # deterministic
+
+
+def test_the_largest_evaluation_of_a_checkpoint_is_used_and_its_task_count_shown(tmp_path, runs):
+    quick = runs[0] / "checkpoints" / "step_000030000.pt"
+    write_eval_results(
+        quick, {"env_steps": 30_000, "variant": "e3", "run_seed": 1}, episodes(7, n=10)
+    )  # a 10-task look at the final checkpoint: 70 %
+    assert (runs[0] / "checkpoints" / "step_000030000.eval.10tasks.json").is_file()
+    rows = {r["variant"]: r for r in table_rows(load_runs(runs))}
+    assert rows["e3"]["seeds"][1] == 42.0 and rows["e3"]["tasks"][1] == 100
+    (runs[0] / "checkpoints" / "step_000030000.eval.json").unlink()
+    (runs[0] / "checkpoints" / "step_000030000.eval.csv").unlink()
+    table = markdown_table(table_rows(load_runs(runs)))
+    assert "| Range (E3) | 70.0 [39.7, 89.2, 10 tasks] |" in table

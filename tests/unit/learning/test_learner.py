@@ -646,7 +646,15 @@ def test_nonfinite_problem_names_the_optimiser_state_that_froze():
     problem = learner.nonfinite_problem()
     assert problem is not None
     assert "critic optimiser state exp_avg_sq" in problem and "encoding.alpha" in problem
-    assert learner.health()["critic_optim_nonfinite"] == 1.0
+    health = learner.health()
+    assert health["critic_optim_nonfinite"] == 1.0
+    assert health["critic_optim_nonfinite_encoding"] == 1.0  # alpha's, none elsewhere
+    assert health["actor_optim_nonfinite_encoding"] == 0.0
+    weight = next(p for n, p in learner.critic.named_parameters() if "encoding" not in n)
+    learner.critic_optim.state[weight]["exp_avg_sq"].view(-1)[:2] = float("inf")
+    health = learner.health()
+    assert health["critic_optim_nonfinite"] == 3.0
+    assert health["critic_optim_nonfinite_encoding"] == 1.0
 
 
 def test_nonfinite_problem_sees_a_nan_loss():
