@@ -395,6 +395,9 @@ def _coerce(value: Any, annotation: Any, where: str) -> Any:
             raise UserError(f"{where}: expected an integer, got {value!r}")
         return int(as_float)
     if annotation is float:
+        # YAML reads yes/no/on/off as booleans, and float(True) is 1.0: never a number here.
+        if isinstance(value, bool):
+            raise UserError(f"{where}: expected a number, got {value!r}")
         try:
             result = float(value)
         except (TypeError, ValueError):

@@ -90,7 +90,11 @@ def run(args: argparse.Namespace) -> int:
         loaded = ev.load_for_evaluation(_checkpoint_path(Path(args.path)))
         cfg = loaded.config
         agent = ev.make_policy(cfg, loaded.weights, loaded.path)
-        label = f"{loaded.meta['variant']} {loaded.path.name}"
+        from dclpp_dist.evaluation.runs import arm_of_config
+
+        # The arm, as report names it (e.g. "b0+paper-exact"), not the bare variant.
+        arm, _words = arm_of_config(loaded.config.to_dict(), loaded.meta["variant"])
+        label = f"{arm} {loaded.path.name}"
     if args.max_steps:
         cfg = replace(cfg, scenario=replace(cfg.scenario, max_steps=args.max_steps))
     from dclpp_dist.evaluation.render import render_episode

@@ -54,5 +54,5 @@ def run(args) -> int:
             time.sleep(POLL_S)
     finally:
         bus.close()
-    print(f"dclpp-dist: router stopped by {stop.signal_name}", file=sys.stderr, flush=True)
+    print(f"dclpp-dist: router stopped by {stop.describe()}", file=sys.stderr, flush=True)
     return 0

@@ -61,7 +61,7 @@ def run(args) -> int:
         if node.failed is not None:
             print(f"error: {node.failed}", file=sys.stderr)
             return 1
-        how = f"stopped by {stop.signal_name}" if stop() else "finished"
+        how = f"stopped by {stop.describe()}" if stop() else "finished"
         print(
             f"serial run {how}: {node.env_steps} env steps, {node.learner.updates} updates; "
             f"checkpoints in {run_dir / 'checkpoints'}"

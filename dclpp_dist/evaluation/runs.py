@@ -62,7 +62,11 @@ def _stored_config(run_dir: Path) -> dict[str, Any]:
 def run_arm(run_dir: Path, variant: str) -> tuple[str, str]:
     """(arm key, label) of a run: its variant plus each deliberate option that departs from the
     default, read from `<run_dir>/config.json` (the variant alone when there is none)."""
-    stored = _stored_config(run_dir)
+    return arm_of_config(_stored_config(run_dir), variant)
+
+
+def arm_of_config(stored: dict[str, Any], variant: str) -> tuple[str, str]:
+    """(arm key, label) of a stored config dict (`Config.to_dict()`), as `run_arm`."""
     default = Config().to_dict()
     key, label = variant, VARIANT_LABELS.get(variant, variant)
     for (section, name), (short, words, unit) in DELIBERATE_OPTIONS.items():

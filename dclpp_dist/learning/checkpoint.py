@@ -61,6 +61,18 @@ def latest_checkpoint(run_dir: str | Path) -> Path | None:
     return found[-1] if found else None
 
 
+def _load_failure(exc: Exception, limit: int = 100) -> str:
+    """torch's reason in a few whole words: its messages run to pages, and pickle's are a bare
+    opcode number ("101")."""
+    kind = type(exc).__name__
+    text = " ".join(str(exc).split())
+    if not text or text.isdigit():
+        return kind
+    if len(text) > limit:
+        text = text[: text.rfind(" ", 0, limit) if " " in text[:limit] else limit] + " …"
+    return f"{kind}: {text}"
+
+
 def load_checkpoint(path: str | Path, expected_variant: str | None = None) -> dict[str, Any]:
     """A checkpoint's dict, or a UserError for a missing, corrupt, foreign or mismatched file."""
     p = Path(path)
@@ -69,8 +81,10 @@ def load_checkpoint(path: str | Path, expected_variant: str | None = None) -> di
     try:
         data = torch.load(p, map_location="cpu", weights_only=True)
     except Exception as exc:  # torch raises many types for corrupt files
-        reason = str(exc).strip().splitlines()[0][:120] if str(exc).strip() else type(exc).__name__
-        raise UserError(f"{p}: not a readable checkpoint ({reason})") from None
+        raise UserError(
+            f"{p}: not a readable checkpoint ({_load_failure(exc)}); expected a "
+            f"checkpoints/step_N.pt written by `dclpp-dist train`"
+        ) from None
     if not isinstance(data, dict) or any(k not in data for k in REQUIRED_KEYS):
         raise UserError(f"{p}: not a dclpp-dist checkpoint (missing keys)")
     if data["format"] != CHECKPOINT_FORMAT:

@@ -170,6 +170,8 @@ class LearnerNode:
         self.recent_lag: collections.deque = collections.deque(maxlen=1000)
         self.paused = False
         self.finished = False
+        # Set by the process shell once it stops (signal or target): departures are expected.
+        self.ending = False
         self.failed: str | None = None
         """Why the run stopped early (a non-finite value), else None."""
         self.nonfinite_seen: str | None = None
@@ -378,7 +380,10 @@ class LearnerNode:
         for ident in self._members - members:
             self._departed.add(ident)
             self.ledger.on_departure(ident, now)
-            log.warning("actor %d left the run", ident)
+            if self.finished or self.ending:
+                log.info("actor %d left the run (the run is ending)", ident)
+            else:
+                log.warning("actor %d left the run", ident)
         self._members = members
         return members
 

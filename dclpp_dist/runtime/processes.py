@@ -35,8 +35,15 @@ class StopFlag:
         return self
 
     def _on_signal(self, signum, _frame) -> None:
+        # The first signal is the user's: Ctrl-C reaches every process of the terminal's group
+        # as SIGINT, then the supervisor's SIGTERM follows; the later one must not rename it.
+        if not self.stopped:
+            self.signal_name = signal.Signals(signum).name
         self.stopped = True
-        self.signal_name = signal.Signals(signum).name
+
+    def describe(self) -> str:
+        """The stopping signal as a user reads it: "SIGINT (Ctrl-C)" or "SIGTERM"."""
+        return "SIGINT (Ctrl-C)" if self.signal_name == "SIGINT" else self.signal_name
 
     def __call__(self) -> bool:
         return self.stopped
@@ -125,9 +132,7 @@ def learner_main(
         cfg.observation.variant,
         cfg.sac.device,
         threads,
-        "sac.threads"
-        if cfg.sac.threads
-        else f"{wiring.cpu_count()} CPUs less one per local actor ({local_actors})",
+        "sac.threads" if cfg.sac.threads else wiring.describe_learner_threads(local_actors),
     )
     wiring.append_run_log(
         run_dir_p,
@@ -146,6 +151,7 @@ def learner_main(
                 last = time.monotonic()
                 print(progress_line(node, started), file=sys.stderr, flush=True)
     finally:
+        node.ending = True  # actors leaving from here on are the run's end, not a loss
         node.drain()
         path = node.close(final_checkpoint=True)
         # The last control (run finished?) and status are reliable puts: let them leave.
@@ -164,7 +170,7 @@ def learner_main(
     print(progress_line(node, started), file=sys.stderr, flush=True)
     if node.failed is not None:
         return 1
-    why = f"stopped by {stop.signal_name}" if stop() else "finished"
+    why = f"stopped by {stop.describe()}" if stop() else "finished"
     log.info("learner %s; final checkpoint %s", why, path)
     return 0
 

@@ -63,17 +63,21 @@ def progress_line(
     start: Start,
     policy_mode: str,
 ) -> str:
-    """One line: elapsed, env steps and updates with rate and ETA, then the run's health."""
+    """One line: elapsed, env steps and updates with their rates, the run's one ETA, then the
+    run's health. The run ends when both counters reach their targets, so its ETA is the later
+    of the two, named by the counter that sets it (the other one is then waiting for it)."""
     target_updates = int(utd_ratio * target_env_steps)
     steps, updates = f["env_steps"], f["updates"]
     steps_rate = (steps - start.env_steps) / elapsed_s if elapsed_s > 0 else 0.0
     updates_rate = (updates - start.updates) / elapsed_s if elapsed_s > 0 else 0.0
+    steps_eta = eta_s(steps, target_env_steps, start.env_steps, elapsed_s)
+    updates_eta = eta_s(updates, target_updates, start.updates, elapsed_s)
+    bound_by = "updates" if updates_eta > steps_eta else "env steps"
     return (
         f"[{duration(elapsed_s):>7}] env_steps {steps}/{target_env_steps} "
-        f"({100 * steps / max(target_env_steps, 1):.1f}%, {steps_rate:.1f}/s, ETA "
-        f"{duration(eta_s(steps, target_env_steps, start.env_steps, elapsed_s))})  "
-        f"updates {updates}/{target_updates} ({updates_rate:.1f}/s, ETA "
-        f"{duration(eta_s(updates, target_updates, start.updates, elapsed_s))})  "
+        f"({100 * steps / max(target_env_steps, 1):.1f}%, {steps_rate:.1f}/s)  "
+        f"updates {updates}/{target_updates} ({updates_rate:.1f}/s)  "
+        f"ETA {duration(max(steps_eta, updates_eta))} (set by {bound_by})  "
         f"episodes {f['episodes']}  success {100 * f['success_rate_recent']:.0f}%  "
         f"utd {f['utd_ratio']:.2f}  lag {f['policy_lag_mean']:.1f}  "
         f"actors {f['actors_alive']}  lost {f['transitions_lost']}  "

@@ -86,12 +86,14 @@ def start_shielded(process: mp.Process) -> None:
             signal.signal(sig, handler)
 
 
-def stop_process(process: mp.Process, timeout_s: float) -> None:
-    """SIGTERM (repeated) until `process` exits, SIGKILL after `timeout_s`."""
+def stop_process(
+    process: mp.Process, timeout_s: float, sig: signal.Signals = signal.SIGTERM
+) -> None:
+    """`sig` (repeated) until `process` exits, SIGKILL after `timeout_s`."""
     deadline = time.monotonic() + timeout_s
     while process.is_alive() and time.monotonic() < deadline:
         try:
-            os.kill(process.pid, signal.SIGTERM)
+            os.kill(process.pid, sig)
         except ProcessLookupError:
             break
         process.join(min(SIGTERM_REPEAT_S, max(0.0, deadline - time.monotonic())))
@@ -243,7 +245,9 @@ def run_training(
     finally:
         if learner.is_alive():
             log.info("stopping the learner (final checkpoint)...")
-            stop_process(learner, LEARNER_STOP_TIMEOUT_S)
+            # The learner is told the user's own signal, so that its last line names it.
+            user_signal = signal.Signals[stop.signal_name] if stop() else signal.SIGTERM
+            stop_process(learner, LEARNER_STOP_TIMEOUT_S, user_signal)
             if learner.exitcode == -signal.SIGKILL:
                 log.error("learner did not stop within %.0f s; killed it", LEARNER_STOP_TIMEOUT_S)
         pool.stop()

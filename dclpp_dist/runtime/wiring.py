@@ -143,6 +143,15 @@ def cpu_count() -> int:
         return os.cpu_count() or 1
 
 
+def describe_learner_threads(local_actors: int) -> str:
+    """Why the learner took the threads it did, for its start line."""
+    cpus = cpu_count()
+    if local_actors == 0:
+        return f"one per CPU ({cpus})"
+    base = f"{cpus} CPUs, one left to each of the {local_actors} local actor(s)"
+    return base if cpus > local_actors else f"{base}: at least 1"
+
+
 def learner_threads(cfg: Config, local_actors: int) -> int:
     """`sac.threads`, or the CPUs minus one for each actor on this machine (at least 1)."""
     return cfg.sac.threads or max(1, cpu_count() - local_actors)

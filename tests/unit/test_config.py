@@ -29,7 +29,18 @@ def test_set_overrides_coerce_types():
 
 
 @pytest.mark.parametrize(
-    "text", ["nosuch.key=1", "sac.nosuch=1", "sac.batch_size=abc", "sac", "sac.batch_size=1.5"]
+    "text",
+    [
+        "nosuch.key=1",
+        "sac.nosuch=1",
+        "sac.batch_size=abc",
+        "sac",
+        "sac.batch_size=1.5",
+        # YAML reads these as booleans; a bool must not pass for a number (it would be 1.0)
+        "sac.gamma=yes",
+        "sac.gamma=true",
+        "model.reciprocal_floor_m=off",
+    ],
 )
 def test_bad_overrides_are_user_errors(text):
     with pytest.raises(UserError):

@@ -78,3 +78,24 @@ def test_render_expert_episode_to_gif(tmp_path):
     assert out.read_bytes()[:6] in (b"GIF87a", b"GIF89a")
     assert 1 < gif_frame_count(out) <= 13
     assert "task 4000001:" in proc.stdout
+
+
+@pytest.mark.parametrize(("floor", "arm"), [(0.01, "b0"), (1e-8, "b0+paper-exact")])
+def test_render_titles_a_checkpoint_by_its_arm_not_its_bare_variant(
+    tmp_path, monkeypatch, floor, arm
+):
+    from dclpp_dist.evaluation import render
+    from tests.unit.evaluation.test_evaluate import _fake_episodes, tiny_config, write_checkpoint
+
+    cfg = tiny_config("b0", [f"model.reciprocal_floor_m={floor}"])
+    path = write_checkpoint(tmp_path, cfg=cfg)
+    seen = {}
+
+    def fake_render(env, agent, task, out, **kw):
+        seen["label"] = kw["label"]
+        summary = _fake_episodes(1)[0]
+        return {"summary": {**summary, "task_seed": task}, "frames": 1, "path": out}
+
+    monkeypatch.setattr(render, "render_episode", fake_render)
+    main(["render", str(path), "--task", "4000001", "--out", str(tmp_path / "e.gif")])
+    assert seen["label"] == f"{arm} {path.name}"

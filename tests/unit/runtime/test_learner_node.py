@@ -360,3 +360,31 @@ def test_what_a_departed_actor_sent_and_never_arrived_counts_as_lost(tmp_path):
         actors.close()
         node.close(final_checkpoint=False)
         bus.close()
+
+
+def test_actors_leaving_at_the_runs_end_are_info_and_mid_run_a_warning(tmp_path, caplog):
+    import logging
+
+    from tests.unit.runtime.test_utd_protocol import FakeActors
+
+    node, bus = _node_for_fake_actors(tmp_path)
+    actors = FakeActors(bus, [0, 1])
+    try:
+        actors.send(1)
+        node.drain()
+        assert node.update_membership() == {0, 1}
+        with caplog.at_level(logging.INFO, logger="dclpp"):
+            actors.leave(0)  # mid-run: a crash or a partition, worth a warning
+            node.update_membership()
+            node.ending = True  # the shell stops (signal or target reached)
+            actors.leave(1)
+            node.update_membership()
+        left = [(r.levelno, r.getMessage()) for r in caplog.records if "left the run" in r.msg]
+        assert left == [
+            (logging.WARNING, "actor 0 left the run"),
+            (logging.INFO, "actor 1 left the run (the run is ending)"),
+        ]
+    finally:
+        actors.close()
+        node.close(final_checkpoint=False)
+        bus.close()

@@ -45,8 +45,14 @@ def test_eta_uses_this_incarnations_rate():
 
 def test_progress_line_has_elapsed_rates_and_etas():
     line = progress_line(FIELDS, 200_000, 1.0, 100.0, Start(40_000, 40_000), "policy")
-    assert line.startswith("[  1m40s] env_steps 50000/200000 (25.0%, 100.0/s, ETA 25m00s)")
-    assert "updates 49900/200000 (99.0/s, ETA 25m16s)" in line  # 150,100 / 99 per s
+    assert line.startswith("[  1m40s] env_steps 50000/200000 (25.0%, 100.0/s)  ")
+    # One ETA, the later one: 150,000 steps at 100/s = 25m00s, 150,100 updates at 99/s = 25m16s.
+    assert "updates 49900/200000 (99.0/s)  ETA 25m16s (set by updates)" in line
+    assert line.count("ETA") == 1
+    faster_learner = progress_line(
+        {**FIELDS, "updates": 60_000}, 200_000, 1.0, 100.0, Start(40_000, 40_000), "policy"
+    )
+    assert "ETA 25m00s (set by env steps)" in faster_learner
     for part in ("success 25%", "utd 1.00", "lag 3.5", "actors 2", "lost 4", "rejected 1"):
         assert part in line
 

@@ -4,6 +4,7 @@ signals; resume's run-directory checks."""
 from __future__ import annotations
 
 import signal
+import time
 
 import pytest
 
@@ -92,11 +93,45 @@ def test_a_refused_id_is_not_restarted(pool):
     assert p.any_refused() and p.restarts == 0
 
 
+def _record_first_signal(out: str) -> None:
+    from pathlib import Path
+
+    flag = StopFlag().install()
+    Path(out).with_name("ready").write_text("")
+    deadline = time.monotonic() + 20
+    while not flag() and time.monotonic() < deadline:
+        time.sleep(0.01)
+    Path(out).write_text(flag.describe())
+
+
 def test_stop_flag_records_the_signal():
     flag = StopFlag()
     assert not flag()
     flag._on_signal(signal.SIGTERM, None)
-    assert flag() and flag.signal_name == "SIGTERM"
+    assert flag() and flag.signal_name == "SIGTERM" and flag.describe() == "SIGTERM"
+
+
+def test_ctrl_c_stays_named_ctrl_c_when_the_supervisors_sigterm_follows():
+    flag = StopFlag()
+    flag._on_signal(signal.SIGINT, None)  # the terminal's Ctrl-C, to the whole process group
+    flag._on_signal(signal.SIGTERM, None)  # then the supervisor's stop
+    assert flag.signal_name == "SIGINT" and flag.describe() == "SIGINT (Ctrl-C)"
+
+
+def test_stop_process_sends_the_signal_it_is_given(tmp_path):
+    import multiprocessing as mp
+
+    from dclpp_dist.runtime.supervisor import stop_process
+
+    ctx = mp.get_context("spawn")
+    out = tmp_path / "got"
+    p = ctx.Process(target=_record_first_signal, args=(str(out),))
+    p.start()
+    deadline = time.monotonic() + 30
+    while not (tmp_path / "ready").exists() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    stop_process(p, 10, signal.SIGINT)
+    assert p.exitcode == 0 and out.read_text() == "SIGINT (Ctrl-C)"
 
 
 def test_local_connect_endpoint():
@@ -114,3 +149,18 @@ def test_run_directory_checks(tmp_path):
         resume_config(tmp_path / "missing")
     with pytest.raises(UserError, match="no checkpoint"):
         resume_config(tmp_path / "checkpoints")
+
+
+def test_the_start_line_says_plainly_why_the_learner_took_its_threads(monkeypatch):
+    from dclpp_dist.runtime import wiring
+
+    cfg = Config()
+    monkeypatch.setattr(wiring, "cpu_count", lambda: 2)
+    assert wiring.learner_threads(cfg, 2) == 1
+    assert wiring.describe_learner_threads(2) == (
+        "2 CPUs, one left to each of the 2 local actor(s): at least 1"
+    )
+    monkeypatch.setattr(wiring, "cpu_count", lambda: 16)
+    assert wiring.learner_threads(cfg, 4) == 12
+    assert wiring.describe_learner_threads(4) == "16 CPUs, one left to each of the 4 local actor(s)"
+    assert wiring.describe_learner_threads(0) == "one per CPU (16)"
