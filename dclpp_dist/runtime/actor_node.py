@@ -37,6 +37,9 @@ IDLE_SLEEP_S = 0.005
 WEIGHTS_QUERY_TIMEOUT_S = 2.0
 LEARNER_SILENT_S = 2.0
 """No control message for this long [s] (4 of the learner's 0.5 s periods): collection waits."""
+WAITING_NOTICE_EVERY_S = 30.0
+"""While no learner is alive the actor says so at once, then this often [s], with the endpoint:
+an actor started before its learner (or pointed at the wrong host) must not wait silently."""
 
 
 class ActorNode:
@@ -51,6 +54,8 @@ class ActorNode:
         status_every_s: float = 1.0,
         secret: bytes | None = None,
         learner_silent_s: float | None = LEARNER_SILENT_S,
+        endpoint: str = "",
+        clock=time.monotonic,
     ):
         self.bus = bus
         self.actor = actor
@@ -69,6 +74,11 @@ class ActorNode:
         self._control_heard: float | None = None
         """Monotonic time of the last valid control message; None before the first."""
         self.learner_silent = False
+        self.endpoint = endpoint
+        """Where this actor looks for its learner (the connect endpoints), for the notices."""
+        self._clock = clock
+        self._waiting_since: float | None = None
+        self._waiting_told: float = float("-inf")
         self.weights_rejected = 0
         self.control_rejected = 0
         self._expected_shapes = actor.policy.weight_shapes()
@@ -123,6 +133,26 @@ class ActorNode:
                 self.bus.query(self.keys.weights_latest(), WEIGHTS_QUERY_TIMEOUT_S)
             )
         self.learner_alive = alive
+        self._notice_waiting(alive)
+
+    def _notice_waiting(self, alive: bool) -> None:
+        """Say that the actor waits for a learner, at once and every WAITING_NOTICE_EVERY_S."""
+        if alive:
+            self._waiting_since = None
+            return
+        now = self._clock()
+        if self._waiting_since is None:
+            self._waiting_since, self._waiting_told = now, float("-inf")
+        if now - self._waiting_told >= WAITING_NOTICE_EVERY_S:
+            self._waiting_told = now
+            where = f" on {self.endpoint}" if self.endpoint else ""
+            log.warning(
+                "actor %d: waiting for a learner of run %r%s (%.0f s so far)",
+                self.actor.actor_id,
+                self.keys.run_id,
+                where,
+                now - self._waiting_since,
+            )
 
     def _check_silence(self) -> None:
         """`learner_silent`: the learner is alive and has sent no control for `learner_silent_s`.

@@ -232,6 +232,7 @@ def actor_main(
         status_every_s=cfg.transport.status_every_s,
         secret=secret,
         learner_silent_s=cfg.transport.learner_silent_s,
+        endpoint=",".join(endpoints.connect) or "the local network (scouting)",
     )
     log.info("actor %d connected to %s", actor_id, ",".join(endpoints.connect))
     try:

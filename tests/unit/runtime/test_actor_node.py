@@ -214,3 +214,31 @@ def test_the_serial_loop_builds_its_actor_without_the_silence_rule(monkeypatch, 
         cfg, tmp_path / "run", out=open(tmp_path / "log", "w"), should_stop=lambda: True
     )
     assert built == [None]
+
+
+def test_an_actor_without_a_learner_says_so_at_once_and_every_30_s_with_its_endpoint(caplog):
+    import logging
+
+    now = [1000.0]
+    bus = LocalBus()
+    actor = Actor(FakeEnv(), ShapedPolicy(), FakeExpert(), actor_id=4, chunk_transitions=5, seed=0)
+    node = ActorNode("node", bus, actor, endpoint="tcp/10.0.0.5:7447", clock=lambda: now[0])
+    token = None
+    try:
+        with caplog.at_level(logging.INFO, logger="dclpp"):
+            for dt in (0.0, 1.0, 28.0, 1.5, 10.0, 20.0):  # t = 0, 1, 29, 30.5, 40.5, 60.5 s
+                now[0] += dt
+                node.poll()
+            token = bus.declare_alive(KEYS.alive("learner", 0))
+            now[0] += 60.0
+            node.poll()  # the learner is up: no more notices
+        waiting = [r.getMessage() for r in caplog.records if "waiting for a learner" in r.msg]
+        assert waiting == [
+            "actor 4: waiting for a learner of run 'node' on tcp/10.0.0.5:7447 (0 s so far)",
+            "actor 4: waiting for a learner of run 'node' on tcp/10.0.0.5:7447 (30 s so far)",
+            "actor 4: waiting for a learner of run 'node' on tcp/10.0.0.5:7447 (60 s so far)",
+        ]
+    finally:
+        if token is not None:
+            token.close()
+        bus.close()
