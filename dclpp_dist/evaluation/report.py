@@ -137,6 +137,15 @@ def _table(head: list[str], lines: list[list[str]], align: str = "") -> str:
     )
 
 
+def _last5_cell(row: dict[str, Any]) -> str:
+    """The last-5 mean, saying how many checkpoints it averages where a run has fewer than 5."""
+    counts = sorted({n for _, n in row["last5"].values()})
+    if not counts or counts == [LAST_K]:
+        return _pct(row["last5_mean"])
+    span = f"{counts[0]}" if len(counts) == 1 else f"{counts[0]}–{counts[-1]}"
+    return f"{_pct(row['last5_mean'])} (of {span})"
+
+
 def markdown_table(rows: list[dict[str, Any]]) -> str:
     """Table I in Markdown: a column per seed seen in any run ("—" where an arm lacks it)."""
     seeds = sorted({s for row in rows for s in [*row["seeds"], *row.get("unevaluated_seeds", ())]})
@@ -158,7 +167,7 @@ def markdown_table(rows: list[dict[str, Any]]) -> str:
                 row["label"],
                 *(_seed_cell(row, s) for s in seeds),
                 across,
-                _pct(row["last5_mean"]),
+                _last5_cell(row),
                 str(row["n_seeds"]),
                 steps,
             ]

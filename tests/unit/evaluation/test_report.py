@@ -108,12 +108,12 @@ def test_markdown_table_lines(runs):
         "| Arm | Seed 1 | Seed 3 | Across seeds | Last 5 (mean) | n seeds | Env steps |"
     )
     assert lines[2] == (
-        "| Range (E3) | 42.0 [32.8, 51.8] | 42.0 [32.8, 51.8] | 42.0 (range 42.0–42.0) | 32.3 "
-        "| 2 | 30,000 |"
+        "| Range (E3) | 42.0 [32.8, 51.8] | 42.0 [32.8, 51.8] | 42.0 (range 42.0–42.0) "
+        "| 32.3 (of 3) | 2 | 30,000 |"
     )
     assert lines[3] == (
         "| Clearance (B0) | 64.0 [54.2, 72.7] | 76.0 [66.8, 83.3] | 70.0 (range 64.0–76.0) "
-        "| 53.3 | 2 | 30,000 |"
+        "| 53.3 (of 3) | 2 | 30,000 |"
     )
     assert len(lines) == 4
 
@@ -121,7 +121,10 @@ def test_markdown_table_lines(runs):
 def test_seed_missing_from_one_variant_and_single_seed(tmp_path, runs):
     extra = write_run(tmp_path / "g2_seed7", "g2", 7, (50, 70), steps=(10_000, 20_000))
     table = markdown_table(table_rows(load_runs([*runs, extra])))
-    assert "| Oracle motion (G2) | — | — | 70.0 [60.4, 78.1] | 70.0 (1 seed) | 60.0 | 1 |" in table
+    assert (
+        "| Oracle motion (G2) | — | — | 70.0 [60.4, 78.1] | 70.0 (1 seed) | 60.0 (of 2) | 1 |"
+        in table
+    )
     assert "| Range (E3) | 42.0 [32.8, 51.8] | 42.0 [32.8, 51.8] | — |" in table
 
 
