@@ -19,8 +19,8 @@ def register(subparsers) -> None:
         "observation exactly as training does, runs the ONNX policy and publishes "
         "the velocity command on <prefix>/cmd_vel for every scan. Without a scan "
         "for --scan-timeout-s, or without odometry or goal, it publishes zero "
-        "velocity and says why on <prefix>/status. The wire format is in the "
-        "README (Deploy).",
+        "velocity and says why on <prefix>/status. The wire format is in "
+        "docs/deploy.md.",
     )
     parser.add_argument(
         "--policy",

@@ -7,7 +7,7 @@ does it on a thread of its own, so the training thread only sequences and insert
 under one GIL that cost more than it saved (likely: the thread takes the GIL each time a torch
 op of the training thread releases it, and the training thread then waits for it back). With
 the learner on a core of its own and a 10,000 t/s fleet, updates ran at 0.75-0.78 of the learner
-alone with the thread and 0.83-0.92 inline (`bench fleet`, README "Scaling"). Both hand out
+alone with the thread and 0.83-0.92 inline (`bench fleet`, docs/performance.md). Both hand out
 `Ingested` items in arrival order.
 
     ingest = IngestThread(subscription, decode_frame_fn)

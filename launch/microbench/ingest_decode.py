@@ -3,7 +3,7 @@ chunk of b0's shapes, without and with HMAC.
 
     MPLBACKEND=Agg python launch/microbench/ingest_decode.py
 
-The figure behind README "Scaling": decoding between updates costs ~5 us per transition, far
+The figure behind docs/performance.md (Scaling): decoding between updates costs ~5 us per transition, far
 less than the update time the ingest thread cost under the GIL.
 """
 

@@ -201,7 +201,7 @@ def test_drive_keys():
             DriveKeys(bad)
 
 
-# The robot-side bridge of the README (Deploy), with nothing but struct, json and numpy.
+# The robot-side bridge of docs/deploy.md, with nothing but struct, json and numpy.
 def bridge_frame(kind, meta, arrays=()):
     """arrays: (name, numpy array) pairs, little-endian, C order."""
     descriptors, data = [], b""
