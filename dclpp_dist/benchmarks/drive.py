@@ -95,6 +95,8 @@ def _lockstep(bus, keys, robot, checkpoint: Path, n_tasks: int, drive) -> dict:
     tasks = select_tasks(n_tasks)
     got = play_lockstep(bus, keys, robot, tasks, drive=drive)
     expected = evaluate_checkpoint(checkpoint, tasks=n_tasks, workers=1, write=False)["episodes"]
+    from dclpp_dist.evaluation.metrics import outcome
+
     fields = ("steps", "arrived", "collided", "left_world", "truncated")
     equal = [
         all(g[k] == e[k] for k in fields)
@@ -104,6 +106,11 @@ def _lockstep(bus, keys, robot, checkpoint: Path, n_tasks: int, drive) -> dict:
     return {
         "tasks": n_tasks,
         "equal_to_evaluate": int(sum(equal)),
+        # A trained policy's closed loop amplifies onnxruntime's <= 1e-5 action rounding into
+        # other paths (launch/diagnostics/drive_agreement.py): the outcome is what must agree.
+        "same_outcome_as_evaluate": int(
+            sum(outcome(g) == outcome(e) for g, e in zip(got, expected))
+        ),
         "max_path_length_diff_m": max(
             abs(g["path_length_m"] - e["path_length_m"]) for g, e in zip(got, expected)
         ),
@@ -161,4 +168,25 @@ def run(args: argparse.Namespace) -> int:
             stop_drive(drive)
             bus.close()
     print_json(result)
+    print(summary_line(result), file=sys.stderr)  # stdout's last line stays the JSON object
     return 0
+
+
+def summary_line(result: dict) -> str:
+    """One line a person reads under the JSON."""
+    lat = result.get("latency_ms") or {}
+    parts = [
+        f"bench drive ({result['variant']}, step {result['checkpoint_step']}): "
+        f"{result['answered']}/{result['scans']} scans answered at {result['rate_hz']:g} Hz"
+    ]
+    if lat:
+        parts.append(f"latency p50 {lat['p50']:.1f} ms, p99 {lat['p99']:.1f} ms")
+    parts.append(f"{result['late']} late, {sum(result['stops'].values())} safety stops")
+    lock = result.get("lockstep")
+    if lock:
+        parts.append(
+            f"lock-step: {lock['same_outcome_as_evaluate']}/{lock['tasks']} tasks with "
+            f"evaluate's outcome, {lock['equal_to_evaluate']}/{lock['tasks']} also on its path "
+            f"(largest path-length difference {lock['max_path_length_diff_m']:.4f} m)"
+        )
+    return "; ".join(parts)

@@ -213,7 +213,7 @@ def load_run(run_dir: str | Path) -> RunResults:
 
 
 def _results(d, variant, seed, evals, log, stored) -> RunResults:
-    arm, label = run_arm(d, variant)
+    arm, label = arm_of_config(stored, variant)
     try:
         target = int(stored["run"]["env_steps"])
     except (KeyError, TypeError, ValueError):

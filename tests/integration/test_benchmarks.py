@@ -87,3 +87,14 @@ def test_soak_bounds_the_memory_growth_of_learner_and_actor(tmp_path):
     assert result["learner_updates"]["end"] - result["learner_updates"]["start"] >= 30, result
     for name, p in processes.items():
         assert p["growth_pct_replay_adjusted"] <= SOAK_GROWTH_BOUND_PCT, (name, p)
+
+
+def test_bench_drive_prints_its_json_last_and_a_summary_under_it(tmp_path):
+    pytest.importorskip("onnxruntime")
+    result = run_bench(["drive", "--scans", "20", "--rate-hz", "20", "--lockstep", "2"], tmp_path)
+    lock = result["lockstep"]
+    assert lock["tasks"] == 2 and result["scans"] == 20
+    # An untrained checkpoint's loop: ONNX rounding does not move it off evaluate's outcome.
+    assert lock["same_outcome_as_evaluate"] == 2 and lock["equal_to_evaluate"] <= 2
+    err = (tmp_path / "stderr.log").read_text().strip().splitlines()
+    assert err[-1].startswith("bench drive (b0, step 0): ") and "lock-step: 2/2" in err[-1]
