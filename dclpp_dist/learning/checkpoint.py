@@ -61,7 +61,7 @@ def latest_checkpoint(run_dir: str | Path) -> Path | None:
     return found[-1] if found else None
 
 
-def _load_failure(exc: Exception, limit: int = 100) -> str:
+def load_failure_reason(exc: Exception, limit: int = 100) -> str:
     """torch's reason in a few whole words: its messages run to pages, and pickle's are a bare
     opcode number ("101")."""
     kind = type(exc).__name__
@@ -82,7 +82,7 @@ def load_checkpoint(path: str | Path, expected_variant: str | None = None) -> di
         data = torch.load(p, map_location="cpu", weights_only=True)
     except Exception as exc:  # torch raises many types for corrupt files
         raise UserError(
-            f"{p}: not a readable checkpoint ({_load_failure(exc)}); expected a "
+            f"{p}: not a readable checkpoint ({load_failure_reason(exc)}); expected a "
             f"checkpoints/step_N.pt written by `dclpp-dist train`"
         ) from None
     if not isinstance(data, dict) or any(k not in data for k in REQUIRED_KEYS):

@@ -101,3 +101,29 @@ def test_the_checker_sees_an_upward_import(tmp_path, monkeypatch, source, target
     assert upward_imports() == [
         f"dclpp_dist.{source}.bad:2 ({source}) imports dclpp_dist.{target}.x ({target})"
     ]
+
+
+def private_imports(roots: list[Path]) -> list[str]:
+    """`from dclpp_dist... import _name` in any file below `roots` (tests, scripts)."""
+    found = []
+    for root in roots:
+        for path in sorted(root.rglob("*.py")):
+            for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+                if isinstance(node, ast.ImportFrom) and (node.module or "").startswith(
+                    "dclpp_dist"
+                ):
+                    found += [
+                        f"{path.relative_to(root.parent)}: {node.module}.{a.name}"
+                        for a in node.names
+                        if a.name.startswith("_") and not a.name.startswith("__")
+                    ]
+    return found
+
+
+def test_nothing_outside_the_package_imports_a_private_name(tmp_path):
+    repo = PACKAGE.parent
+    assert private_imports([repo / "tests", repo / "launch"]) == []
+    # ... and the check sees one:
+    (tmp_path / "t").mkdir()
+    (tmp_path / "t" / "x.py").write_text("from dclpp_dist.config import _coerce, load_config\n")
+    assert private_imports([tmp_path / "t"]) == ["t/x.py: dclpp_dist.config._coerce"]

@@ -66,12 +66,12 @@ def test_corrupt_foreign_and_mismatched_are_user_errors(tmp_path):
 
 def test_a_foreign_file_is_named_in_whole_words_for_export_evaluate_and_render(tmp_path, capsys):
     from dclpp_dist.cli import main
-    from dclpp_dist.learning.checkpoint import _load_failure
+    from dclpp_dist.learning.checkpoint import load_failure_reason
 
     long = RuntimeError("[enforce fail at inline_container.cc:180] " + "word " * 60)
-    reason = _load_failure(long)
+    reason = load_failure_reason(long)
     assert len(reason) <= 120 and reason.endswith("word …") and "\n" not in reason
-    assert _load_failure(KeyError(101)) == "KeyError"  # pickle's bare opcode says nothing
+    assert load_failure_reason(KeyError(101)) == "KeyError"  # pickle's bare opcode says nothing
     text = tmp_path / "notes.pt"
     text.write_text("hello\n")
     for argv in (["export", str(text), "--out", str(tmp_path / "p.onnx")], ["evaluate", str(text)]):
