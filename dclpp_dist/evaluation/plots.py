@@ -23,6 +23,11 @@ def mean_curve(curves: Sequence[Curve]) -> list[tuple[int, float]]:
     return [(step, sum(m[step] for m in maps) / len(maps)) for step in common]
 
 
+def legend_label(name: str, n_seeds: int) -> str:
+    """'E3 (1 seed)' or 'E3 (mean of 3 seeds)': one seed's line is no mean."""
+    return f"{name} (1 seed)" if n_seeds == 1 else f"{name} (mean of {n_seeds} seeds)"
+
+
 def plot_success_curves(
     curves: Mapping[str, Mapping[int, Curve]],
     path: str | Path,
@@ -56,8 +61,7 @@ def plot_success_curves(
                 ys,
                 color=colour,
                 linewidth=2.6,
-                label=f"{labels.get(variant, variant)} "
-                + ("(1 seed)" if len(runs) == 1 else f"(mean of {len(runs)} seeds)"),
+                label=legend_label(labels.get(variant, variant), len(runs)),
             )
     ax.set_xlabel("environment steps")
     ax.set_ylabel("success on validation tasks (%)")
