@@ -22,7 +22,8 @@ services:
   learner:
     network_mode: host
     command: ["learner", "--auto-resume", "--connect", "tcp/127.0.0.1:${DCLPP_ROUTER_PORT:-7447}",
-              "--listen", "tcp/127.0.0.1:0", "--run-dir", "/runs/default",
+              "--listen", "tcp/127.0.0.1:0", "--run-dir", "/runs/${DCLPP_RUN_ID:-default}",
+              "--run-id", "${DCLPP_RUN_ID:-default}",
               "--config", "${DCLPP_CONFIG:-configs/b0.yaml}"]
     depends_on:
       - router-loopback
@@ -30,6 +31,7 @@ services:
   actor:
     network_mode: host
     command: ["actor", "--connect", "tcp/127.0.0.1:${DCLPP_ROUTER_PORT:-7447}", "--actors", "1",
-              "--actor-id-base", "auto", "--config", "${DCLPP_CONFIG:-configs/b0.yaml}"]
+              "--actor-id-base", "auto", "--run-id", "${DCLPP_RUN_ID:-default}",
+              "--config", "${DCLPP_CONFIG:-configs/b0.yaml}"]
     depends_on:
       - router-loopback

@@ -30,7 +30,8 @@ services:
     <<: *dclpp-image
     # Reached through the router only: its own listener stays on its loopback.
     command: ["learner", "--auto-resume", "--connect", "tcp/router:7447",
-              "--listen", "tcp/127.0.0.1:0", "--run-dir", "/runs/default",
+              "--listen", "tcp/127.0.0.1:0", "--run-dir", "/runs/${DCLPP_RUN_ID:-default}",
+              "--run-id", "${DCLPP_RUN_ID:-default}",
               "--config", "${DCLPP_CONFIG:-configs/b0.yaml}"]
     depends_on:
       - router
@@ -45,7 +46,7 @@ services:
     <<: *dclpp-image
     # `auto`: actor ids from host name and container id, distinct for every replica.
     command: ["actor", "--connect", "tcp/router:7447", "--actors", "1", "--actor-id-base", "auto",
-              "--config", "${DCLPP_CONFIG:-configs/b0.yaml}"]
+              "--run-id", "${DCLPP_RUN_ID:-default}", "--config", "${DCLPP_CONFIG:-configs/b0.yaml}"]
     depends_on:
       - router
     restart: on-failure

@@ -166,6 +166,8 @@ class LearnerNode:
         self._members: set[int] = set()
         self._members_generation: int | None = None
         self._departed: set[int] = set()
+        self._other_learners: set[Any] = set()
+        """Epochs of other learners heard publishing status in this run (warned once each)."""
         self.recent_outcomes: collections.deque = collections.deque(maxlen=RECENT_EPISODES)
         self.recent_lag: collections.deque = collections.deque(maxlen=1000)
         self.paused = False
@@ -347,11 +349,22 @@ class LearnerNode:
                     pause=self.paused,
                     learner_updates=self.learner.updates,
                     learner_inserts=self.env_steps,
-                    run_finished=self.finished,
+                    run_finished=self.run_finished,
                 ),
                 secret=self.secret,
             ),
         )
+
+    @property
+    def run_finished(self) -> bool:
+        """The run reached its env-step target: what control and status call `run_finished`.
+
+        Not after a non-finite stop (`failed`), which also ends this loop (`finished`): actors
+        told `run_finished` exit 0, and no restart policy (compose's `on-failure`, the local
+        pool's) brings back a process that exited 0, so the learner a policy restarts would find
+        none. They wait for the next learner instead, as for any learner that did not finish.
+        """
+        return self.finished and self.failed is None
 
     def update_membership(self) -> set[int]:
         """Ids of the actors alive now; an id that left and came back counts as a restart.
@@ -397,6 +410,8 @@ class LearnerNode:
         the tail loss."""
         while (item := self._statuses.try_recv()) is not None:
             m = decode_status(item[1])
+            if m is not None and m["role"] == "learner":
+                self._check_other_learner(m)
             if m is None or m["role"] != "actor" or not isinstance(m.get("incarnation"), int):
                 continue  # the learner's own, or an actor that predates the field
             self.ledger.on_status(int(m["id"]), m["incarnation"], int(m["transitions_sent"]))
@@ -413,6 +428,30 @@ class LearnerNode:
                 self.transitions_lost,
             )
         return change
+
+    def _check_other_learner(self, m: dict[str, Any]) -> None:
+        """Warn (once per incarnation) when a learner other than this one publishes in the run.
+
+        Two learners on one run id and one network share every key: each inserts the other's
+        actors' chunks and the actors take weights from both lineages. Two compose stacks on
+        the host network with the same run id and router port do this (the second router
+        cannot bind, so the second stack joins the first's router).
+        """
+        epoch = m.get("policy_epoch")
+        if epoch == self.epoch or epoch in self._other_learners:
+            return
+        self._other_learners.add(epoch)
+        log.warning(
+            "another learner is publishing in run %r (host %s, pid %s, epoch %s; this one is "
+            "epoch %d): both take every actor's transitions and the actors take weights from "
+            "both; give each run its own --run-id (compose: DCLPP_RUN_ID) and, on one host "
+            "network, its own router port (DCLPP_ROUTER_PORT)",
+            self.keys.run_id,
+            m.get("host"),
+            m.get("pid"),
+            epoch,
+            self.epoch,
+        )
 
     def actors_alive(self) -> int:
         return len(self.update_membership())
@@ -442,7 +481,7 @@ class LearnerNode:
             warm_start_done=self.warm_start_done,
             actor_restarts=self.actor_restarts,
             paused_collection=self.paused,
-            run_finished=self.finished,
+            run_finished=self.run_finished,
             rejected_by_reason=dict(self.rejected_by_reason),
         )
 

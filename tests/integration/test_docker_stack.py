@@ -75,10 +75,15 @@ def run(argv, timeout_s=STEP_TIMEOUT_S, env=None, check=True) -> subprocess.Comp
 class Stack:
     """`docker compose` with our two files, one project name and the router's port."""
 
-    def __init__(self, project: str, port: int):
+    def __init__(self, project: str, port: int, config: str | None = CONFIG):
+        """`config` None: the stack a user starts, with compose.yaml's default config."""
         self.project, self.port = project, port
         self.deadline = time.monotonic() + STACK_BUDGET_S
-        self.env = dict(os.environ, DCLPP_ROUTER_PORT=str(port), DCLPP_CONFIG=CONFIG)
+        # Each stack its own run id: two stacks on one host network never share a key.
+        self.env = dict(os.environ, DCLPP_ROUTER_PORT=str(port), DCLPP_RUN_ID=project)
+        self.env.pop("DCLPP_CONFIG", None)
+        if config is not None:
+            self.env["DCLPP_CONFIG"] = config
         self.base = [*compose_command(), "-p", project, *COMPOSE_FILES]
 
     def left_s(self, timeout_s: float) -> float:
@@ -160,6 +165,41 @@ def image():
     }
 
 
+DEFAULT_CONFIG_UPDATES = 1500
+"""Past where the old default (eq. 5's eps = 1e-8) stopped on a non-finite critic state (300-500
+updates), which told every actor `run_finished`: they exited 0, `restart: on-failure` left them
+down, and the restarted learner saw `actors 0` for good."""
+
+
+def test_default_stack_trains_past_the_warm_start(image, free_port):
+    """The stack a user starts: compose.yaml's default config (configs/b0.yaml), 3 actors."""
+    stack = Stack(f"dclpp-default-{os.getpid()}", free_port(), config=None)
+    figures = {}
+    try:
+        t0 = time.monotonic()
+        stack("up", "-d", "--scale", "actor=3")
+        seen = stack.wait_for_learner(
+            lambda m: m["updates"] >= DEFAULT_CONFIG_UPDATES and m["actors_alive"] == 3,
+            900,
+            f"default config: {DEFAULT_CONFIG_UPDATES} updates with 3 actors alive",
+        )
+        figures = {k: seen[k] for k in ("updates", "env_steps", "actors_alive", "run_finished")}
+        figures["up_to_updates_s"] = round(time.monotonic() - t0, 1)
+        assert not seen["run_finished"]
+        learner_log = stack("logs", "--no-color", "learner", timeout_s=120).stdout
+        assert "training stopped" not in learner_log, learner_log[-3000:]
+        restarts = int(
+            run(
+                ["docker", "inspect", "-f", "{{.RestartCount}}", *stack.container_ids("learner")]
+            ).stdout.split()[0]
+        )
+        assert restarts == 0, f"the learner restarted {restarts} times:\n{learner_log[-3000:]}"
+    finally:
+        down = stack.cleanup()
+        print("docker default stack figures: " + json.dumps(figures), flush=True)
+    assert down.returncode == 0, down.stderr[-2000:]
+
+
 def test_stack_trains_survives_an_actor_kill_and_resumes_after_down_up(image, free_port):
     stack = Stack(f"dclpp-test-{os.getpid()}", free_port())
     figures = {"image": image, "compose": " ".join(compose_command())}
@@ -236,7 +276,7 @@ def test_stack_trains_survives_an_actor_kill_and_resumes_after_down_up(image, fr
             "up_to_rising_s": round(time.monotonic() - t_up, 1),
         }
         learner_log = stack("logs", "--no-color", "learner", timeout_s=120).stdout
-        assert "--auto-resume: continuing the run in /runs/default" in learner_log
+        assert f"--auto-resume: continuing the run in /runs/{stack.project}" in learner_log
     finally:
         down = stack.cleanup()
         left = run(

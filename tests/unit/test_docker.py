@@ -98,6 +98,20 @@ def test_services_and_volume():
         assert argv[argv.index("--connect") + 1] == "tcp/router:7447"
 
 
+@pytest.mark.parametrize("doc", [compose, loopback])
+def test_each_stack_has_its_own_run_id(doc):
+    """Learner and actors take the run id (and the learner its run dir) from DCLPP_RUN_ID: two
+    stacks with their own DCLPP_RUN_ID share no key expression, even on one router."""
+    services = doc()["services"]
+    for name in ("learner", "actor"):
+        argv = [interpolate(a, {"DCLPP_RUN_ID": "stack-b"}) for a in argv_of(services[name])]
+        assert argv[argv.index("--run-id") + 1] == "stack-b", name
+        default = [interpolate(a) for a in argv_of(services[name])]
+        assert default[default.index("--run-id") + 1] == "default", name
+    argv = [interpolate(a, {"DCLPP_RUN_ID": "stack-b"}) for a in argv_of(services["learner"])]
+    assert argv[argv.index("--run-dir") + 1] == "/runs/stack-b"
+
+
 def test_loopback_override_is_valid_and_only_changes_endpoints():
     errors = list(validator().iter_errors(loopback()))
     assert not errors, [e.message for e in errors]

@@ -128,6 +128,65 @@ def test_nonfinite_optimiser_state_stops_the_run_and_keeps_the_last_good_checkpo
     assert (tmp_path / "checkpoints" / "step_000000000.health.json").is_file()
 
 
+def _last(sub):
+    item = None
+    while (nxt := sub.try_recv()) is not None:
+        item = nxt
+    return item[1]
+
+
+@pytest.mark.parametrize("how", ["target reached", "non-finite stop"])
+def test_actors_are_told_the_run_finished_only_when_it_reached_its_target(tmp_path, how):
+    """A non-finite stop ends the learner's loop (`finished`) but not the run: actors told
+    `run_finished` exit 0, which compose's `restart: on-failure` never restarts, so the learner
+    it restarts found no actor (seen: `actors 0`, 0 env steps, for good)."""
+    from dclpp_dist.runtime.status import decode_status
+    from dclpp_dist.transport.messages import decode_control
+
+    node, bus = _node_with_data(tmp_path)
+    control = bus.subscribe(node.keys.control(), capacity=8)
+    status = bus.subscribe(node.keys.status("learner", 0), capacity=8)
+    try:
+        if how == "target reached":
+            node.finished = True
+        else:
+            node.poll()
+            _poison(node.learner)
+            for _ in range(2 * LOG_EVERY_UPDATES):
+                node.poll()
+                if node.finished:
+                    break
+            assert node.finished and node.failed is not None
+        node.close(final_checkpoint=True)
+        expected = how == "target reached"
+        assert node.run_finished is expected
+        assert decode_control(_last(control)).run_finished is expected
+        assert decode_status(_last(status))["run_finished"] is expected
+    finally:
+        bus.close()
+
+
+def test_another_learner_publishing_in_the_run_is_warned_about_once(tmp_path, caplog):
+    """Two stacks with one run id on one router: each learner hears the other's status."""
+    from dclpp_dist.runtime.status import StatusPublisherState, encode_status
+
+    node, bus = _node_with_data(tmp_path)
+    other = StatusPublisherState(run_id=node.keys.run_id, role="learner", id=0, pid=4242)
+    try:
+        node.publish_status()  # its own status: no warning
+        for _ in range(3):
+            fields = dict(node.status_fields(), policy_epoch=node.epoch - 5)
+            bus.put(node.keys.status("learner", 0), encode_status(other.message(**fields)))
+            with caplog.at_level("WARNING", logger="dclpp.learner"):
+                node.read_ledger()
+        warned = [r.getMessage() for r in caplog.records if "another learner" in r.getMessage()]
+        assert len(warned) == 1, warned
+        assert "pid 4242" in warned[0] and "DCLPP_RUN_ID" in warned[0]
+    finally:
+        node.close(final_checkpoint=False)
+        bus.close()
+
+
 def test_stop_on_nonfinite_false_lets_the_run_go_on(tmp_path):
     node, bus = _node_with_data(tmp_path, ["run.stop_on_nonfinite=false"])
     try:
