@@ -23,7 +23,13 @@ from dclpp_dist.learning.checkpoint import save_checkpoint
 from dclpp_dist.learning.replay import drain_prefetch
 from dclpp_dist.runtime.ingest import Ingested, IngestThread, Inline
 from dclpp_dist.runtime.progress import Start, log_run_scalars
-from dclpp_dist.runtime.status import RateMeter, StatusPublisherState, decode_status, encode_status
+from dclpp_dist.runtime.status import (
+    RateMeter,
+    StatusError,
+    StatusPublisherState,
+    encode_status,
+    read_status,
+)
 from dclpp_dist.transport.codec import CodecError
 from dclpp_dist.transport.keys import KeyFormatError, Keys
 from dclpp_dist.transport.messages import (
@@ -206,7 +212,7 @@ class LearnerNode:
     def _reject(self, reason: str, key: str) -> None:
         self.messages_rejected += 1
         self.rejected_by_reason[reason] += 1
-        log.warning("rejected message on %s: %s", key, reason)
+        log.warning("rejected message on %s: %s", key[:200], reason)
 
     def _decode(self, key: str, payload: bytes) -> Ingested:
         """Parse, authenticate, validate, copy into tensors: the ingest thread's work."""
@@ -409,12 +415,7 @@ class LearnerNode:
         """Read the actors' newest statuses, judge departed streams; returns the change of
         the tail loss."""
         while (item := self._statuses.try_recv()) is not None:
-            m = decode_status(item[1])
-            if m is not None and m["role"] == "learner":
-                self._check_other_learner(m)
-            if m is None or m["role"] != "actor" or not isinstance(m.get("incarnation"), int):
-                continue  # the learner's own, or an actor that predates the field
-            self.ledger.on_status(int(m["id"]), m["incarnation"], int(m["transitions_sent"]))
+            self._on_status(*item)
 
         def next_index(actor_id: int, incarnation: int) -> int | None:
             expected = self.tracker.expected(actor_id, incarnation)
@@ -452,6 +453,30 @@ class LearnerNode:
             epoch,
             self.epoch,
         )
+
+    def _on_status(self, key: str, payload: bytes) -> None:
+        """One received status into the ledger: every field checked, a bad one counted as
+        rejected (never raised); the actor's id is the key's."""
+        try:
+            role, ident = self.keys.parse_status(key)
+        except KeyFormatError:
+            self._reject("bad_key", key)
+            return
+        try:
+            m = read_status(payload)
+        except StatusError as exc:
+            self._reject(exc.reason, key)
+            return
+        if role == "learner" and m["role"] == role and m["run_id"] == self.keys.run_id:
+            self._check_other_learner(m)
+        if role != "actor":
+            return  # a learner's: its own, or another's (warned about above)
+        if m["role"] != role or m["id"] != ident or m["run_id"] != self.keys.run_id:
+            self._reject("key_mismatch", key)
+            return
+        if "incarnation" not in m:
+            return  # an actor that predates the field: its stream cannot be named
+        self.ledger.on_status(ident, m["incarnation"], m["transitions_sent"])
 
     def actors_alive(self) -> int:
         return len(self.update_membership())

@@ -2,16 +2,24 @@
 
 Every process publishes a UTF-8 JSON object on `dclpp/<run_id>/status/<role>/<id>` at least once
 per second. The field lists below are the fixed contract other tools are built against.
+
+Received statuses are input from the network: `read_status` checks the type and range of every
+field it knows (`FIELD_RULES`; unknown fields are ignored, so that fields can be added) and
+raises `StatusError(reason)` for anything else; `decode_status` is the same, None for invalid.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import os
 import socket
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
+
+from dclpp_dist.transport.keys import MAX_ID, valid_run_id
 
 STATUS_SCHEMA = 1
 COMMON_FIELDS = ("schema", "run_id", "role", "id", "host", "pid", "time", "uptime_s")
@@ -88,18 +96,148 @@ def encode_status(message: dict[str, Any]) -> bytes:
     return json.dumps(message, sort_keys=True).encode("utf-8")
 
 
-def decode_status(payload: bytes) -> dict[str, Any] | None:
-    """A status object with every required field, or None for anything else."""
+MAX_STATUS_BYTES = 64 * 1024
+"""A larger status payload is refused unread (a real one is under 2 KB)."""
+MAX_COUNT = 2**63 - 1
+STATUS_REASONS = ("oversized", "bad_json", "unknown_schema", "bad_status")
+"""Every `StatusError.reason`."""
+
+
+class StatusError(ValueError):
+    """A received status that is not a valid status object; `reason` is one of STATUS_REASONS."""
+
+    def __init__(self, reason: str, detail: str = ""):
+        super().__init__(f"{reason}: {detail}" if detail else reason)
+        self.reason = reason
+        self.detail = detail
+
+
+def _integer(low: int, high: int = MAX_COUNT) -> Callable[[Any], bool]:
+    def ok(v: Any) -> bool:
+        return isinstance(v, int) and not isinstance(v, bool) and low <= v <= high
+
+    return ok
+
+
+def _number(low: float = -math.inf, high: float = math.inf) -> Callable[[Any], bool]:
+    def ok(v: Any) -> bool:
+        return (
+            isinstance(v, (int, float))
+            and not isinstance(v, bool)
+            and math.isfinite(v)
+            and low <= v <= high
+        )
+
+    return ok
+
+
+def _text(max_chars: int) -> Callable[[Any], bool]:
+    return lambda v: isinstance(v, str) and len(v) <= max_chars
+
+
+def _flag(v: Any) -> bool:
+    return isinstance(v, bool)
+
+
+def _reasons(v: Any) -> bool:
+    return (
+        isinstance(v, dict)
+        and len(v) <= 256
+        and all(_text(64)(k) and _integer(0)(n) for k, n in v.items())
+    )
+
+
+_COUNT = _integer(0)
+_RATE = _number()
+COMMON_RULES: dict[str, Callable[[Any], bool]] = {
+    "schema": lambda v: v == STATUS_SCHEMA and not isinstance(v, bool),
+    "run_id": valid_run_id,
+    "role": lambda v: v in ROLE_FIELDS,
+    "id": _integer(0, MAX_ID),
+    "host": _text(255),
+    "pid": _integer(0, 2**32),
+    "time": _number(),
+    "uptime_s": _number(0.0),
+}
+FIELD_RULES: dict[str, dict[str, Callable[[Any], bool]]] = {
+    "actor": {
+        "env_steps": _COUNT,
+        "env_steps_per_s": _RATE,
+        "episodes": _COUNT,
+        "policy_version": _integer(-1),
+        "transitions_sent": _COUNT,
+        "mode": _text(32),
+        # Extras: checked when present.
+        "policy_epoch": _COUNT,
+        "task_seed": lambda v: v is None or _integer(-MAX_COUNT)(v),
+        "incarnation": _integer(0, 2**64 - 1),
+        "paused": _flag,
+        "learner_alive": _flag,
+        "learner_silent": _flag,
+        "weights_rejected": _COUNT,
+        "control_rejected": _COUNT,
+    },
+    "learner": {
+        "updates": _COUNT,
+        "updates_per_s": _RATE,
+        "env_steps": _COUNT,
+        "transitions_per_s": _RATE,
+        "replay_size": _COUNT,
+        "policy_version": _integer(-1),
+        "actors_alive": _COUNT,
+        "transitions_lost": _COUNT,
+        "messages_rejected": _COUNT,
+        "utd_ratio": _RATE,
+        "policy_lag_mean": _RATE,
+        # Extras: checked when present.
+        "policy_epoch": _COUNT,
+        "utd_lag_updates": _RATE,
+        "utd_error_buffer_updates": _RATE,
+        "episodes": _COUNT,
+        "success_rate_recent": _number(0.0, 1.0),
+        "warm_start_done": _flag,
+        "actor_restarts": _COUNT,
+        "paused_collection": _flag,
+        "run_finished": _flag,
+        "rejected_by_reason": _reasons,
+    },
+}
+"""Per role: the check of every field this build knows (the contract's and the extras)."""
+
+
+def read_status(payload: bytes) -> dict[str, Any]:
+    """The status object in `payload`, every known field type- and range-checked; StatusError
+    naming the first problem otherwise. Fields this build does not know are kept unchecked."""
+    raw = bytes(payload)
+    if len(raw) > MAX_STATUS_BYTES:
+        raise StatusError("oversized", f"{len(raw)} bytes > {MAX_STATUS_BYTES}")
     try:
-        obj = json.loads(bytes(payload).decode("utf-8"))
-    except (UnicodeDecodeError, ValueError):
-        return None
-    if not isinstance(obj, dict) or obj.get("schema") != STATUS_SCHEMA:
-        return None
-    role_fields = ROLE_FIELDS.get(obj.get("role"))
-    if role_fields is None or any(f not in obj for f in COMMON_FIELDS + role_fields):
-        return None
+        obj = json.loads(raw.decode("utf-8"))
+    except (UnicodeDecodeError, ValueError, RecursionError):
+        raise StatusError("bad_json") from None
+    if not isinstance(obj, dict):
+        raise StatusError("bad_json", "not a JSON object")
+    if obj.get("schema") != STATUS_SCHEMA or isinstance(obj.get("schema"), bool):
+        raise StatusError("unknown_schema", f"schema {str(obj.get('schema'))[:20]}")
+    role = obj.get("role")
+    if role not in ROLE_FIELDS:
+        raise StatusError("bad_status", f"role {str(role)[:20]!r}")
+    for name in COMMON_FIELDS + ROLE_FIELDS[role]:
+        if name not in obj:
+            raise StatusError("bad_status", f"{name} missing")
+    rules = {**COMMON_RULES, **FIELD_RULES[role]}
+    for name, ok in rules.items():
+        if name in obj and not ok(obj[name]):
+            raise StatusError("bad_status", f"{name} = {str(obj[name])[:40]}")
     return obj
+
+
+def decode_status(payload: bytes) -> dict[str, Any] | None:
+    """A valid status object (`read_status`), or None for anything else."""
+    try:
+        return read_status(payload)
+    except StatusError:
+        return None
 
 
 def _fmt(value: Any, width: int) -> str:

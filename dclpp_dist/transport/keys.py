@@ -23,6 +23,9 @@ ROOT = "dclpp"
 ROLES = ("learner", "actor")
 LEARNER_ID = 0
 """The learner's id in `status/learner/<id>` and `alive/learner/<id>` (there is one learner)."""
+MAX_ID = 2**63 - 1
+"""Largest id a key may carry: a longer digit string is refused before int() (which raises a
+plain ValueError above 4300 digits, and would cost quadratic time below that)."""
 
 
 class KeyFormatError(ValueError):
@@ -41,16 +44,21 @@ def valid_run_id(run_id: str) -> bool:
 
 def _parse_id(text: str, key: str) -> int:
     # Canonical decimal only ("7", not "07" or "+7"), so that one process has one key.
-    if not (text.isascii() and text.isdigit()) or (len(text) > 1 and text[0] == "0"):
-        raise KeyFormatError(f"bad id {text!r} in key {key!r}")
+    if (
+        not (text.isascii() and text.isdigit())
+        or (len(text) > 1 and text[0] == "0")
+        or len(text) > len(str(MAX_ID))
+        or int(text) > MAX_ID
+    ):
+        raise KeyFormatError(f"bad id {text[:40]!r} in key {key[:200]!r}")
     return int(text)
 
 
 def _check_role_id(role: str, ident: int) -> None:
     if role not in ROLES:
         raise KeyFormatError(f"role must be one of {ROLES}, got {role!r}")
-    if isinstance(ident, bool) or not isinstance(ident, int) or ident < 0:
-        raise KeyFormatError(f"id must be an integer >= 0, got {ident!r}")
+    if isinstance(ident, bool) or not isinstance(ident, int) or not 0 <= ident <= MAX_ID:
+        raise KeyFormatError(f"id must be an integer in [0, 2^63), got {ident!r}")
     if role == "learner" and ident != LEARNER_ID:
         raise KeyFormatError(f"the learner's id is {LEARNER_ID}, got {ident!r}")
 
@@ -145,7 +153,7 @@ class Keys:
         head = f"{self.prefix}/{channel}/"
         parts = key[len(head) :].split("/") if key.startswith(head) else []
         if len(parts) != n or not all(parts):
-            raise KeyFormatError(f"not a {channel} key of run {self.run_id!r}: {key!r}")
+            raise KeyFormatError(f"not a {channel} key of run {self.run_id!r}: {key[:200]!r}")
         return parts
 
 
