@@ -245,6 +245,15 @@ def _load_unevaluated(d: Path, log: list[dict[str, Any]], stored: dict[str, Any]
             f"{d}: has checkpoints but no evaluation results; run `dclpp-dist evaluate {d}` first"
         )
     if not log:
+        inside = _run_dirs_inside(d)
+        if inside:
+            # `report results/`: a folder of runs, not a run. Name them rather than guess which
+            # belong in one table (results/ holds restarts and superseded runs side by side).
+            shown = " ".join(str(p) for p in inside[:4]) + (" ..." if len(inside) > 4 else "")
+            raise UserError(
+                f"{d}: a folder of {len(inside)} run directories, not a run; give the runs "
+                f"to report, e.g. `dclpp-dist report {shown}`"
+            )
         raise UserError(
             f"{d}: no evaluation results and no run log; is it a run directory? "
             f"(evaluate one with `dclpp-dist evaluate {d}`)"
@@ -257,6 +266,17 @@ def _load_unevaluated(d: Path, log: list[dict[str, Any]], stored: dict[str, Any]
             f"variant and seed it ran"
         ) from None
     return _results(d, variant, seed, [], log, stored)
+
+
+def _run_dirs_inside(d: Path) -> list[Path]:
+    """The direct subfolders of `d` that look like runs (a config.json or a run log)."""
+    if not d.is_dir():
+        return []
+    return sorted(
+        p
+        for p in d.iterdir()
+        if p.is_dir() and ((p / "config.json").is_file() or (p / "run_log.jsonl").is_file())
+    )
 
 
 def load_runs(run_dirs: list[str | Path]) -> list[RunResults]:

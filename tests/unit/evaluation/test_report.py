@@ -445,3 +445,19 @@ def test_the_largest_evaluation_of_a_checkpoint_is_used_and_its_task_count_shown
     (runs[0] / "checkpoints" / "step_000030000.eval.csv").unlink()
     table = markdown_table(table_rows(load_runs(runs)))
     assert "| Range (E3) | 70.0 [39.7, 89.2, 10 tasks] |" in table
+
+
+def test_a_folder_of_runs_is_not_a_run_and_the_error_names_the_runs_inside(tmp_path):
+    # `dclpp-dist report results/`: results/ holds runs (and other folders), it is not one.
+    folder = tmp_path / "results"
+    for name in ("e3_s1", "b0_s1"):
+        (folder / name).mkdir(parents=True)
+        (folder / name / "config.json").write_text(json.dumps(Config().to_dict()))
+    (folder / "baselines").mkdir()  # no config.json, no run log: not named
+    with pytest.raises(UserError, match="a folder of 2 run directories") as err:
+        load_runs([folder])
+    assert str(folder / "b0_s1") in str(err.value) and "baselines" not in str(err.value)
+    # An empty folder is still told it is no run directory.
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(UserError, match="is it a run directory"):
+        load_runs([tmp_path / "empty"])
