@@ -117,6 +117,8 @@ class Stack:
                 "status",
                 "--connect",
                 f"tcp/127.0.0.1:{self.port}",
+                "--run-id",
+                self.project,  # the stack's DCLPP_RUN_ID: without it, status looks in 'default'
                 "--once",
                 "--json",
                 "--timeout",
