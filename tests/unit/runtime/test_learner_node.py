@@ -144,8 +144,8 @@ def test_actors_are_told_the_run_finished_only_when_it_reached_its_target(tmp_pa
     from dclpp_dist.transport.messages import decode_control
 
     node, bus = _node_with_data(tmp_path)
-    control = bus.subscribe(node.keys.control(), capacity=8)
-    status = bus.subscribe(node.keys.status("learner", 0), capacity=8)
+    control = bus.subscribe(node.keys.control(), capacity=1, newest_only=True)
+    status = bus.subscribe(node.keys.status("learner", 0), capacity=1, newest_only=True)
     try:
         if how == "target reached":
             node.finished = True
