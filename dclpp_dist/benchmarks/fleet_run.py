@@ -92,6 +92,15 @@ class FleetRun:
         self.listen = listen
         self.connect = connect_endpoint(listen)
         self.secret = secret
+        self._weights_check = None
+        if secret:
+            from dclpp_dist.transport.auth import Credentials
+            from dclpp_dist.transport.keys import Keys
+
+            keys = Keys(cfg.run.run_id)
+            self._weights_check = Credentials(secret=secret).learner_check(
+                keys.run_id, keys.weights()
+            )
         self.ctx = mp.get_context("spawn")  # a Zenoh session must never be inherited via fork
         self.learner_process = None
         self.fleet_processes: list = []
@@ -203,7 +212,7 @@ class FleetRun:
             while (item := self._weights.try_recv()) is not None:
                 now = time.time()
                 try:
-                    version = decode_weights(item[1], secret=self.secret).version
+                    version = decode_weights(item[1], check=self._weights_check).version
                 except Exception:  # a bad frame is the actors' business, not the observer's
                     continue
                 self.weights_seen.setdefault(version, now)

@@ -40,10 +40,12 @@ def register(subparsers) -> None:
 class Feeder:
     """A thread putting chunks of `chunk` transitions at `rate` transitions/s."""
 
-    def __init__(self, bus, keys, spec, rate: int, chunk: int):
+    def __init__(self, bus, keys, spec, rate: int, chunk: int, learner_epoch: int = 0):
         from dclpp_dist.transport.messages import new_incarnation
 
         self.bus, self.keys, self.rate, self.chunk = bus, keys, rate, chunk
+        self.learner_epoch = learner_epoch
+        """The learner's epoch, which a sealed chunk must name."""
         rng = np.random.default_rng(0)
         c, b, t = spec.channels, spec.n_bins, chunk
         self.arrays = dict(
@@ -62,18 +64,25 @@ class Feeder:
         self.thread = threading.Thread(target=self._run, daemon=True)
 
     def _run(self) -> None:
+        from dclpp_dist.transport.auth import Credentials
         from dclpp_dist.transport.messages import TransitionChunk, encode_transitions
 
         period = self.chunk / self.rate
         next_at = time.monotonic()
         while not self.stop.is_set():
+            key = self.keys.transitions(0)
             frame = encode_transitions(
                 TransitionChunk.from_arrays(
-                    0, self.incarnation, self.seq, self.seq * self.chunk, self.arrays
+                    0,
+                    self.incarnation,
+                    self.seq,
+                    self.seq * self.chunk,
+                    self.arrays,
+                    learner_epoch=self.learner_epoch,
                 ),
-                secret=SECRET,
+                seal=Credentials(secret=SECRET).seal(self.keys.run_id, key),
             )
-            self.bus.put(self.keys.transitions(0), frame)
+            self.bus.put(key, frame)
             self.seq += 1
             next_at += period
             time.sleep(max(0.0, next_at - time.monotonic()))
@@ -103,7 +112,7 @@ def measure(cfg, mode: str, seconds: float, rate: int, run_dir) -> dict:
     feeder = (
         None
         if mode == "none"
-        else Feeder(bus, node.keys, node.spec, rate, cfg.transport.chunk_transitions)
+        else Feeder(bus, node.keys, node.spec, rate, cfg.transport.chunk_transitions, node.epoch)
     )
     try:
         for _ in range(5):

@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 
 from dclpp_dist.runtime.status import RateMeter, StatusPublisherState, encode_status
+from dclpp_dist.transport.auth import credentials_of
 from dclpp_dist.transport.codec import CodecError
 from dclpp_dist.transport.keys import Keys
 from dclpp_dist.transport.messages import (
@@ -96,7 +97,7 @@ class SyntheticActor:
         self.pool = pool
         self.rate_steps_per_s = float(rate_steps_per_s)
         self.chunk_transitions = int(chunk_transitions)
-        self.secret = secret
+        self.credentials = credentials_of(secret)
         self.status_every_s = status_every_s
         self.incarnation = pysecrets.randbits(63)
         self.seq = 0
@@ -108,6 +109,8 @@ class SyntheticActor:
         self.held = False
         """Set by the bench (not the learner): stop sending, keep the session."""
         self.learner_alive = False
+        self.learner_epoch = 0
+        """Newest learner epoch heard: a sealed chunk names it (as a real actor's)."""
         self.weights_rejected = 0
         self.control_rejected = 0
         self.adopted: list[tuple[int, float]] = []
@@ -134,11 +137,12 @@ class SyntheticActor:
         if payload is None:
             return
         try:
-            w = decode_weights(payload, self._expected_shapes, secret=self.secret)
+            w = decode_weights(payload, self._expected_shapes, check=self._check("weights"))
         except CodecError as exc:
             self.weights_rejected += 1
             log.warning("synthetic actor %d rejected weights: %s", self.actor_id, exc.reason)
             return
+        self.learner_epoch = max(self.learner_epoch, w.epoch)
         if w.version != self.policy_version:
             self.adopted.append((w.version, time.time()))
         self.policy_version = w.version
@@ -152,7 +156,9 @@ class SyntheticActor:
             self.on_weights_frame(item[1])
         while (nxt := self._control.try_recv()) is not None:
             try:
-                pause = decode_control(nxt[1], secret=self.secret).pause
+                control = decode_control(nxt[1], check=self._check("control"))
+                self.learner_epoch = max(self.learner_epoch, control.epoch)
+                pause = control.pause
                 if pause != self.paused:
                     # A status on every pause and resume, as a real actor.
                     self._status_time = float("-inf")
@@ -160,6 +166,12 @@ class SyntheticActor:
             except CodecError as exc:
                 self.control_rejected += 1
                 log.warning("synthetic actor %d rejected control: %s", self.actor_id, exc.reason)
+
+    def _check(self, channel: str):
+        if self.credentials is None:
+            return None
+        key = self.keys.weights() if channel == "weights" else self.keys.control()
+        return self.credentials.learner_check(self.keys.run_id, key)
 
     def _check_learner(self) -> None:
         alive = bool(self._learner.alive())
@@ -198,12 +210,13 @@ class SyntheticActor:
             self.transitions_sent,
             arrays,
             episodes=episodes,
+            learner_epoch=self.learner_epoch,
         )
 
     def send(self, chunk: TransitionChunk) -> None:
-        self.bus.put(
-            self.keys.transitions(self.actor_id), encode_transitions(chunk, secret=self.secret)
-        )
+        key = self.keys.transitions(self.actor_id)
+        seal = None if self.credentials is None else self.credentials.seal(self.keys.run_id, key)
+        self.bus.put(key, encode_transitions(chunk, seal=seal))
         self.seq += 1
         self.transitions_sent += chunk.n_transitions
         self.episodes += len(chunk.episodes)
@@ -226,10 +239,9 @@ class SyntheticActor:
     def publish_status(self, reliable: bool = False, now: float | None = None) -> None:
         self._status_time = time.monotonic() if now is None else now
         put = self.bus.put if reliable else self.bus.put_latest
-        put(
-            self.keys.status("actor", self.actor_id),
-            encode_status(self._status.message(**self.status_fields())),
-        )
+        key = self.keys.status("actor", self.actor_id)
+        seal = None if self.credentials is None else self.credentials.seal(self.keys.run_id, key)
+        put(key, encode_status(self._status.message(**self.status_fields()), seal=seal))
 
     def poll(self, now: float) -> int:
         """One round at monotonic time `now`; returns the chunks sent."""
@@ -238,7 +250,9 @@ class SyntheticActor:
         dt = 0.0 if self._last_poll is None else now - self._last_poll
         self._last_poll = now
         sent = 0
-        if self.learner_alive and not self.paused and not self.held:
+        # Sealed chunks must name the learner's epoch: hear it first (weights or control).
+        heard = self.credentials is None or self.learner_epoch > 0
+        if self.learner_alive and heard and not self.paused and not self.held:
             cap = MAX_CREDIT_CHUNKS * self.chunk_transitions
             self._credit = min(self._credit + dt * self.rate_steps_per_s, cap)
             while self._credit >= self.chunk_transitions:

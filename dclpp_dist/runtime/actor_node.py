@@ -9,6 +9,14 @@ It also waits while the learner is silent: no control message (the learner sends
 partition reads nothing, and a reliable put into a full link blocks; Zenoh cannot close a link
 while a put waits on it, so after a partition that outlived the lease the actor would stay
 frozen until `wait_before_close`. Waiting first keeps what is queued small.
+
+With credentials (`transport.auth`) it seals its chunks and statuses, believes weights and
+control only when sealed by the learner, and refuses a control message that is not newer, by
+(epoch, counter), than the last it took (`replayed`) or older than the lineage of its weights
+(`stale_epoch`): a captured pause or `run_finished` sent again does nothing. It collects only
+once it heard the live learner's epoch, which every chunk names (`learner_epoch`), and takes
+`run_finished` only from the learner incarnation whose weights it holds. Without credentials
+none of this is checked: anyone could forge a fresh message anyway.
 """
 
 from __future__ import annotations
@@ -22,9 +30,11 @@ import numpy as np
 
 from dclpp_dist.runtime.actor import Actor
 from dclpp_dist.runtime.status import RateMeter, StatusPublisherState, encode_status
+from dclpp_dist.transport.auth import Credentials, credentials_of
 from dclpp_dist.transport.codec import CodecError
 from dclpp_dist.transport.keys import Keys
 from dclpp_dist.transport.messages import (
+    MessageError,
     TransitionChunk,
     decode_control,
     decode_weights,
@@ -53,6 +63,7 @@ class ActorNode:
         *,
         status_every_s: float = 1.0,
         secret: bytes | None = None,
+        credentials: Credentials | None = None,
         learner_silent_s: float | None = LEARNER_SILENT_S,
         endpoint: str = "",
         clock=time.monotonic,
@@ -60,7 +71,8 @@ class ActorNode:
         self.bus = bus
         self.actor = actor
         self.keys = Keys(run_id)
-        self.secret = secret
+        self.credentials = credentials if credentials is not None else credentials_of(secret)
+        """None: an unauthenticated run (anyone who reaches the endpoint is believed)."""
         self.status_every_s = status_every_s
         self.incarnation = pysecrets.randbits(63)
         self.seq = 0
@@ -69,6 +81,12 @@ class ActorNode:
         self.run_finished = False
         """The learner said the run reached its target: the actor's process may exit."""
         self.learner_alive = False
+        self.learner_epoch = 0
+        """The newest learner epoch heard (weights or control); every chunk names it."""
+        self._epoch_heard = False
+        """Whether weights or control of the live learner came since it (re)appeared."""
+        self._control_mark: tuple[int, int] | None = None
+        """(epoch, counter) of the last control taken (credentials only)."""
         self.learner_silent_s = learner_silent_s
         """None: never wait for a silent learner (serial mode: one loop, no network)."""
         self._control_heard: float | None = None
@@ -91,15 +109,27 @@ class ActorNode:
         self._learner = bus.watch_alive(self.keys.alive("learner", 0))
         self._token = bus.declare_alive(self.keys.alive("actor", actor.actor_id))
 
+    def _check(self, key: str):
+        creds = self.credentials
+        return None if creds is None else creds.learner_check(self.keys.run_id, key)
+
+    def _seal(self, key: str):
+        creds = self.credentials
+        return None if creds is None else creds.seal(self.keys.run_id, key)
+
     def _on_weights_frame(self, payload: bytes | None) -> None:
         if payload is None:
             return
         try:
-            w = decode_weights(payload, self._expected_shapes, secret=self.secret)
+            # Query replies too are checked against `weights`: the learner seals for that key.
+            w = decode_weights(
+                payload, self._expected_shapes, check=self._check(self.keys.weights())
+            )
         except CodecError as exc:
             self.weights_rejected += 1
             log.warning("actor %d rejected weights: %s", self.actor.actor_id, exc.reason)
             return
+        self._heard(w.epoch)
         cut = self.actor.on_weights(w, w.warm_start_done)
         if cut is not None and self.learner_alive:
             self.send(cut)
@@ -112,22 +142,60 @@ class ActorNode:
             self._on_weights_frame(item[1])
         while (nxt := self._control.try_recv()) is not None:
             try:
-                control = decode_control(nxt[1], secret=self.secret)
-                self._control_heard = time.monotonic()
-                if control.pause != self.paused:
-                    # Observers see every pause and resume, even one shorter than a status period.
-                    self._status_time = float("-inf")
-                self.paused = control.pause
-                self.run_finished = self.run_finished or control.run_finished
+                control = decode_control(nxt[1], check=self._check(self.keys.control()))
+                self._fresh(control)
             except CodecError as exc:
                 self.control_rejected += 1
                 log.warning("actor %d rejected control: %s", self.actor.actor_id, exc.reason)
+                continue
+            self._control_heard = time.monotonic()
+            if control.pause != self.paused:
+                # Observers see every pause and resume, even one shorter than a status period.
+                self._status_time = float("-inf")
+            self.paused = control.pause
+            if control.run_finished and self._finish_believed(control):
+                self.run_finished = True
+
+    def _heard(self, epoch: int) -> None:
+        self.learner_epoch = max(self.learner_epoch, epoch)
+        self._epoch_heard = True
+
+    def _fresh(self, control) -> None:
+        """Take `control`'s (epoch, counter), or MessageError if it is not fresh (credentials
+        only: without them a forger needs no old message)."""
+        if self.credentials is None:
+            self._heard(control.epoch)
+            return
+        mark = (control.epoch, control.counter)
+        newest = max(self._control_mark or (0, 0), (self.learner_epoch, -1))
+        if mark[0] < newest[0] or (self.actor.has_weights and mark[0] < self.actor.policy_epoch):
+            raise MessageError("stale_epoch", f"control of epoch {mark[0]}")
+        if self._control_mark is not None and mark <= self._control_mark:
+            raise MessageError("replayed", f"control {mark} after {self._control_mark}")
+        self._control_mark = mark
+        self._heard(control.epoch)
+
+    def _finish_believed(self, control) -> bool:
+        """Whether `run_finished` comes from the learner whose weights this actor holds (with
+        credentials; a fresh actor fed a past incarnation's last message must not exit)."""
+        if self.credentials is None:
+            return True
+        if self.actor.has_weights and control.epoch == self.actor.policy_epoch:
+            return True
+        log.warning(
+            "actor %d: ignored run_finished of learner epoch %d (its weights are of epoch %s)",
+            self.actor.actor_id,
+            control.epoch,
+            self.actor.policy_epoch if self.actor.has_weights else "none",
+        )
+        return False
 
     def _check_learner(self) -> None:
         alive = bool(self._learner.alive())
         if alive and not self.learner_alive:
             self.learner_alive = True  # a chunk cut by a new lineage goes to this learner
             self._control_heard = None  # a new link: silence is measured from its first control
+            self._epoch_heard = False  # maybe another incarnation: hear its epoch first
             log.info("actor %d: learner is up, fetching weights", self.actor.actor_id)
             self._on_weights_frame(
                 self.bus.query(self.keys.weights_latest(), WEIGHTS_QUERY_TIMEOUT_S)
@@ -180,6 +248,7 @@ class ActorNode:
         self.learner_silent = silent
 
     def send(self, chunk) -> None:
+        key = self.keys.transitions(self.actor.actor_id)
         frame = encode_transitions(
             TransitionChunk.from_arrays(
                 self.actor.actor_id,
@@ -189,10 +258,11 @@ class ActorNode:
                 chunk.arrays,
                 episodes=[_jsonable(e) for e in chunk.episodes],
                 policy_epoch=chunk.policy_epoch,
+                learner_epoch=self.learner_epoch,
             ),
-            secret=self.secret,
+            seal=self._seal(key),
         )
-        self.bus.put(self.keys.transitions(self.actor.actor_id), frame)
+        self.bus.put(key, frame)
         self.seq += 1
         self.transitions_sent += chunk.length
 
@@ -217,10 +287,8 @@ class ActorNode:
     def publish_status(self, reliable: bool = False) -> None:
         self._status_time = time.monotonic()
         put = self.bus.put if reliable else self.bus.put_latest
-        put(
-            self.keys.status("actor", self.actor.actor_id),
-            encode_status(self._status.message(**self.status_fields())),
-        )
+        key = self.keys.status("actor", self.actor.actor_id)
+        put(key, encode_status(self._status.message(**self.status_fields()), seal=self._seal(key)))
 
     def poll(self) -> bool:
         """One round: receive, then one env step unless waiting; returns whether it stepped."""
@@ -228,7 +296,9 @@ class ActorNode:
         self._receive()
         self._check_silence()
         stepped = False
-        if self.learner_alive and not self.paused and not self.learner_silent:
+        # With credentials a chunk names the live learner's epoch: hear it first.
+        heard = self._epoch_heard or self.credentials is None
+        if self.learner_alive and heard and not self.paused and not self.learner_silent:
             chunk = self.actor.step()
             stepped = True
             if chunk is not None:

@@ -4,6 +4,13 @@
 at most one SAC update when the rate limiter allows it, then the periodic duties (weights,
 control, status, checkpoint). The node owns no process or signal handling; `learner_main`
 and serial mode drive it.
+
+With credentials (`transport.auth`) it seals weights, control and its status, and takes only
+sealed transitions and actor statuses: a chunk sealed for another learner epoch (captured
+before a restart) is refused, streams and ledger entries are kept apart by their signer, and an
+actor id counts as a member only once an authenticated status spoke for it (liveliness tokens
+carry no signature). Its dedup state goes into every checkpoint, so a resumed learner refuses
+what it had taken before.
 """
 
 from __future__ import annotations
@@ -29,7 +36,9 @@ from dclpp_dist.runtime.status import (
     StatusPublisherState,
     encode_status,
     read_status,
+    verify_status,
 )
+from dclpp_dist.transport.auth import Credentials, credentials_of
 from dclpp_dist.transport.codec import CodecError
 from dclpp_dist.transport.keys import KeyFormatError, Keys
 from dclpp_dist.transport.messages import (
@@ -55,6 +64,8 @@ TAIL_GRACE_S = 10.0
 """Seconds after an actor left before what it sent but never arrived counts as lost."""
 RUN_SCALARS_EVERY_S = 10.0
 """Period of the status figures in the scalar logger (`run/*`) [s]."""
+MAX_VOUCHED = 65_536
+"""Actor ids remembered as spoken for by an authenticated status (oldest forgotten first)."""
 
 
 def next_epoch(previous: int) -> int:
@@ -116,6 +127,7 @@ class LearnerNode:
         run_dir: str | Path,
         *,
         secret: bytes | None = None,
+        credentials: Credentials | None = None,
         counters: dict[str, Any] | None = None,
         scalar_logger=None,
         collect_only: bool = False,
@@ -133,7 +145,8 @@ class LearnerNode:
         learner.before_capture = lambda: drain_prefetch(replay)
         self.limiter = limiter
         self.run_dir = Path(run_dir)
-        self.secret = secret
+        self.credentials = credentials if credentials is not None else credentials_of(secret)
+        """None: an unauthenticated run (anyone who reaches the endpoint is believed)."""
         self.scalar_logger = scalar_logger
         self.keys = Keys(cfg.run.run_id)
         self.spec = TransitionSpec(
@@ -169,6 +182,13 @@ class LearnerNode:
             cfg.run.checkpoint_every_env_steps
         )
         self.tracker = SequenceTracker()
+        restored = self.tracker.load_state(c.get("dedup"))
+        if restored:
+            log.info("dedup state of %d streams restored from the checkpoint", restored)
+        self._frames_sent = 0
+        """Weights and control frames this incarnation sent (their `counter`)."""
+        self._vouched: collections.OrderedDict[int, None] = collections.OrderedDict()
+        """Actor ids an authenticated status spoke for (membership needs one, with credentials)."""
         self._members: set[int] = set()
         self._members_generation: int | None = None
         self._departed: set[int] = set()
@@ -216,15 +236,20 @@ class LearnerNode:
 
     def _decode(self, key: str, payload: bytes) -> Ingested:
         """Parse, authenticate, validate, copy into tensors: the ingest thread's work."""
+        creds = self.credentials
         try:
             actor_id = self.keys.parse_transitions(key)
-            chunk = decode_transitions(
-                payload, self.spec, key_actor_id=actor_id, secret=self.secret
-            )
+            check = None if creds is None else creds.actor_check(self.keys.run_id, key)
+            chunk = decode_transitions(payload, self.spec, key_actor_id=actor_id, check=check)
         except KeyFormatError:
             return Ingested(key, reason="bad_key")
         except CodecError as exc:
             return Ingested(key, reason=exc.reason)
+        if creds is not None and chunk.learner_epoch != self.epoch:
+            # Sealed for another incarnation: captured before a restart, or from a learner
+            # that is not this one. (Unsealed chunks prove nothing either way.)
+            stale = chunk.learner_epoch < self.epoch
+            return Ingested(key, reason="stale_epoch" if stale else "wrong_epoch")
         return Ingested(key, chunk=chunk, td=chunk_to_tensordict(chunk))
 
     def _accept(self, item: Ingested) -> int:
@@ -238,6 +263,7 @@ class LearnerNode:
             chunk.seq,
             chunk.first_transition_index,
             chunk.n_transitions,
+            chunk.sender,
         )
         if not verdict.accepted:
             self._reject(verdict.reason, key)
@@ -324,9 +350,18 @@ class LearnerNode:
 
     # ---- outputs -----------------------------------------------------------------------------
 
+    def _seal(self, key: str):
+        return None if self.credentials is None else self.credentials.seal(self.keys.run_id, key)
+
+    def _next_counter(self) -> int:
+        self._frames_sent += 1
+        return self._frames_sent - 1
+
     def publish_weights(self) -> None:
         w = self.learner.policy_weights()
         self.policy_version = int(w.version)
+        # Sealed for `weights`: the same frame answers `weights/latest` queries, and actors
+        # check both against the `weights` key.
         frame = encode_weights(
             Weights(
                 version=w.version,
@@ -334,8 +369,9 @@ class LearnerNode:
                 warm_start_done=self.warm_start_done,
                 arrays=w.arrays,
                 epoch=self.epoch,
+                counter=self._next_counter(),
             ),
-            secret=self.secret,
+            seal=self._seal(self.keys.weights()),
         )
         self._latest_weights_frame = frame
         self._weights_updates = self.learner.updates
@@ -356,8 +392,10 @@ class LearnerNode:
                     learner_updates=self.learner.updates,
                     learner_inserts=self.env_steps,
                     run_finished=self.run_finished,
+                    epoch=self.epoch,
+                    counter=self._next_counter(),
                 ),
-                secret=self.secret,
+                seal=self._seal(self.keys.control()),
             ),
         )
 
@@ -387,7 +425,7 @@ class LearnerNode:
                 role, ident = self.keys.parse_alive(key)
             except KeyFormatError:
                 continue
-            if role == "actor":
+            if role == "actor" and (self.credentials is None or ident in self._vouched):
                 members.add(ident)
         now = time.monotonic()
         for ident in members - self._members:
@@ -417,8 +455,8 @@ class LearnerNode:
         while (item := self._statuses.try_recv()) is not None:
             self._on_status(*item)
 
-        def next_index(actor_id: int, incarnation: int) -> int | None:
-            expected = self.tracker.expected(actor_id, incarnation)
+        def next_index(actor_id: int, incarnation: int, sender: str) -> int | None:
+            expected = self.tracker.expected(actor_id, incarnation, sender)
             return None if expected is None else expected[1]
 
         change = self.ledger.settle(next_index, time.monotonic())
@@ -474,9 +512,26 @@ class LearnerNode:
         if m["role"] != role or m["id"] != ident or m["run_id"] != self.keys.run_id:
             self._reject("key_mismatch", key)
             return
+        sender = ""
+        if self.credentials is not None:
+            try:
+                sender = verify_status(m, self.credentials.actor_check(self.keys.run_id, key))
+            except StatusError as exc:
+                self._reject(exc.reason, key)
+                return
         if "incarnation" not in m:
             return  # an actor that predates the field: its stream cannot be named
-        self.ledger.on_status(ident, m["incarnation"], m["transitions_sent"])
+        taken = self.ledger.on_status(
+            ident, m["incarnation"], m["transitions_sent"], sender, m.get("status_seq")
+        )
+        if not taken:
+            self._reject("replayed", key)
+            return
+        if self.credentials is not None and ident not in self._vouched:
+            self._vouched[ident] = None
+            while len(self._vouched) > MAX_VOUCHED:
+                self._vouched.popitem(last=False)
+            self._members_generation = None  # re-read the tokens: this id may be a member now
 
     def actors_alive(self) -> int:
         return len(self.update_membership())
@@ -514,7 +569,8 @@ class LearnerNode:
         self._status_time = time.monotonic()
         message = self._status.message(**self.status_fields())
         put = self.bus.put if reliable else self.bus.put_latest
-        put(self.keys.status("learner", 0), encode_status(message))
+        key = self.keys.status("learner", 0)
+        put(key, encode_status(message, seal=self._seal(key)))
         if self.scalar_logger is not None and (
             reliable or self._status_time - self._scalars_time >= RUN_SCALARS_EVERY_S
         ):
@@ -535,6 +591,7 @@ class LearnerNode:
             warm_start_done=self.warm_start_done,
             wall_time_s=self.wall_time_s,
             learner_epoch=self.epoch,
+            dedup=self.tracker.state(),
         )
 
     @property

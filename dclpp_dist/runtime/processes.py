@@ -85,6 +85,7 @@ def learner_main(
     *,
     resume: bool = False,
     secret: bytes | None = None,
+    credentials=None,
     progress_every_s: float = 10.0,
     log_level: str = "INFO",
     collect_only: bool = False,
@@ -120,6 +121,7 @@ def learner_main(
         wiring.make_limiter(cfg),
         run_dir_p,
         secret=secret,
+        credentials=credentials,
         counters=counters,
         scalar_logger=wiring.make_scalar_logger(cfg, run_dir_p),
         collect_only=collect_only,
@@ -188,6 +190,7 @@ def actor_main(
     endpoints: Endpoints,
     *,
     secret: bytes | None = None,
+    credentials=None,
     log_level: str = "INFO",
 ) -> int:
     """Run one actor until a signal arrives or the learner says the run finished (exit 0).
@@ -231,6 +234,7 @@ def actor_main(
         actor,
         status_every_s=cfg.transport.status_every_s,
         secret=secret,
+        credentials=credentials,
         learner_silent_s=cfg.transport.learner_silent_s,
         endpoint=",".join(endpoints.connect) or "the local network (scouting)",
     )

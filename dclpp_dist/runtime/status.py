@@ -6,10 +6,17 @@ per second. The field lists below are the fixed contract other tools are built a
 Received statuses are input from the network: `read_status` checks the type and range of every
 field it knows (`FIELD_RULES`; unknown fields are ignored, so that fields can be added) and
 raises `StatusError(reason)` for anything else; `decode_status` is the same, None for invalid.
+
+With credentials a status carries one more field, `seal` = {"scheme", "sender", "tag" (hex)}:
+a tag of the run's secret or the sender's Ed25519 key over the run id, the status key and the
+canonical JSON of every other field (`codec.sealed_message` under STATUS_DOMAIN), so a status
+is valid on its own key of its own run only. `status_seq` counts a process's statuses, so a
+receiver can refuse an older one sent again. Readers without credentials ignore both fields.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import os
@@ -19,6 +26,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
+from dclpp_dist.transport.codec import TAG_BYTES, Check, CodecError, Seal, sealed_message
 from dclpp_dist.transport.keys import MAX_ID, valid_run_id
 
 STATUS_SCHEMA = 1
@@ -73,13 +81,17 @@ class StatusPublisherState:
     started_monotonic: float = field(default_factory=time.monotonic)
     host: str = field(default_factory=socket.gethostname)
     pid: int = field(default_factory=os.getpid)
+    sent: int = 0
+    """Statuses made so far (the next one's `status_seq`)."""
 
     def message(self, **fields: Any) -> dict[str, Any]:
         """A complete status object: the common fields plus this role's `fields`."""
         missing = [f for f in ROLE_FIELDS[self.role] if f not in fields]
         if missing:
             raise ValueError(f"status message for {self.role} lacks {missing}")
+        self.sent += 1
         return {
+            "status_seq": self.sent - 1,
             "schema": STATUS_SCHEMA,
             "run_id": self.run_id,
             "role": self.role,
@@ -92,14 +104,69 @@ class StatusPublisherState:
         }
 
 
-def encode_status(message: dict[str, Any]) -> bytes:
-    return json.dumps(message, sort_keys=True).encode("utf-8")
+STATUS_DOMAIN = b"dclpp-status-1\0"
+"""Prefix of what a status seal signs: never the same bytes as a frame's seal."""
+
+
+def _canonical(message: dict[str, Any]) -> bytes:
+    body = {k: v for k, v in message.items() if k != "seal"}
+    return json.dumps(body, sort_keys=True, separators=(",", ":")).encode("utf-8")
+
+
+def encode_status(message: dict[str, Any], seal: Seal | None = None) -> bytes:
+    """The JSON payload of `message`; with `seal`, plus its `seal` field (module docstring)."""
+    if seal is None:
+        return json.dumps(message, sort_keys=True).encode("utf-8")
+    signed = sealed_message(
+        seal.run_id, seal.key, hashlib.sha256(_canonical(message)).digest(), STATUS_DOMAIN
+    )
+    tag = seal.signer.sign(signed)
+    stamp = {"scheme": seal.signer.scheme, "sender": seal.signer.sender, "tag": tag.hex()}
+    return json.dumps({**message, "seal": stamp}, sort_keys=True).encode("utf-8")
+
+
+def verify_status(message: dict[str, Any], check: Check) -> str:
+    """The verified sender of a status read by `read_status`, or StatusError: missing_tag,
+    bad_seal, unknown_sender, bad_tag."""
+    stamp = message.get("seal")
+    if stamp is None:
+        raise StatusError("missing_tag")
+    if not (
+        isinstance(stamp, dict)
+        and set(stamp) == {"scheme", "sender", "tag"}
+        and stamp["scheme"] in TAG_BYTES
+        and not isinstance(stamp["scheme"], bool)
+        and isinstance(stamp["sender"], str)
+        and isinstance(stamp["tag"], str)
+        and len(stamp["tag"]) == 2 * TAG_BYTES[stamp["scheme"]]
+    ):
+        raise StatusError("bad_seal")
+    try:
+        tag = bytes.fromhex(stamp["tag"])
+        signed = sealed_message(
+            check.run_id, check.key, hashlib.sha256(_canonical(message)).digest(), STATUS_DOMAIN
+        )
+    except (ValueError, CodecError):
+        raise StatusError("bad_seal") from None
+    reason = check.verifier.verify(stamp["scheme"], stamp["sender"], signed, tag)
+    if reason:
+        raise StatusError(reason)
+    return stamp["sender"]
 
 
 MAX_STATUS_BYTES = 64 * 1024
 """A larger status payload is refused unread (a real one is under 2 KB)."""
 MAX_COUNT = 2**63 - 1
-STATUS_REASONS = ("oversized", "bad_json", "unknown_schema", "bad_status")
+STATUS_REASONS = (
+    "oversized",
+    "bad_json",
+    "unknown_schema",
+    "bad_status",
+    "missing_tag",
+    "bad_seal",
+    "unknown_sender",
+    "bad_tag",
+)
 """Every `StatusError.reason`."""
 
 
@@ -158,6 +225,7 @@ COMMON_RULES: dict[str, Callable[[Any], bool]] = {
     "pid": _integer(0, 2**32),
     "time": _number(),
     "uptime_s": _number(0.0),
+    "status_seq": _COUNT,
 }
 FIELD_RULES: dict[str, dict[str, Callable[[Any], bool]]] = {
     "actor": {

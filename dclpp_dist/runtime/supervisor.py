@@ -15,11 +15,15 @@ import socket
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from dclpp_dist.config import Config
 from dclpp_dist.errors import UserError
 from dclpp_dist.runtime.identity import EXIT_ID_TAKEN
 from dclpp_dist.runtime.processes import Endpoints, StopFlag, actor_entry, learner_main
+
+if TYPE_CHECKING:
+    from dclpp_dist.transport.auth import Credentials
 
 log = logging.getLogger("dclpp.supervisor")
 
@@ -131,6 +135,8 @@ class ActorPool:
     actor_ids: list[int | None]
     """One entry per process: an explicit id, or None for an id drawn by the process."""
     secret: bytes | None = None
+    credentials: Credentials | None = None
+    """The actors' credentials (`transport.auth`); `secret` is the run secret's shorthand."""
     slots: dict[int, ActorSlot] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -145,7 +151,7 @@ class ActorPool:
         slot.process = self._ctx.Process(
             target=actor_entry,
             args=(self._cfg_dict, slot.actor_id, self.endpoints),
-            kwargs={"secret": self.secret},
+            kwargs={"secret": self.secret, "credentials": self.credentials},
             name=f"dclpp-actor-{slot.index}",
             daemon=False,
         )
@@ -216,9 +222,14 @@ def run_training(
     zenoh_config: str = "",
     resume: bool = False,
     secret: bytes | None = None,
+    credentials: Credentials | None = None,
+    actor_credentials: Credentials | None = None,
     poll_s: float = 0.2,
 ) -> int:
-    """Learner + `cfg.run.actors` local actors until the run ends or a signal arrives."""
+    """Learner + `cfg.run.actors` local actors until the run ends or a signal arrives.
+
+    `credentials` are the learner's, `actor_credentials` its local actors' (the same object in
+    run-secret mode; key files give each role its own key)."""
     check_listen_endpoint(listen)
     ctx = mp.get_context("spawn")
     learner_endpoints = Endpoints(listen=(listen,), zenoh_config=zenoh_config)
@@ -229,10 +240,21 @@ def run_training(
     learner = ctx.Process(
         target=learner_main,
         args=(cfg.to_dict(), str(run_dir), learner_endpoints),
-        kwargs={"resume": resume, "secret": secret, "local_actors": cfg.run.actors},
+        kwargs={
+            "resume": resume,
+            "secret": secret,
+            "credentials": credentials,
+            "local_actors": cfg.run.actors,
+        },
         name="dclpp-learner",
     )
-    pool = ActorPool(cfg, actor_endpoints, list(range(cfg.run.actors)), secret=secret)
+    pool = ActorPool(
+        cfg,
+        actor_endpoints,
+        list(range(cfg.run.actors)),
+        secret=secret,
+        credentials=actor_credentials,
+    )
     start_shielded(learner)
     pool.start()
     log.info(
@@ -264,11 +286,12 @@ def run_actors(
     actor_ids: list[int | None],
     *,
     secret: bytes | None = None,
+    credentials: Credentials | None = None,
     poll_s: float = 0.2,
 ) -> int:
     """N actor processes on this machine, restarted when they die, until a signal arrives."""
     stop = StopFlag().install()
-    pool = ActorPool(cfg, endpoints, actor_ids, secret=secret)
+    pool = ActorPool(cfg, endpoints, actor_ids, secret=secret, credentials=credentials)
     pool.start()
     try:
         while not stop() and not pool.all_done() and not pool.any_refused():

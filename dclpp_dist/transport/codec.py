@@ -6,14 +6,23 @@ Frame layout (all integers little-endian):
     0       4     magic b"DCLP"
     4       1     schema version (SCHEMA_VERSION)
     5       1     message kind (0-255, assigned by `messages.Kind`)
-    6       2     flags (bit 0: an HMAC-SHA256 tag follows the data)
+    6       2     flags (bit 0: a seal follows the data)
     8       4     length of the JSON metadata [bytes]
-    12      4     reserved, 0
+    12      4     length of the seal [bytes], 0 without one
     16      8     length of the data section [bytes]
     24      ...   JSON (UTF-8): {"meta": {...}, "arrays": [{"name", "dtype", "shape", "offset"}]}
     ...           zero padding to a multiple of 8
     ...           data section: each array C-ordered little-endian at its 8-aligned `offset`
-    ...           optional 32-byte tag: HMAC-SHA256(secret, every byte before it)
+    ...           optional seal: scheme (1 byte: 1 HMAC-SHA256, 2 Ed25519), sender length n
+                  (1 byte), sender (n ASCII bytes), tag (32 or 64 bytes)
+
+The tag authenticates more than the bytes: it is made over
+
+    DOMAIN | u16 len | run id | u16 len | key expression | SHA-256(every byte before the tag)
+
+so a frame is valid only on the key and in the run it was made for (a frame of another run or
+another actor's key is refused even with the same secret). Freshness (epochs, counters) is in
+the metadata the tag covers; `messages` checks it. The signers and verifiers live in `auth`.
 
 Arrays are laid out canonically (in order, each at the next 8-byte boundary), so decode checks
 offsets exactly instead of trusting them. Nothing is unpickled; dtypes come from an allow-list.
@@ -24,29 +33,42 @@ Example:
     >>> msg = decode(frame)
     >>> msg.kind, msg.meta, msg.arrays["x"].shape
     (1, {'seq': 0}, (2, 3))
+    >>> sealed = encode(1, {}, {}, seal=Seal(HmacKey(b"k" * 32), "run1", "dclpp/run1/control"))
+    >>> decode(sealed, check=Check(HmacKey(b"k" * 32), "run1", "dclpp/run1/control")).sender
+    'run'
 """
 
 from __future__ import annotations
 
 import hashlib
-import hmac
 import json
 import math
 import struct
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
 MAGIC = b"DCLP"
-SCHEMA_VERSION = 2
-"""2: weights carry the learner's `epoch`, transition chunks their `policy_epoch` (lineage)."""
+SCHEMA_VERSION = 3
+"""2: weights carry the learner's `epoch`, transition chunks their `policy_epoch` (lineage).
+3: the seal (sender, scheme, tag over run id, key and frame) replaces the bare HMAC of the bytes;
+weights and control carry the learner's epoch and counter, chunks the learner epoch they go to.
+Unsealed frames are laid out as in 2, so an interface that is never sealed (the robot's drive
+messages) keeps speaking 2 (`encode(version=2)`, `decode(version=2)`)."""
+FIRST_SEALED_SCHEMA = 3
 HEADER = struct.Struct("<4sBBHIIQ")
 HEADER_BYTES = HEADER.size  # 24
-TAG_BYTES = 32
-FLAG_TAG = 0x0001
-KNOWN_FLAGS = FLAG_TAG
+FLAG_SEAL = 0x0001
+KNOWN_FLAGS = FLAG_SEAL
+SCHEME_HMAC_SHA256 = 1
+SCHEME_ED25519 = 2
+TAG_BYTES = {SCHEME_HMAC_SHA256: 32, SCHEME_ED25519: 64}
+"""Tag length of each seal scheme [bytes]."""
+MAX_SENDER_CHARS = 64
+DOMAIN = b"dclpp-seal-3\0"
+"""Prefix of every authenticated message: a tag made for another purpose never verifies here."""
 ALIGN = 8
 MAX_BYTES = 64 * 2**20
 """Default largest frame decode accepts [bytes]; weights of the paper's networks are ~1-2 MB."""
@@ -67,11 +89,14 @@ REASONS = (
     "oversized",
     "truncated",
     "bad_magic",
+    "old_schema",
     "unknown_schema",
     "bad_flags",
     "bad_length",
     "missing_tag",
     "unexpected_tag",
+    "bad_seal",
+    "unknown_sender",
     "bad_tag",
     "bad_json",
     "bad_meta",
@@ -100,17 +125,66 @@ class Message:
     kind: int
     meta: dict[str, Any]
     arrays: dict[str, np.ndarray] = field(default_factory=dict)
+    sender: str = ""
+    """Who sealed it, verified (`auth`: "run" for the run secret, else a key fingerprint); "" if
+    the frame was not sealed."""
+
+
+class Signer(Protocol):
+    """Makes the tag of a seal (`auth.HmacKey`, `auth.Ed25519Signer`)."""
+
+    scheme: int
+    sender: str
+
+    def sign(self, message: bytes) -> bytes: ...
+
+
+class Verifier(Protocol):
+    """Checks the tag of a seal; returns "" when valid, else a reason of REASONS."""
+
+    def verify(self, scheme: int, sender: str, message: bytes, tag: bytes) -> str: ...
+
+
+@dataclass(frozen=True)
+class Seal:
+    """How a frame is sealed: by `signer`, for `key` of run `run_id`."""
+
+    signer: Signer
+    run_id: str
+    key: str
+
+
+@dataclass(frozen=True)
+class Check:
+    """What a received frame must be: sealed by someone `verifier` accepts, for `key` of
+    `run_id` (the key it arrived on)."""
+
+    verifier: Verifier
+    run_id: str
+    key: str
+
+
+def sealed_message(run_id: str, key: str, digest: bytes, domain: bytes = DOMAIN) -> bytes:
+    """The bytes a tag is made over: `domain`, run id and key (length-prefixed), body digest."""
+    run, where = run_id.encode("utf-8"), key.encode("utf-8")
+    if len(run) > 0xFFFF or len(where) > 0xFFFF:
+        raise CodecError("bad_seal", "run id or key longer than 65535 bytes")
+    return b"".join(
+        (domain, struct.pack("<H", len(run)), run, struct.pack("<H", len(where)), where, digest)
+    )
+
+
+def _valid_sender(sender: Any) -> bool:
+    return (
+        isinstance(sender, str)
+        and 0 < len(sender) <= MAX_SENDER_CHARS
+        and sender.isascii()
+        and all(ch.isalnum() or ch in "-_" for ch in sender)
+    )
 
 
 def _pad(n: int) -> int:
     return -n % ALIGN
-
-
-def _key(secret: bytes | str) -> bytes:
-    key = secret.encode() if isinstance(secret, str) else bytes(secret)
-    if not key:
-        raise ValueError("an HMAC secret must not be empty")
-    return key
 
 
 def _reject_constant(name: str) -> Any:
@@ -121,9 +195,12 @@ def encode(
     kind: int,
     meta: Mapping[str, Any],
     arrays: Mapping[str, np.ndarray] | None = None,
-    secret: bytes | str | None = None,
+    seal: Seal | None = None,
+    version: int = SCHEMA_VERSION,
 ) -> bytes:
-    """One frame of `kind` with JSON `meta` and `arrays`; tagged with HMAC-SHA256 if `secret`."""
+    """One frame of `kind` with JSON `meta` and `arrays`; sealed for its key if `seal`."""
+    if seal is not None and version < FIRST_SEALED_SCHEMA:
+        raise CodecError("bad_seal", f"schema {version} frames are never sealed")
     if isinstance(kind, bool) or not isinstance(kind, int) or not 0 <= kind <= 255:
         raise CodecError("bad_meta", f"kind must be an integer in [0, 255], got {kind!r}")
     if not isinstance(meta, Mapping):
@@ -161,9 +238,18 @@ def encode(
     meta_bytes = text.encode("utf-8")
     if len(meta_bytes) > MAX_META_BYTES:
         raise CodecError("oversized", f"metadata of {len(meta_bytes)} bytes")
-    flags = FLAG_TAG if secret is not None else 0
+    flags, seal_head = 0, b""
+    if seal is not None:
+        signer = seal.signer
+        tag_len = TAG_BYTES.get(signer.scheme)
+        if tag_len is None or not _valid_sender(signer.sender):
+            raise CodecError("bad_seal", f"scheme {signer.scheme!r}, sender {signer.sender!r}")
+        sender = signer.sender.encode("ascii")
+        seal_head = bytes((signer.scheme, len(sender))) + sender
+        flags = FLAG_SEAL
+    seal_len = len(seal_head) + (TAG_BYTES[seal.signer.scheme] if seal is not None else 0)
     parts: list[Any] = [
-        HEADER.pack(MAGIC, SCHEMA_VERSION, kind, flags, len(meta_bytes), 0, data_len),
+        HEADER.pack(MAGIC, version, kind, flags, len(meta_bytes), seal_len, data_len),
         meta_bytes,
         bytes(_pad(HEADER_BYTES + len(meta_bytes))),
     ]
@@ -173,17 +259,23 @@ def encode(
         # A C-contiguous array exports its buffer: join copies it once, no tobytes() copy.
         parts.append(memoryview(array.reshape(-1)).cast("B") if array.size else b"")
         position = array_offset + array.nbytes
+    if seal is None:
+        return b"".join(parts)
+    parts.append(seal_head)
     frame = b"".join(parts)
-    if secret is not None:
-        frame += hmac.new(_key(secret), frame, hashlib.sha256).digest()
-    return frame
+    message = sealed_message(seal.run_id, seal.key, hashlib.sha256(frame).digest())
+    tag = seal.signer.sign(message)
+    if len(tag) != TAG_BYTES[seal.signer.scheme]:
+        raise CodecError("bad_seal", f"the signer made a tag of {len(tag)} bytes")
+    return frame + tag
 
 
 def decode(
     payload: bytes | bytearray | memoryview,
-    secret: bytes | str | None = None,
+    check: Check | None = None,
     max_bytes: int = MAX_BYTES,
     writable: bool = False,
+    version: int = SCHEMA_VERSION,
 ) -> Message:
     """The Message in `payload`, or CodecError; arrays view `payload` unless `writable`."""
     if not isinstance(payload, (bytes, bytearray, memoryview)):
@@ -197,35 +289,60 @@ def decode(
         raise CodecError("oversized", f"{total} bytes > {max_bytes}")
     if total < HEADER_BYTES:
         raise CodecError("truncated", f"{total} bytes < header of {HEADER_BYTES}")
-    magic, version, kind, flags, meta_len, reserved, data_len = HEADER.unpack_from(view, 0)
+    magic, got, kind, flags, meta_len, seal_len, data_len = HEADER.unpack_from(view, 0)
     if magic != MAGIC:
         raise CodecError("bad_magic", repr(magic))
-    if version != SCHEMA_VERSION:
-        raise CodecError("unknown_schema", f"schema {version}, this build reads {SCHEMA_VERSION}")
-    if flags & ~KNOWN_FLAGS or reserved:
-        raise CodecError("bad_flags", f"flags {flags:#x}, reserved {reserved}")
+    if got < version:
+        # Every process of a run must run one build: say so, not just "unknown".
+        raise CodecError(
+            "old_schema", f"a frame of an older build (schema {got}; this one reads {version})"
+        )
+    if got != version:
+        raise CodecError("unknown_schema", f"schema {got}, this build reads {version}")
+    sealed = bool(flags & FLAG_SEAL)
+    if flags & ~KNOWN_FLAGS or (seal_len and not sealed):
+        raise CodecError("bad_flags", f"flags {flags:#x}, seal length {seal_len}")
     if meta_len > MAX_META_BYTES:
         raise CodecError("oversized", f"metadata of {meta_len} bytes")
-    has_tag = bool(flags & FLAG_TAG)
     data_start = HEADER_BYTES + meta_len + _pad(HEADER_BYTES + meta_len)
-    expected = data_start + data_len + (TAG_BYTES if has_tag else 0)
+    expected = data_start + data_len + seal_len
     if total < expected:
         raise CodecError("truncated", f"{total} bytes < {expected} declared")
     if total > expected:
         raise CodecError("bad_length", f"{total} bytes > {expected} declared")
-    if secret is not None:
-        if not has_tag:
+    sender = ""
+    if check is not None:
+        if not sealed:
             raise CodecError("missing_tag")
-        body = total - TAG_BYTES
-        tag = hmac.new(_key(secret), view[:body], hashlib.sha256).digest()
-        if not hmac.compare_digest(tag, view[body:]):
-            raise CodecError("bad_tag")
-    elif has_tag:
-        # A sender with a secret talking to a receiver without one is a misconfiguration.
-        raise CodecError("unexpected_tag", "frame is authenticated but no secret was given")
+        sender = _verify(view, total - seal_len, total, check)
+    elif sealed:
+        # A sender with credentials talking to a receiver without any is a misconfiguration.
+        raise CodecError("unexpected_tag", "frame is sealed but this receiver checks no seal")
     meta, descriptors = _read_json(view[HEADER_BYTES : HEADER_BYTES + meta_len])
     arrays = _read_arrays(view, data_start, data_len, descriptors, writable)
-    return Message(kind=kind, meta=meta, arrays=arrays)
+    return Message(kind=kind, meta=meta, arrays=arrays, sender=sender)
+
+
+def _verify(view: memoryview, seal_start: int, total: int, check: Check) -> str:
+    """The verified sender of the seal in `view[seal_start:total]`, or CodecError."""
+    if total - seal_start < 3:
+        raise CodecError("bad_seal", f"a seal of {total - seal_start} bytes")
+    scheme, n = view[seal_start], view[seal_start + 1]
+    tag_len = TAG_BYTES.get(scheme)
+    tag_start = seal_start + 2 + n
+    if tag_len is None or tag_start + tag_len != total:
+        raise CodecError("bad_seal", f"scheme {scheme}, sender of {n} bytes, {total} in all")
+    try:
+        sender = str(view[seal_start + 2 : tag_start], "ascii")
+    except UnicodeDecodeError:
+        raise CodecError("bad_seal", "sender is not ASCII") from None
+    if not _valid_sender(sender):
+        raise CodecError("bad_seal", f"sender {sender!r}")
+    message = sealed_message(check.run_id, check.key, hashlib.sha256(view[:tag_start]).digest())
+    reason = check.verifier.verify(scheme, sender, message, bytes(view[tag_start:total]))
+    if reason:
+        raise CodecError(reason, f"sender {sender}")
+    return sender
 
 
 def _read_json(raw: memoryview) -> tuple[dict[str, Any], list[Any]]:

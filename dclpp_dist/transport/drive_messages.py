@@ -1,7 +1,6 @@
 """Wire format between a robot and the drive node: scan, odometry, goal in; command, status out.
 
-Every message is a `codec` frame (magic b"DCLP", schema `codec.SCHEMA_VERSION`, a kind code
-below, JSON metadata, raw little-endian arrays; no pickle). A robot-side bridge needs only the
+Every message is a `codec` frame (magic b"DCLP", schema DRIVE_SCHEMA = 2, a kind code below, JSON metadata, raw little-endian arrays; no pickle). A robot-side bridge needs only the
 24-byte header, `json` and raw float buffers. Units are in the names; frames are the robot's
 odometry frame (world) and its body frame (x forward, y left).
 
@@ -38,12 +37,21 @@ from typing import Any
 
 import numpy as np
 
-from dclpp_dist.transport.codec import Message, decode, encode
+from dclpp_dist.transport.codec import Message, decode
+from dclpp_dist.transport.codec import encode as encode_frame
 from dclpp_dist.transport.messages import MessageError
+
+DRIVE_SCHEMA = 2
+"""The drive interface stays on schema 2 while the training messages moved to 3 (seals): its
+frames are never sealed, so the layout is the same, and a robot's bridge need not change."""
 
 MAX_DRIVE_BYTES = 1 * 2**20
 """Largest robot message accepted [bytes]; a 540-beam G2 scan is ~13 KB."""
 MAX_BEAMS = 16_384
+
+
+def _encode(kind: int, meta: Mapping[str, Any], arrays=None) -> bytes:
+    return encode_frame(kind, meta, arrays, version=DRIVE_SCHEMA)
 
 
 class DriveKind(enum.IntEnum):
@@ -113,7 +121,7 @@ def _fail(reason: str, detail: str = "") -> MessageError:
 
 
 def _message(payload: bytes, kind: DriveKind) -> Message:
-    msg = decode(payload, max_bytes=MAX_DRIVE_BYTES)
+    msg = decode(payload, max_bytes=MAX_DRIVE_BYTES, version=DRIVE_SCHEMA)
     if msg.kind != kind:
         raise _fail("wrong_kind", f"kind {msg.kind}, expected {int(kind)} ({kind.name})")
     return msg
@@ -151,7 +159,7 @@ def encode_scan(scan: Scan) -> bytes:
         value = getattr(scan, name)
         if value is not None:
             arrays[name] = np.asarray(value)
-    return encode(DriveKind.SCAN, {"seq": scan.seq, "stamp_s": scan.stamp_s}, arrays)
+    return _encode(DriveKind.SCAN, {"seq": scan.seq, "stamp_s": scan.stamp_s}, arrays)
 
 
 def decode_scan(payload: bytes) -> Scan:
@@ -198,7 +206,7 @@ _ODOMETRY_FLOATS = ("stamp_s", "x_m", "y_m", "yaw_rad", "v_mps", "omega_radps")
 
 
 def encode_odometry(odom: Odometry) -> bytes:
-    return encode(
+    return _encode(
         DriveKind.ODOMETRY,
         {"seq": odom.seq, **{k: float(getattr(odom, k)) for k in _ODOMETRY_FLOATS}},
     )
@@ -215,7 +223,7 @@ def encode_goal(goal: Goal) -> bytes:
     for name in ("accel_v_max_mps2", "accel_omega_max_radps2"):
         if getattr(goal, name) is not None:
             meta[name] = float(getattr(goal, name))
-    return encode(DriveKind.GOAL, meta)
+    return _encode(DriveKind.GOAL, meta)
 
 
 def decode_goal(payload: bytes) -> Goal:
@@ -232,7 +240,7 @@ def decode_goal(payload: bytes) -> Goal:
 
 
 def encode_command(cmd: Command) -> bytes:
-    return encode(
+    return _encode(
         DriveKind.COMMAND,
         {
             "seq": cmd.seq,
@@ -264,7 +272,7 @@ def decode_command(payload: bytes) -> Command:
 
 
 def encode_drive_status(status: Mapping[str, Any]) -> bytes:
-    return encode(DriveKind.DRIVE_STATUS, dict(status))
+    return _encode(DriveKind.DRIVE_STATUS, dict(status))
 
 
 def decode_drive_status(payload: bytes) -> dict[str, Any]:

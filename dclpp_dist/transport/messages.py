@@ -1,17 +1,22 @@
 """Typed messages on top of the codec: transition chunks, weights, control; validation.
 
 Transitions are a stream: each chunk carries (actor_id, incarnation, seq, first_transition_index)
-so that `SequenceTracker` can reject replays and count lost transitions exactly. Weights are
-state: the newest wins, ordered by (`epoch`, `version`), the epoch naming the learner
-incarnation. Every transition carries the policy version
+so that `SequenceTracker` can reject replays and count lost transitions exactly; a sealed chunk
+also names the learner epoch it is sent to (`learner_epoch`), so that a restarted learner
+refuses what was captured before. Weights are state: the newest wins, ordered by (`epoch`,
+`version`), the epoch naming the learner incarnation. Weights and control carry the learner's
+`counter` (one per learner incarnation, increasing with every frame it sends), so a receiver
+can refuse a captured control message sent again. Every transition carries the policy version
 that produced it (-1: the warm-start expert). Decoding validates; a bad message raises
 `MessageError(reason)`, a CodecError, so one `except CodecError as e: rejected[e.reason] += 1`
-covers both layers. Status payloads belong to `dclpp_dist.runtime.status`.
+covers both layers. Seals (`seal=` / `check=`) are the codec's; status payloads belong to
+`dclpp_dist.runtime.status`.
 
 Example:
     >>> spec = TransitionSpec(n_bins=90, channels=3)
-    >>> frame = encode_transitions(chunk)                      # actor
-    >>> chunk = decode_transitions(frame, spec, key_actor_id=keys.parse_transitions(key))
+    >>> frame = encode_transitions(chunk, seal=creds.seal(run_id, key))          # actor
+    >>> chunk = decode_transitions(frame, spec, key_actor_id=keys.parse_transitions(key),
+    ...                            check=creds.actor_check(run_id, key))         # learner
 """
 
 from __future__ import annotations
@@ -25,7 +30,15 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from dclpp_dist.transport.codec import MAX_BYTES, CodecError, Message, decode, encode
+from dclpp_dist.transport.codec import (
+    MAX_BYTES,
+    Check,
+    CodecError,
+    Message,
+    Seal,
+    decode,
+    encode,
+)
 
 
 class Kind(enum.IntEnum):
@@ -52,6 +65,10 @@ MESSAGE_REASONS = (
     "action_out_of_range",
     "bad_version",
     "actor_id_mismatch",
+    "stale_epoch",
+    "replayed",
+    "retired_stream",
+    "too_many_streams",
 )
 """Every `MessageError.reason` this module raises (on top of codec.REASONS)."""
 
@@ -69,6 +86,7 @@ TRANSITION_ARRAYS = {
 """Array name -> wire dtype of a transition chunk; every array has T rows."""
 MAX_INCARNATION = 2**64 - 1
 MAX_EPOCH = 2**63 - 1
+MAX_COUNTER = 2**63 - 1
 
 
 @dataclass(frozen=True)
@@ -123,6 +141,11 @@ class TransitionChunk:
     """JSON summaries of the episodes that ended in this chunk (e.g. return, length, outcome)."""
     policy_epoch: int = 0
     """Learner epoch (lineage) of the weights behind `policy_version`; one per chunk."""
+    learner_epoch: int = 0
+    """Epoch of the learner this chunk is sent to (the newest the actor heard); a sealed chunk
+    is accepted by that learner incarnation only."""
+    sender: str = ""
+    """Who sealed it (set by decoding; "" when unsealed): streams are kept apart by sender."""
 
     @property
     def n_transitions(self) -> int:
@@ -142,6 +165,7 @@ class TransitionChunk:
         arrays: Mapping[str, np.ndarray],
         episodes: Any = (),
         policy_epoch: int = 0,
+        learner_epoch: int = 0,
     ) -> TransitionChunk:
         """A chunk from a dict holding every name of TRANSITION_ARRAYS (cast to wire dtypes)."""
         missing = [n for n in TRANSITION_ARRAYS if n not in arrays]
@@ -154,8 +178,13 @@ class TransitionChunk:
             first_transition_index=first_transition_index,
             episodes=tuple(episodes),
             policy_epoch=policy_epoch,
-            **{n: np.asarray(arrays[n], dtype=d) for n, d in TRANSITION_ARRAYS.items()},
+            learner_epoch=learner_epoch,
+            **_cast(arrays),
         )
+
+
+def _cast(arrays: Mapping[str, np.ndarray]) -> dict[str, Any]:
+    return {n: np.asarray(arrays[n], dtype=d) for n, d in TRANSITION_ARRAYS.items()}
 
 
 @dataclass(frozen=True)
@@ -173,6 +202,8 @@ class Weights:
     epoch: int = 0
     """Lineage of the learner incarnation that made them: a resumed learner starts a higher
     epoch, and (epoch, version) orders weights, so actors adopt its lower versions at once."""
+    counter: int = 0
+    """The learner's frame counter when it sent them (see `Control.counter`)."""
 
 
 @dataclass(frozen=True)
@@ -186,6 +217,11 @@ class Control:
     """Transitions inserted into replay so far."""
     run_finished: bool = False
     """The learner reached the run's env-step target and left: actors may exit."""
+    epoch: int = 0
+    """The learner incarnation that sent it (`Weights.epoch`)."""
+    counter: int = 0
+    """Frames this learner incarnation sent before it: (epoch, counter) only grows, so a
+    receiver refuses a copy of an older control message."""
 
 
 def new_incarnation() -> int:
@@ -198,8 +234,8 @@ def _fail(reason: str, detail: str = "") -> MessageError:
     return MessageError(reason, detail)
 
 
-def _message(payload: bytes, kind: Kind, secret, max_bytes: int) -> Message:
-    msg = decode(payload, secret=secret, max_bytes=max_bytes)
+def _message(payload: bytes, kind: Kind, check: Check | None, max_bytes: int) -> Message:
+    msg = decode(payload, check=check, max_bytes=max_bytes)
     if msg.kind != kind:
         raise _fail("wrong_kind", f"kind {msg.kind}, expected {int(kind)} ({kind.name})")
     return msg
@@ -227,7 +263,7 @@ def _bool(meta: Mapping[str, Any], name: str) -> bool:
 # ---- transitions -------------------------------------------------------------------------------
 
 
-def encode_transitions(chunk: TransitionChunk, secret: bytes | str | None = None) -> bytes:
+def encode_transitions(chunk: TransitionChunk, seal: Seal | None = None) -> bytes:
     """The frame of `chunk`, arrays cast to their wire dtypes (no validation: the learner does)."""
     meta = {
         "actor_id": chunk.actor_id,
@@ -236,12 +272,13 @@ def encode_transitions(chunk: TransitionChunk, secret: bytes | str | None = None
         "first_transition_index": chunk.first_transition_index,
         "episodes": list(chunk.episodes),
         "policy_epoch": chunk.policy_epoch,
+        "learner_epoch": chunk.learner_epoch,
     }
     arrays = {
         name: np.asarray(getattr(chunk, name), dtype=dtype)
         for name, dtype in TRANSITION_ARRAYS.items()
     }
-    return encode(Kind.TRANSITIONS, meta, arrays, secret=secret)
+    return encode(Kind.TRANSITIONS, meta, arrays, seal=seal)
 
 
 def decode_transitions(
@@ -249,11 +286,11 @@ def decode_transitions(
     spec: TransitionSpec,
     *,
     key_actor_id: int | None = None,
-    secret: bytes | str | None = None,
+    check: Check | None = None,
     max_bytes: int = MAX_BYTES,
 ) -> TransitionChunk:
     """The validated chunk in `payload`; `key_actor_id` is the id parsed from the sample's key."""
-    msg = _message(payload, Kind.TRANSITIONS, secret, max_bytes)
+    msg = _message(payload, Kind.TRANSITIONS, check, max_bytes)
     meta = msg.meta
     actor_id = _int(meta, "actor_id")
     seq = _int(meta, "seq")
@@ -268,6 +305,8 @@ def decode_transitions(
         first_transition_index=first,
         episodes=tuple(episodes),
         policy_epoch=_int(meta, "policy_epoch", high=MAX_EPOCH),
+        learner_epoch=_int(meta, "learner_epoch", high=MAX_EPOCH),
+        sender=msg.sender,
         **_arrays(msg.arrays, TRANSITION_ARRAYS),
     )
     validate_transitions(chunk, spec, key_actor_id=key_actor_id)
@@ -325,27 +364,28 @@ def validate_transitions(
 # ---- weights -----------------------------------------------------------------------------------
 
 
-def encode_weights(weights: Weights, secret: bytes | str | None = None) -> bytes:
+def encode_weights(weights: Weights, seal: Seal | None = None) -> bytes:
     """The frame of `weights`, parameters cast to float32."""
     meta = {
         "version": weights.version,
         "motion_lambda": float(weights.motion_lambda),
         "warm_start_done": bool(weights.warm_start_done),
         "epoch": weights.epoch,
+        "counter": weights.counter,
     }
     arrays = {name: np.asarray(a, dtype=np.float32) for name, a in weights.arrays.items()}
-    return encode(Kind.WEIGHTS, meta, arrays, secret=secret)
+    return encode(Kind.WEIGHTS, meta, arrays, seal=seal)
 
 
 def decode_weights(
     payload: bytes,
     expected_shapes: Mapping[str, tuple[int, ...]] | None = None,
     *,
-    secret: bytes | str | None = None,
+    check: Check | None = None,
     max_bytes: int = MAX_BYTES,
 ) -> Weights:
     """The validated weights in `payload`; names and shapes checked if `expected_shapes`."""
-    msg = _message(payload, Kind.WEIGHTS, secret, max_bytes)
+    msg = _message(payload, Kind.WEIGHTS, check, max_bytes)
     version = msg.meta.get("version")
     if isinstance(version, bool) or not isinstance(version, int) or version < 0:
         raise _fail("bad_version", f"version must be an integer >= 0, got {version!r}")
@@ -362,6 +402,7 @@ def decode_weights(
         warm_start_done=_bool(msg.meta, "warm_start_done"),
         arrays=msg.arrays,
         epoch=_int(msg.meta, "epoch", high=MAX_EPOCH),
+        counter=_int(msg.meta, "counter", high=MAX_COUNTER),
     )
     validate_weights(weights, expected_shapes)
     return weights
@@ -390,18 +431,20 @@ def validate_weights(
 # ---- control --------------------------------------------------------------------------------
 
 
-def encode_control(control: Control, secret: bytes | str | None = None) -> bytes:
+def encode_control(control: Control, seal: Seal | None = None) -> bytes:
     meta = {
         "pause": bool(control.pause),
         "learner_updates": control.learner_updates,
         "learner_inserts": control.learner_inserts,
         "run_finished": bool(control.run_finished),
+        "epoch": control.epoch,
+        "counter": control.counter,
     }
-    return encode(Kind.CONTROL, meta, {}, secret=secret)
+    return encode(Kind.CONTROL, meta, {}, seal=seal)
 
 
-def decode_control(payload: bytes, *, secret: bytes | str | None = None) -> Control:
-    msg = _message(payload, Kind.CONTROL, secret, MAX_BYTES)
+def decode_control(payload: bytes, *, check: Check | None = None) -> Control:
+    msg = _message(payload, Kind.CONTROL, check, MAX_BYTES)
     if msg.arrays:
         raise _fail("unexpected_array", ", ".join(msg.arrays))
     return Control(
@@ -409,6 +452,8 @@ def decode_control(payload: bytes, *, secret: bytes | str | None = None) -> Cont
         learner_updates=_int(msg.meta, "learner_updates"),
         learner_inserts=_int(msg.meta, "learner_inserts"),
         run_finished=_bool(msg.meta, "run_finished"),
+        epoch=_int(msg.meta, "epoch", high=MAX_EPOCH),
+        counter=_int(msg.meta, "counter", high=MAX_COUNTER),
     )
 
 
@@ -420,23 +465,44 @@ class SeqVerdict(NamedTuple):
 
     accepted: bool
     reason: str
-    """ok | new_incarnation | joined_late | gap (accepted); replayed_seq | inconsistent_index."""
+    """ok | new_incarnation | joined_late | resumed | gap (accepted); replayed_seq |
+    inconsistent_index | retired_stream | too_many_streams (refused)."""
     lost: int
     """Transitions known lost just before this chunk (gap only)."""
 
 
-class SequenceTracker:
-    """Per (actor_id, incarnation): the next expected seq and transition index; counts loss.
+Stream = tuple[int, int]
+"""(actor_id, incarnation)."""
 
-    A first chunk of an unseen incarnation with seq > 0 (the learner joined late, or restarted)
-    is accepted as `joined_late` without counting loss. Loss after the last received chunk of an
-    incarnation cannot be seen here (`SentLedger` counts it once the actor has left). Rejected chunks leave the state unchanged, so the transitions
-    of a rejected chunk are counted as lost once a later chunk arrives.
+
+class SequenceTracker:
+    """Per stream: the next expected seq and transition index; counts loss.
+
+    A first chunk of an unseen incarnation with seq > 0 (the learner joined late) is accepted as
+    `joined_late` without counting loss. Loss after the last received chunk of an incarnation
+    cannot be seen here (`SentLedger` counts it once the actor has left). Rejected chunks leave
+    the state unchanged, so the transitions of a rejected chunk are counted as lost once a later
+    chunk arrives.
+
+    Streams are kept apart by sender (the key that sealed them, "" unsealed), so one actor
+    host's chunks never move another's stream, and each sender follows at most `max_streams`
+    streams. Past that, its least recently seen stream is retired, not forgotten: a later chunk
+    of it is refused (`retired_stream`), never taken again as `joined_late`. A sender whose
+    `max_retired` retired streams are full too gets no new stream (`too_many_streams`): refusing
+    is safe, forgetting would take replays.
+
+    `state()` goes into the learner's checkpoint and `load_state()` restores it, so a resumed
+    learner refuses every chunk it had taken before its checkpoint. The first chunk of a
+    restored stream is accepted without counting the gap before it (`resumed`): chunks taken
+    by the incarnation that died after its checkpoint were never lost in transit.
     """
 
-    def __init__(self, max_streams: int = 4096) -> None:
-        self._next: OrderedDict[tuple[int, int], tuple[int, int]] = OrderedDict()
+    def __init__(self, max_streams: int = 4096, max_retired: int = 262_144) -> None:
+        self._next: dict[str, OrderedDict[Stream, tuple[int, int]]] = {}
+        self._retired: dict[str, set[Stream]] = {}
+        self._resumed: dict[str, set[Stream]] = {}
         self._max_streams = max_streams
+        self._max_retired = max_retired
         self.lost_transitions = 0
         self.lost_chunks = 0
         self.rejected = 0
@@ -448,38 +514,100 @@ class SequenceTracker:
         seq: int,
         first_transition_index: int,
         n_transitions: int,
+        sender: str = "",
     ) -> SeqVerdict:
         """The verdict on one chunk; updates the expected seq and index when accepted."""
         stream = (actor_id, incarnation)
-        expected = self._next.get(stream)
+        expected = self.expected(actor_id, incarnation, sender)
         if expected is None:
+            retired = self._retired.get(sender, ())
+            if stream in retired:
+                return self._refuse("retired_stream")
+            full = len(self._next.get(sender, ())) >= self._max_streams
+            if full and len(retired) >= self._max_retired:
+                return self._refuse("too_many_streams")
             fresh = seq == 0 and first_transition_index == 0
             reason = "new_incarnation" if fresh else "joined_late"
-            self._advance(stream, seq, first_transition_index, n_transitions)
+            self._advance(sender, stream, seq, first_transition_index, n_transitions)
             return SeqVerdict(True, reason, 0)
         expected_seq, expected_index = expected
         if seq < expected_seq:
-            self.rejected += 1
-            return SeqVerdict(False, "replayed_seq", 0)
+            return self._refuse("replayed_seq")
         lost = first_transition_index - expected_index
         missing_chunks = seq - expected_seq
         # Each missing chunk held at least one transition; anything else is a sender bug.
         if lost < missing_chunks or (missing_chunks == 0 and lost != 0):
-            self.rejected += 1
-            return SeqVerdict(False, "inconsistent_index", 0)
-        self._advance(stream, seq, first_transition_index, n_transitions)
+            return self._refuse("inconsistent_index")
+        self._advance(sender, stream, seq, first_transition_index, n_transitions)
+        resumed = self._resumed.get(sender)
+        if resumed is not None and stream in resumed:
+            resumed.discard(stream)
+            return SeqVerdict(True, "resumed", 0)
         if missing_chunks == 0:
             return SeqVerdict(True, "ok", 0)
         self.lost_chunks += missing_chunks
         self.lost_transitions += lost
         return SeqVerdict(True, "gap", lost)
 
-    def expected(self, actor_id: int, incarnation: int) -> tuple[int, int] | None:
-        """(next seq, next transition index) of a stream, or None if never seen."""
-        return self._next.get((actor_id, incarnation))
+    def expected(self, actor_id: int, incarnation: int, sender: str = "") -> tuple[int, int] | None:
+        """(next seq, next transition index) of a stream, or None if never seen (or retired)."""
+        streams = self._next.get(sender)
+        return None if streams is None else streams.get((actor_id, incarnation))
 
-    def _advance(self, stream: tuple[int, int], seq: int, first: int, n: int) -> None:
-        self._next[stream] = (seq + 1, first + n)
-        self._next.move_to_end(stream)
-        while len(self._next) > self._max_streams:
-            self._next.popitem(last=False)
+    def state(self) -> dict[str, list[list[Any]]]:
+        """The dedup state as JSON-able rows, for a checkpoint: `streams` [sender, actor_id,
+        incarnation, next seq, next index] oldest first, `retired` [sender, actor_id,
+        incarnation]."""
+        return {
+            "streams": [
+                [sender, actor_id, incarnation, seq, index]
+                for sender, streams in self._next.items()
+                for (actor_id, incarnation), (seq, index) in streams.items()
+            ],
+            "retired": [
+                [sender, actor_id, incarnation]
+                for sender, retired in self._retired.items()
+                for actor_id, incarnation in sorted(retired)
+            ],
+        }
+
+    def load_state(self, state: Any) -> int:
+        """Follow the streams of a `state()` again; returns the rows taken (malformed ones,
+        e.g. of a damaged checkpoint, are skipped)."""
+        if not isinstance(state, Mapping):
+            return 0
+        taken = 0
+        for row in state.get("retired") or ():
+            if _row(row, 3):
+                sender, actor_id, incarnation = row
+                self._retired.setdefault(sender, set()).add((actor_id, incarnation))
+                taken += 1
+        for row in state.get("streams") or ():
+            if _row(row, 5) and row[3] >= 1:
+                sender, actor_id, incarnation, seq, index = row
+                self._advance(sender, (actor_id, incarnation), seq - 1, index, 0)
+                self._resumed.setdefault(sender, set()).add((actor_id, incarnation))
+                taken += 1
+        return taken
+
+    def _refuse(self, reason: str) -> SeqVerdict:
+        self.rejected += 1
+        return SeqVerdict(False, reason, 0)
+
+    def _advance(self, sender: str, stream: Stream, seq: int, first: int, n: int) -> None:
+        streams = self._next.setdefault(sender, OrderedDict())
+        streams[stream] = (seq + 1, first + n)
+        streams.move_to_end(stream)
+        while len(streams) > self._max_streams:
+            old, _ = streams.popitem(last=False)
+            self._retired.setdefault(sender, set()).add(old)
+            self._resumed.get(sender, set()).discard(old)
+
+
+def _row(row: Any, n: int) -> bool:
+    return (
+        isinstance(row, (list, tuple))
+        and len(row) == n
+        and isinstance(row[0], str)
+        and all(isinstance(v, int) and not isinstance(v, bool) and v >= 0 for v in row[1:])
+    )

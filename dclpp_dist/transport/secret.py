@@ -1,15 +1,17 @@
-"""The run secret that authenticates every frame (HMAC-SHA256 in `codec`): where it comes from.
+"""The run secret that authenticates every frame (HMAC-SHA256 seals, `auth.HmacKey`): where it
+comes from.
 
 A run is authenticated when every process is given the same secret, through the environment
 variable `DCLPP_SECRET` or a file named by `transport.secret_file` (e.g. a Docker secret under
-/run/secrets). Without one, anyone who can reach the learner's endpoint can inject transitions
-or weights; each process then logs one warning. The secret never travels on the bus.
+/run/secrets), or key files instead (`key_files`, which also stop an actor host from acting as
+the learner). Without either, anyone who can reach the learner's endpoint can inject
+transitions or weights; each process then logs one warning. The secret never travels on the bus.
 
 Example:
     >>> secret = load_secret(cfg.transport.secret_file or None)   # bytes, or None
     >>> if secret is None:
     ...     warn_unauthenticated_once(log)
-    >>> frame = encode_transitions(chunk, secret=secret)
+    >>> frame = encode_transitions(chunk, seal=Credentials(secret=secret).seal(run_id, key))
 """
 
 from __future__ import annotations
@@ -100,9 +102,9 @@ def warn_unauthenticated_once(logger: logging.Logger) -> bool:
             return False
         _warned = True
     logger.warning(
-        "no run secret (%s or transport.secret_file): messages are not "
-        "authenticated, so anyone who can reach the endpoint can inject transitions "
-        "or weights",
+        "no run secret (%s or transport.secret_file) nor key files (--keys): messages are "
+        "not authenticated, so anyone who can reach the endpoint can inject transitions "
+        "or weights, or stop the run",
         ENV_VAR,
     )
     return True

@@ -14,6 +14,10 @@ shrinks by as much (nothing is counted twice). A stream the learner never receiv
 is not judged: its sent count may include what an earlier learner incarnation received. An
 actor that comes back (a liveliness flap, not a restart: same incarnation) un-judges the stream
 whose status it then publishes; the streams of a restarted actor's dead incarnations stay judged.
+Streams are kept apart by the sender that sealed them, as in `SequenceTracker`: a status sealed
+by one actor host never judges another's stream. A status whose `status_seq` is not above the
+stream's newest is refused (`on_status` returns False): a captured status sent again never
+un-judges a dead stream.
 """
 
 from __future__ import annotations
@@ -21,8 +25,8 @@ from __future__ import annotations
 from collections import OrderedDict
 from collections.abc import Callable
 
-Stream = tuple[int, int]
-"""(actor_id, incarnation)."""
+Stream = tuple[int, int, str]
+"""(actor_id, incarnation, sender); the sender is "" when unsealed."""
 
 
 class SentLedger:
@@ -33,6 +37,8 @@ class SentLedger:
         self._max_streams = max_streams
         self._sent: OrderedDict[Stream, int] = OrderedDict()
         """Newest `transitions_sent` an actor's status reported, per stream."""
+        self._status_seq: dict[Stream, int] = {}
+        """Newest `status_seq` taken, per stream."""
         self._due: dict[Stream, float] = {}
         """Streams of departed actors: the time from which their tail is judged."""
         self._tail: dict[Stream, int] = {}
@@ -41,8 +47,20 @@ class SentLedger:
         self.lost = 0
         """Transitions sent but never received, over the judged streams."""
 
-    def on_status(self, actor_id: int, incarnation: int, transitions_sent: int) -> None:
-        stream = (actor_id, incarnation)
+    def on_status(
+        self,
+        actor_id: int,
+        incarnation: int,
+        transitions_sent: int,
+        sender: str = "",
+        status_seq: int | None = None,
+    ) -> bool:
+        """Take one status of a stream; False (nothing changed) for an older `status_seq`."""
+        stream = (actor_id, incarnation, sender)
+        if status_seq is not None:
+            if status_seq <= self._status_seq.get(stream, -1):
+                return False
+            self._status_seq[stream] = status_seq
         # A counter only grows within an incarnation: an older status never lowers it.
         self._sent[stream] = max(int(transitions_sent), self._sent.get(stream, 0))
         if stream in self._due and actor_id in self._returned:
@@ -52,7 +70,9 @@ class SentLedger:
         while len(self._sent) > self._max_streams:
             old, _ = self._sent.popitem(last=False)
             self._due.pop(old, None)
+            self._status_seq.pop(old, None)
             self._tail.pop(old, None)  # its loss stays counted in `lost`
+        return True
 
     def on_departure(self, actor_id: int, now: float) -> None:
         """The actor left the run: judge every stream of it `grace_s` from now."""
@@ -65,8 +85,10 @@ class SentLedger:
         """The actor's id is alive again: the stream it publishes a status for is live."""
         self._returned.add(actor_id)
 
-    def settle(self, next_expected_index: Callable[[int, int], int | None], now: float) -> int:
-        """Re-judge the streams that are due; returns the change of `lost`."""
+    def settle(self, next_expected_index: Callable[[int, int, str], int | None], now: float) -> int:
+        """Re-judge the streams that are due; returns the change of `lost`.
+
+        `next_expected_index(actor_id, incarnation, sender)`: the tracker's, None if unseen."""
         before = self.lost
         for stream, due in self._due.items():
             if now < due:

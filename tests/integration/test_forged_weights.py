@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from dclpp_dist.transport import codec
+from dclpp_dist.transport.auth import Credentials
 from dclpp_dist.transport.messages import (
     Kind,
     Weights,
@@ -37,6 +38,7 @@ def weights_cases(real: Weights) -> list[tuple[str, bytes, str]]:
         "motion_lambda": 0.5,
         "warm_start_done": True,
         "epoch": real.epoch,
+        "counter": 0,
     }
 
     def forged(**arrays) -> dict:
@@ -52,12 +54,15 @@ def weights_cases(real: Weights) -> list[tuple[str, bytes, str]]:
     inf.reshape(-1)[-1] = -np.inf
     schema = bytearray(good)
     schema[4] = codec.SCHEMA_VERSION + 1
+    old_build = bytearray(good)
+    old_build[4] = 2  # the build before seals
     missing = {n: a for n, a in real.arrays.items() if n != first}
     rng = np.random.default_rng(1)
     return [
         ("random bytes", rng.bytes(4096), "bad_magic"),
         ("truncated", good[: len(good) // 3], "truncated"),
         ("unknown schema version", bytes(schema), "unknown_schema"),
+        ("a frame of an older build", bytes(old_build), "old_schema"),
         ("a transition chunk", encode_transitions(make_chunk(0)), "wrong_kind"),
         ("version as text", weights(forged(), version=str(FORGED_VERSION)), "bad_version"),
         ("motion_lambda 2", weights(forged(), motion_lambda=2.0), "bad_meta"),
@@ -77,7 +82,10 @@ def weights_cases(real: Weights) -> list[tuple[str, bytes, str]]:
         ("an extra parameter", weights(forged(evil=np.zeros(4, np.float32))), "unexpected_array"),
         (
             "tagged, but the run has no secret",
-            encode_weights(Weights(FORGED_VERSION, 0.5, True, dict(real.arrays)), secret=b"x" * 32),
+            encode_weights(
+                Weights(FORGED_VERSION, 0.5, True, dict(real.arrays)),
+                seal=Credentials(secret=b"x" * 32).seal(RUN_ID, f"dclpp/{RUN_ID}/weights"),
+            ),
             "unexpected_tag",
         ),
         ("oversized", codec.MAGIC + bytes(codec.MAX_BYTES), "oversized"),

@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from dclpp_dist.transport import codec
+from dclpp_dist.transport.auth import Credentials
 from dclpp_dist.transport.messages import (
     Kind,
     TransitionChunk,
@@ -66,6 +67,7 @@ def raw_frame(chunk: TransitionChunk, **arrays: np.ndarray) -> bytes:
         "first_transition_index": chunk.first_transition_index,
         "episodes": [],
         "policy_epoch": 0,
+        "learner_epoch": 0,
     }
     return codec.encode(Kind.TRANSITIONS, meta, {**chunk.arrays(), **arrays})
 
@@ -83,7 +85,11 @@ def hostile_frames() -> list[tuple[str, str, bytes, str]]:
     rng = np.random.default_rng(0)
     patched_schema = bytearray(good)
     patched_schema[4] = codec.SCHEMA_VERSION + 1
-    tagged = encode_transitions(bad, secret=b"some-other-run-secret")
+    tagged = encode_transitions(
+        bad, seal=Credentials(secret=b"some-other-run-secret").seal(RUN_ID, "dclpp/x")
+    )
+    old_build = bytearray(good)
+    old_build[4] = 2  # a process of the build before seals
     return [
         ("empty", "0", b"", "truncated"),
         ("truncated header", "0", good[:10], "truncated"),
@@ -96,6 +102,7 @@ def hostile_frames() -> list[tuple[str, str, bytes, str]]:
             "bad_json",
         ),
         ("unknown schema version", "0", bytes(patched_schema), "unknown_schema"),
+        ("a frame of an older build", "0", bytes(old_build), "old_schema"),
         (
             "weights on the transitions key",
             "0",
@@ -252,3 +259,40 @@ def test_hostile_transitions_are_rejected_counted_and_never_stored(learner):
     assert "Traceback" not in text, text[-3000:]
     # No secret: exactly one warning that the run is unauthenticated.
     assert text.count("messages are not authenticated") == 1, text[-3000:]
+
+
+def test_hostile_statuses_are_counted_and_the_learner_lives_on(learner):
+    """`{"id": "x"}` on status/actor/1 made the learner's poll raise and the process exit 1."""
+    from dclpp_dist.runtime.status import StatusPublisherState, encode_status
+
+    proc, w, log_path = learner
+    assert w.wait_for(lambda w: w.learner is not None, 30)
+    before = collections.Counter(w.learner["rejected_by_reason"])
+    fields = dict(
+        env_steps=1,
+        env_steps_per_s=0.0,
+        episodes=0,
+        policy_version=-1,
+        transitions_sent=1,
+        mode="pid",
+        incarnation=5,
+    )
+    status = StatusPublisherState(RUN_ID, "actor", 1).message(**fields)
+    sends = [
+        (json.dumps({"id": "x"}).encode(), "unknown_schema"),
+        (encode_status({**status, "id": "x"}), "bad_status"),
+        (encode_status({**status, "transitions_sent": "1e9"}), "bad_status"),
+        (b"\xff not json", "bad_json"),
+    ]
+    key = f"dclpp/{RUN_ID}/status/actor/1"
+    for payload, _ in sends:
+        w.bus.put(key, payload)
+    expected = before + collections.Counter(reason for _, reason in sends)
+
+    def counted(w):
+        return collections.Counter(w.learner["rejected_by_reason"]) == expected
+
+    assert w.wait_for(counted, 30), json.dumps(w.learner)
+    w.pump(1.5)
+    assert proc.poll() is None and time.time() - w.learner["time"] < 3.0, "the learner died"
+    assert "Traceback" not in log_path.read_text()

@@ -14,6 +14,7 @@ from dclpp_dist.benchmarks.synthetic_actor import (
 )
 from dclpp_dist.runtime.status import StatusPublisherState, decode_status
 from dclpp_dist.runtime.status_summary import FULL_TABLE_MAX_ACTORS, format_summary, format_view
+from dclpp_dist.transport.auth import Credentials
 from dclpp_dist.transport.local_bus import LocalBus
 from dclpp_dist.transport.messages import (
     SequenceTracker,
@@ -25,6 +26,7 @@ from dclpp_dist.transport.messages import (
 
 SPEC = TransitionSpec(n_bins=90, channels=3)
 SECRET = b"0123456789abcdef0123"
+CREDS = Credentials(secret=SECRET)
 
 
 def test_split_ids_deals_every_actor_once_in_nearly_equal_groups():
@@ -71,9 +73,14 @@ def test_synthetic_actor_waits_for_the_learner_then_paces_valid_chunks():
     bus = LocalBus()
     learner_chunks = bus.subscribe("dclpp/r1/transitions/*", capacity=1000)
     weights = Weights(
-        version=4, motion_lambda=1.0, warm_start_done=True, arrays={"w": np.ones(2, np.float32)}
+        version=4,
+        motion_lambda=1.0,
+        warm_start_done=True,
+        arrays={"w": np.ones(2, np.float32)},
+        epoch=5,
     )
-    bus.serve("dclpp/r1/weights/latest", lambda: encode_weights(weights, secret=SECRET))
+    frame = encode_weights(weights, seal=CREDS.seal("r1", "dclpp/r1/weights"))
+    bus.serve("dclpp/r1/weights/latest", lambda: frame)
     actor = make_actor(bus)
     assert actor.poll(0.0) == 0 and learner_chunks.try_recv() is None  # no learner yet
     token = bus.declare_alive("dclpp/r1/alive/learner/0")
@@ -84,7 +91,9 @@ def test_synthetic_actor_waits_for_the_learner_then_paces_valid_chunks():
     tracker = SequenceTracker()
     episodes = 0
     while (item := learner_chunks.try_recv()) is not None:
-        chunk = decode_transitions(item[1], SPEC, key_actor_id=3, secret=SECRET)
+        check = CREDS.actor_check("r1", item[0])
+        chunk = decode_transitions(item[1], SPEC, key_actor_id=3, check=check)
+        assert chunk.learner_epoch == 5  # the epoch of the learner it heard
         verdict = tracker.observe(
             chunk.actor_id,
             chunk.incarnation,
@@ -116,7 +125,7 @@ def test_synthetic_actor_obeys_hold_and_pause_and_rejects_forged_weights():
                 warm_start_done=True,
                 arrays={"w": np.ones(2, np.float32)},
             ),
-            secret=b"wrong-secret-wrong",
+            seal=Credentials(secret=b"wrong-secret-wrong").seal("r1", "dclpp/r1/weights"),
         ),
     )
     actor.poll(5.0)

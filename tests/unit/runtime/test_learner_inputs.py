@@ -84,7 +84,7 @@ def test_every_bad_status_is_counted_by_reason_and_never_raises(tmp_path):
         node._ledger_time = float("-inf")
         node.poll()
         assert node.messages_rejected == len(BAD_STATUSES)
-        assert node.ledger._sent == {(1, 7): 10}
+        assert dict(node.ledger._sent) == {(1, 7, ""): 10}
     finally:
         node.close(final_checkpoint=False)
         bus.close()

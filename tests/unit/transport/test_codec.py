@@ -8,7 +8,25 @@ from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
 from dclpp_dist.transport import codec
-from dclpp_dist.transport.codec import HEADER, HEADER_BYTES, CodecError, decode, encode
+from dclpp_dist.transport.auth import (
+    Ed25519Signer,
+    Ed25519Verifier,
+    HmacKey,
+    generate_private_key,
+    public_of,
+)
+from dclpp_dist.transport.codec import HEADER, HEADER_BYTES, Check, CodecError, Seal, decode, encode
+
+RUN, KEY = "r1", "dclpp/r1/control"
+
+
+def seal(secret, run=RUN, key=KEY):
+    return None if secret is None else Seal(HmacKey(secret), run, key)
+
+
+def check(secret, run=RUN, key=KEY):
+    return None if secret is None else Check(HmacKey(secret), run, key)
+
 
 DTYPES = ["float32", "float64", "int64", "int32", "uint8", "bool"]
 
@@ -45,9 +63,10 @@ def array_dicts(draw):
     secret=st.none() | st.binary(min_size=1, max_size=16),
 )
 def test_round_trip(kind, meta, arrays, secret):
-    frame = encode(kind, meta, arrays, secret=secret)
-    msg = decode(frame, secret=secret)
+    frame = encode(kind, meta, arrays, seal=seal(secret))
+    msg = decode(frame, check=check(secret))
     assert msg.kind == kind
+    assert msg.sender == ("" if secret is None else "run")
     assert msg.meta == json.loads(json.dumps(meta))
     assert list(msg.arrays) == list(arrays)
     for name, a in arrays.items():
@@ -108,7 +127,8 @@ def test_hand_built_frame_decodes():
 
 
 good = encode(3, {"k": 1}, {"x": np.zeros(2, np.float32)})
-tagged = encode(3, {"k": 1}, {"x": np.zeros(2, np.float32)}, secret=b"s3cret")
+tagged = encode(3, {"k": 1}, {"x": np.zeros(2, np.float32)}, seal=seal(b"s3cret"))
+S3 = {"check": check(b"s3cret")}
 
 
 @pytest.mark.parametrize(
@@ -120,18 +140,25 @@ tagged = encode(3, {"k": 1}, {"x": np.zeros(2, np.float32)}, secret=b"s3cret")
         ("truncated", good[:-1], {}),
         ("truncated", b"", {}),
         ("bad_magic", b"XXXX" + good[4:], {}),
-        ("unknown_schema", _frame(version=1), {}),  # schema 1 had no weights lineage
-        ("unknown_schema", _frame(version=3), {}),
-        ("unknown_schema", _frame(version=0), {}),
+        ("old_schema", _frame(version=1), {}),  # schema 1 had no weights lineage
+        ("old_schema", _frame(version=2), {}),  # schema 2: a bare HMAC of the bytes
+        ("unknown_schema", _frame(version=4), {}),
+        ("unknown_schema", _frame(version=255), {}),
         ("bad_flags", _frame(flags=0x8000), {}),
         ("bad_flags", _frame(reserved=1), {}),
         ("bad_length", good + b"\0", {}),
         ("oversized", _frame(meta_raw=b" " * (codec.MAX_META_BYTES + 1)), {}),
-        ("missing_tag", good, {"secret": b"s3cret"}),
+        ("missing_tag", good, S3),
         ("unexpected_tag", tagged, {}),
-        ("bad_tag", tagged, {"secret": b"wrong"}),
-        ("bad_tag", tagged[:40] + bytes([tagged[40] ^ 1]) + tagged[41:], {"secret": b"s3cret"}),
-        ("bad_tag", tagged[:-1] + bytes([tagged[-1] ^ 1]), {"secret": b"s3cret"}),
+        ("bad_tag", tagged, {"check": check(b"wrong")}),
+        ("bad_tag", tagged[:40] + bytes([tagged[40] ^ 1]) + tagged[41:], S3),
+        ("bad_tag", tagged[:-1] + bytes([tagged[-1] ^ 1]), S3),
+        ("bad_tag", tagged, {"check": check(b"s3cret", run="r2")}),  # another run's
+        ("bad_tag", tagged, {"check": check(b"s3cret", key="dclpp/r1/weights")}),  # another key's
+        ("bad_seal", tagged[:-36] + bytes([9]) + tagged[-35:], S3),  # sender length 9, not 3
+        ("bad_seal", tagged[:-37] + bytes([7]) + tagged[-36:], S3),  # no seal scheme 7
+        ("bad_seal", tagged[:-35] + b"r n" + tagged[-32:], S3),  # a sender name with a space
+        ("bad_flags", _frame(reserved=1), S3),  # a seal length without the seal flag
         ("bad_json", _frame(meta_raw=b"{not json"), {}),
         ("bad_json", _frame(meta_raw=b"\xff\xfe"), {}),
         ("bad_json", _frame(meta_raw=b'{"meta": {"x": NaN}, "arrays": []}'), {}),
@@ -200,20 +227,47 @@ def test_encode_refuses_what_it_cannot_send():
 
 
 def test_hmac_accepts_the_right_secret_only():
-    frame = encode(2, {"v": 1}, {"w": np.ones(4, np.float32)}, secret="k1")
-    assert len(frame) == len(encode(2, {"v": 1}, {"w": np.ones(4, np.float32)})) + 32
-    assert decode(frame, secret="k1").meta == {"v": 1}
-    assert decode(frame, secret=b"k1").meta == {"v": 1}
+    frame = encode(2, {"v": 1}, {"w": np.ones(4, np.float32)}, seal=seal("k1"))
+    # The seal: scheme, sender length, sender "run", 32-byte tag.
+    assert len(frame) == len(encode(2, {"v": 1}, {"w": np.ones(4, np.float32)})) + 2 + 3 + 32
+    assert decode(frame, check=check("k1")).meta == {"v": 1}
+    assert decode(frame, check=check(b"k1")).meta == {"v": 1}
     for secret in ("k2", b"k1x", "K1"):
         with pytest.raises(CodecError, match="bad_tag"):
-            decode(frame, secret=secret)
-    # Stripping the tag and clearing the flag does not get past a receiver with a secret.
-    stripped = bytearray(frame[:-32])
-    struct.pack_into("<H", stripped, 6, 0)
+            decode(frame, check=check(secret))
+    # Stripping the seal and clearing the flag does not get past a receiver with a secret.
+    stripped = bytearray(frame[: -(2 + 3 + 32)])
+    struct.pack_into("<HII", stripped, 6, 0, HEADER.unpack_from(frame)[4], 0)
     with pytest.raises(CodecError, match="missing_tag"):
-        decode(bytes(stripped), secret="k1")
+        decode(bytes(stripped), check=check("k1"))
     with pytest.raises(ValueError):
-        encode(1, {}, {}, secret=b"")
+        HmacKey(b"")
+
+
+def test_ed25519_seals_verify_with_the_senders_public_key_only():
+    a, b = generate_private_key(), generate_private_key()
+    frame = encode(
+        2, {"v": 1}, {"w": np.ones(4, np.float32)}, seal=Seal(Ed25519Signer(a), RUN, KEY)
+    )
+    got = decode(frame, check=Check(Ed25519Verifier([public_of(b), public_of(a)]), RUN, KEY))
+    assert got.sender == Ed25519Signer(a).sender and got.meta == {"v": 1}
+    for verifier, reason in (
+        (Ed25519Verifier([public_of(b)]), "unknown_sender"),
+        (HmacKey(b"k" * 32), "unknown_sender"),
+    ):
+        with pytest.raises(CodecError) as err:
+            decode(frame, check=Check(verifier, RUN, KEY))
+        assert err.value.reason == reason
+
+    # b signs, but names a's fingerprint as the sender: a's key does not verify it.
+    class Impostor:
+        scheme, sender = codec.SCHEME_ED25519, Ed25519Signer(a).sender
+        sign = Ed25519Signer(b).sign
+
+    forged = encode(2, {"v": 1}, {}, seal=Seal(Impostor(), RUN, KEY))
+    with pytest.raises(CodecError) as err:
+        decode(forged, check=Check(Ed25519Verifier([public_of(a)]), RUN, KEY))
+    assert err.value.reason == "bad_tag"
 
 
 @settings(max_examples=400, deadline=None)
@@ -237,6 +291,6 @@ def test_mutated_frames_raise_only_codec_errors(data):
     for payload in (bytes(frame), bytes(frame[:cut])):
         for secret in (None, b"s3cret"):
             try:
-                decode(payload, secret=secret)
+                decode(payload, check=check(secret))
             except CodecError:
                 pass

@@ -9,6 +9,7 @@ import pytest
 from dclpp_dist.transport import codec
 from dclpp_dist.transport.codec import CodecError
 from dclpp_dist.transport.drive_messages import (
+    DRIVE_SCHEMA,
     Command,
     DriveKind,
     Goal,
@@ -76,18 +77,19 @@ def test_odometry_goal_command_status_round_trip():
 def test_frames_carry_the_versioned_codec_header():
     frame = encode_odometry(Odometry(0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
     magic, version, kind = struct.unpack_from("<4sBB", frame)
-    assert magic == b"DCLP" and version == codec.SCHEMA_VERSION and kind == DriveKind.ODOMETRY
+    # Schema 2 although the training messages moved to 3: a robot's bridge is unchanged.
+    assert magic == b"DCLP" and version == DRIVE_SCHEMA == 2 and kind == DriveKind.ODOMETRY
     doc = json.loads(frame[24 : 24 + struct.unpack_from("<I", frame, 8)[0]])
     assert doc["meta"]["seq"] == 0 and doc["arrays"] == []  # a bridge needs only json + struct
     future = bytearray(frame)
-    future[4] = codec.SCHEMA_VERSION + 1
+    future[4] = DRIVE_SCHEMA + 1
     with pytest.raises(CodecError) as e:
         decode_odometry(bytes(future))
     assert e.value.reason == "unknown_schema"
 
 
 def _frame(kind, meta, arrays=None):
-    return codec.encode(kind, meta, arrays or {})
+    return codec.encode(kind, meta, arrays or {}, version=DRIVE_SCHEMA)
 
 
 MALFORMED_SCANS = {

@@ -2,7 +2,8 @@ import numpy as np
 import pytest
 
 from dclpp_dist.transport import messages as m
-from dclpp_dist.transport.codec import CodecError, encode
+from dclpp_dist.transport.auth import HmacKey
+from dclpp_dist.transport.codec import Check, CodecError, Seal, encode
 from dclpp_dist.transport.messages import (
     Control,
     Kind,
@@ -50,8 +51,10 @@ def reason_of(fn, *args, **kwargs):
 
 def test_transition_round_trip_with_wire_dtypes():
     chunk = make_chunk(terminated=np.array([0, 0, 0, 0, 1], bool))
-    frame = encode_transitions(chunk, secret="s")
-    back = decode_transitions(frame, SPEC, key_actor_id=2, secret="s")
+    key = "dclpp/r/transitions/2"
+    frame = encode_transitions(chunk, seal=Seal(HmacKey("s"), "r", key))
+    back = decode_transitions(frame, SPEC, key_actor_id=2, check=Check(HmacKey("s"), "r", key))
+    assert back.sender == "run"
     ids = (back.actor_id, back.incarnation, back.seq, back.first_transition_index)
     assert ids == (2, 123, 0, 0)
     assert back.n_transitions == 5 and back.episodes == ({"return": 1.5, "length": 3},)
@@ -112,6 +115,7 @@ def _raw_transitions(meta_over=None, arrays_over=None, drop=()):
         "first_transition_index": 0,
         "episodes": [],
         "policy_epoch": 0,
+        "learner_epoch": 0,
     }
     meta.update(meta_over or {})
     arrays = {n: getattr(chunk, n) for n in m.TRANSITION_ARRAYS if n not in drop}
@@ -131,6 +135,8 @@ def _raw_transitions(meta_over=None, arrays_over=None, drop=()):
         ("bad_meta", _raw_transitions({"actor_id": None})),
         ("bad_meta", _raw_transitions({"policy_epoch": None})),  # a schema-1 sender has none
         ("bad_meta", _raw_transitions({"policy_epoch": -1})),
+        ("bad_meta", _raw_transitions({"learner_epoch": None})),  # a schema-2 sender has none
+        ("bad_meta", _raw_transitions({"learner_epoch": 2**63})),
         ("missing_array", _raw_transitions(drop=("truncated",))),
         ("unexpected_array", _raw_transitions(arrays_over={"extra": np.zeros(5)})),
         ("bad_dtype", _raw_transitions(arrays_over={"reward": np.zeros(5, np.float64)})),
@@ -220,10 +226,24 @@ def test_chunk_carries_its_policy_epoch():
             "bad_dtype",
             encode(
                 Kind.WEIGHTS,
-                {"version": 1, "motion_lambda": 0.5, "warm_start_done": True, "epoch": 0},
+                {
+                    "version": 1,
+                    "motion_lambda": 0.5,
+                    "warm_start_done": True,
+                    "epoch": 0,
+                    "counter": 0,
+                },
                 {"enc.w": np.ones((4, 3)), "enc.b": np.zeros(4)},
             ),
         ),
+        (
+            "bad_meta",
+            encode(
+                Kind.WEIGHTS,
+                {"version": 1, "motion_lambda": 0.5, "warm_start_done": True, "epoch": 0},
+                {},
+            ),
+        ),  # no counter: a schema-2 sender
         ("non_finite", encode_weights(make_weights(**{"enc.b": np.array([0, np.nan, 0, 0])}))),
         ("bad_shape", encode_weights(make_weights(**{"enc.b": np.zeros(5)}))),
         ("missing_array", encode_weights(Weights(1, 0.0, False, {"enc.w": np.ones((4, 3))}))),
@@ -254,6 +274,17 @@ def test_control_round_trip_and_validation():
         {"x": np.zeros(1)},
     )
     assert reason_of(decode_control, arr) == "unexpected_array"
+    stamped = Control(False, 1, 2, epoch=1_765_000_000_123, counter=41)
+    assert decode_control(encode_control(stamped)) == stamped
+    old = {"pause": True, "learner_updates": 0, "learner_inserts": 0, "run_finished": True}
+    assert reason_of(decode_control, encode(Kind.CONTROL, old, {})) == "bad_meta"  # no epoch
+    counter = {**old, "epoch": 1, "counter": -1}
+    assert reason_of(decode_control, encode(Kind.CONTROL, counter, {})) == "bad_meta"
+
+
+def test_weights_carry_the_learners_counter():
+    w = Weights(3, 0.0, False, make_weights().arrays, epoch=5, counter=17)
+    assert decode_weights(encode_weights(w), SHAPES).counter == 17
 
 
 def test_new_incarnations_differ():
@@ -320,3 +351,39 @@ def test_tracker_memory_is_bounded():
     for inc in range(5):
         tr.observe(0, inc, 0, 0, 1)
     assert tr.expected(0, 0) is None and tr.expected(0, 4) == (1, 1)
+
+
+def test_a_stream_pushed_out_of_the_lru_is_refused_not_taken_again():
+    tr = SequenceTracker(max_streams=2)
+    tr.observe(0, 1, 0, 0, 10)
+    tr.observe(0, 2, 0, 0, 10)
+    tr.observe(0, 3, 0, 0, 10)  # stream (0, 1) is retired
+    assert tr.expected(0, 1) is None
+    # Its first chunk sent again (a replay) was accepted as `joined_late` while forgotten.
+    assert tr.observe(0, 1, 0, 0, 10) == (False, "retired_stream", 0)
+    assert tr.observe(0, 1, 5, 50, 10) == (False, "retired_stream", 0)
+    # Streams are kept per sender: another sender's (0, 1) is its own, new stream.
+    assert tr.observe(0, 1, 0, 0, 10, sender="other").accepted
+    full = SequenceTracker(max_streams=1, max_retired=1)
+    full.observe(0, 1, 0, 0, 10)
+    full.observe(0, 2, 0, 0, 10)  # (0, 1) retired: the retired set is full
+    assert full.observe(0, 3, 0, 0, 10) == (False, "too_many_streams", 0)
+
+
+def test_the_dedup_state_survives_a_checkpoint_round_trip():
+    import json
+
+    tr = SequenceTracker(max_streams=2)
+    for inc in (1, 2, 3):
+        tr.observe(7, inc, 0, 0, 10, sender="a")
+        tr.observe(7, inc, 1, 10, 10, sender="a")
+    state = json.loads(json.dumps(tr.state()))  # JSON-able, as a checkpoint holds it
+    resumed = SequenceTracker(max_streams=2)
+    assert resumed.load_state(state) == 3
+    assert resumed.observe(7, 3, 1, 10, 10, sender="a") == (False, "replayed_seq", 0)
+    assert resumed.observe(7, 1, 0, 0, 10, sender="a") == (False, "retired_stream", 0)
+    # The stream goes on past the checkpoint without counting the chunks the dead learner took.
+    assert resumed.observe(7, 3, 5, 50, 10, sender="a") == (True, "resumed", 0)
+    assert resumed.observe(7, 3, 7, 70, 10, sender="a") == (True, "gap", 10)
+    assert SequenceTracker().load_state({"streams": [["a", -1, 0, 1, 1], "x"]}) == 0
+    assert SequenceTracker().load_state(None) == 0

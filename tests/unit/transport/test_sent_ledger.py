@@ -13,8 +13,8 @@ def receive(tracker, actor_id, seq, first, n, incarnation=INC):
 
 
 def expected_index(tracker):
-    def index(actor_id, incarnation):
-        got = tracker.expected(actor_id, incarnation)
+    def index(actor_id, incarnation, sender=""):
+        got = tracker.expected(actor_id, incarnation, sender)
         return None if got is None else got[1]
 
     return index
