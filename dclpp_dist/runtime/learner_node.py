@@ -503,7 +503,8 @@ class LearnerNode:
         try:
             m = read_status(payload)
         except StatusError as exc:
-            self._reject(exc.reason, key)
+            if role == "actor":  # a learner's key is no input: what is on it is never counted
+                self._reject(exc.reason, key)
             return
         if role == "learner" and m["role"] == role and m["run_id"] == self.keys.run_id:
             self._check_other_learner(m)
