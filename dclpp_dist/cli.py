@@ -24,6 +24,7 @@ COMMAND_MODULES = (
     "dclpp_dist.commands.render",
     "dclpp_dist.commands.experiment",
     "dclpp_dist.commands.status",
+    "dclpp_dist.commands.keys",
     "dclpp_dist.commands.collect",
     "dclpp_dist.commands.export",
     "dclpp_dist.commands.drive",

@@ -174,6 +174,9 @@ class TransportConfig:
     """Optional Zenoh JSON5 config file passed through (TLS, auth, routers)."""
     secret_file: str = ""
     """Optional file holding the run secret that authenticates messages (else $DCLPP_SECRET)."""
+    keys_dir: str = ""
+    """Optional folder of this host's key files (`dclpp-dist keys init`, flag `--keys`): the
+    learner signs with its Ed25519 key, each actor host with its own; excludes a run secret."""
     chunk_transitions: int = 50
     """Transitions per message an actor sends."""
     weights_every_updates: int = 200
@@ -339,6 +342,10 @@ class Config:
         check(
             t.status_every_s > 0 and t.status_every_s <= 1.0,
             "transport.status_every_s must be in (0, 1]",
+        )
+        check(
+            not (t.keys_dir and t.secret_file),
+            "transport.keys_dir and transport.secret_file exclude each other: set one",
         )
         check(
             t.zenoh_config == "" or Path(t.zenoh_config).is_file(),

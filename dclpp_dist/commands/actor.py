@@ -4,7 +4,6 @@ from __future__ import annotations
 
 from dclpp_dist.cli_util import positive_int
 from dclpp_dist.commands.runflags import add_run_flags, config_from_run_flags
-from dclpp_dist.transport.secret import run_secret
 
 
 def register(subparsers) -> None:
@@ -57,4 +56,7 @@ def run(args) -> int:
     from dclpp_dist.runtime import wiring
 
     wiring.setup_logging()
-    return run_actors(cfg, endpoints, ids, secret=run_secret(cfg.transport.secret_file))
+    from dclpp_dist.transport.key_files import run_credentials
+
+    credentials = run_credentials("actor", cfg.transport.keys_dir, cfg.transport.secret_file)
+    return run_actors(cfg, endpoints, ids, credentials=credentials)

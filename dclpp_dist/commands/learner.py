@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 from dclpp_dist.commands.runflags import add_run_flags, config_from_run_flags, resolve_auto_resume
-from dclpp_dist.transport.secret import run_secret
 
 
 def register(subparsers) -> None:
@@ -34,6 +33,7 @@ def run(args) -> int:
     from dclpp_dist.runtime.processes import Endpoints, learner_main
     from dclpp_dist.runtime.resume import check_fresh_run_dir
     from dclpp_dist.runtime.supervisor import check_listen_endpoint
+    from dclpp_dist.transport.key_files import run_credentials
 
     listen = args.listen if args.listen is not None else [cfg.transport.listen]
     for endpoint in listen:
@@ -48,5 +48,5 @@ def run(args) -> int:
         cfg.run.run_dir,
         endpoints,
         resume=bool(args.resume),
-        secret=run_secret(cfg.transport.secret_file),
+        credentials=run_credentials("learner", cfg.transport.keys_dir, cfg.transport.secret_file),
     )

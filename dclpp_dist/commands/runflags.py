@@ -18,6 +18,13 @@ def add_run_flags(parser: argparse.ArgumentParser, *, learner: bool) -> None:
         metavar="FILE",
         help="Zenoh JSON5 config passed through (TLS, auth, routers)",
     )
+    parser.add_argument(
+        "--keys",
+        metavar="DIR",
+        help="this host's key folder from `dclpp-dist keys init` (DIR/learner on the "
+        "learner's host, DIR/<host> on an actor host): sign and verify every message "
+        "(sets transport.keys_dir; excludes a run secret)",
+    )
     if learner:
         parser.add_argument(
             "--env-steps", type=positive_int, help="environment steps of the run (default 200000)"
@@ -73,6 +80,8 @@ def config_from_run_flags(args: argparse.Namespace, extra: dict | None = None) -
         flags["run"]["run_dir"] = f"runs/{args.run_id}"
     if args.zenoh_config:
         flags["transport"]["zenoh_config"] = args.zenoh_config
+    if getattr(args, "keys", None):
+        flags["transport"]["keys_dir"] = args.keys
     for section, values in (extra or {}).items():
         flags.setdefault(section, {}).update(values)
     cfg = apply_dict(cfg, {k: v for k, v in flags.items() if v}, "command line")

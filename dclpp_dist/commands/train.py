@@ -7,7 +7,6 @@ from pathlib import Path
 
 from dclpp_dist.cli_util import positive_int
 from dclpp_dist.commands.runflags import add_run_flags, config_from_run_flags, resolve_auto_resume
-from dclpp_dist.transport.secret import run_secret
 
 
 def register(subparsers) -> None:
@@ -68,7 +67,11 @@ def run(args) -> int:
         )
         return 0
     from dclpp_dist.runtime.supervisor import run_training
+    from dclpp_dist.transport.key_files import run_credentials
 
+    t = cfg.transport
+    credentials = run_credentials("learner", t.keys_dir, t.secret_file)
+    actor_credentials = run_credentials("actor", t.keys_dir, t.secret_file)
     eval_watcher = None
     if args.eval_every:
         eval_watcher = start_eval_watcher(run_dir, args.eval_every)
@@ -79,7 +82,8 @@ def run(args) -> int:
             cfg.transport.listen,
             zenoh_config=cfg.transport.zenoh_config,
             resume=bool(args.resume),
-            secret=run_secret(cfg.transport.secret_file),
+            credentials=credentials,
+            actor_credentials=actor_credentials,
         )
     finally:
         if eval_watcher is not None:
