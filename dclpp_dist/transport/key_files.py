@@ -90,6 +90,7 @@ def init_key_dir(directory: Path, actor_hosts: list[str]) -> list[Path]:
         raise UserError(f"{directory} exists and is not an empty folder; choose a new one")
     try:
         if not directory.exists():
+            directory.parent.mkdir(parents=True, exist_ok=True)
             _mkdir(directory)
         os.chmod(directory, 0o700)
         learner_raw = generate_private_key()

@@ -130,3 +130,9 @@ def test_keys_init_says_which_folder_goes_where_and_never_overwrites(tmp_path, c
     assert (tmp_path / "k/learner/learner.key").read_bytes() == before
     (tmp_path / "file").write_text("x")
     assert main(["keys", "init", str(tmp_path / "file")]) == 2
+
+
+def test_init_makes_the_missing_parent_folders(tmp_path):
+    init_key_dir(tmp_path / "new" / "keys", ["b"])
+    assert mode(tmp_path / "new" / "keys") == 0o700
+    assert (tmp_path / "new" / "keys" / "b" / "actor.key").is_file()
