@@ -60,6 +60,9 @@ PAPER_SPEED_LIMITS_MPS = (1.0, 2.0, 3.0)
 """Obstacle preferred-speed limits L of the validation split, 33/33/34 tasks [m/s]."""
 TRAINING_SEED_LOW = 2**32
 """Training task seeds lie in [2^32, 2^62): never a validation seed, always an int64."""
+CALIBRATION_FIRST_SEED = 5_000_001
+"""First seed of the calibration tasks (`seeded_tasks`): scenarios are chosen on them, by
+non-learned controllers only, and no run is ever scored on them."""
 _TRAINING_SEED_SPAN = 2**62 - 2**32
 _TRAINING_STREAM_TAG = 0x7A5C
 _LAYOUT_STREAM, _NOISE_STREAM = 0, 1
@@ -89,6 +92,32 @@ def validation_tasks(
 
 def is_validation_seed(seed: int) -> bool:
     return VALIDATION_FIRST_SEED <= seed < VALIDATION_FIRST_SEED + VALIDATION_TASK_COUNT
+
+
+def seeded_tasks(
+    first_seed: int,
+    n_tasks: int,
+    speed_limits_mps: tuple[float, ...] = PAPER_SPEED_LIMITS_MPS,
+) -> list[TaskSpec]:
+    """`n_tasks` tasks of seeds first_seed, first_seed + 1, ...; seed s plays L =
+    speed_limits_mps[s mod k] (k limits: a seed is always the same task, and consecutive seeds
+    take the limits in turn). For calibrating scenarios on seeds no run is scored on.
+
+    ValueError if a seed is negative, a validation seed or a training seed (>= 2^32).
+    """
+    first, n = int(first_seed), int(n_tasks)
+    last = first + n - 1
+    if n < 1:
+        raise ValueError(f"need at least one task, got {n}")
+    if first < 0 or last >= TRAINING_SEED_LOW:
+        raise ValueError(f"task seeds {first}-{last} must lie in [0, 2^32) (training seeds above)")
+    if first < VALIDATION_FIRST_SEED + VALIDATION_TASK_COUNT and last >= VALIDATION_FIRST_SEED:
+        raise ValueError(
+            f"task seeds {first}-{last} overlap the validation seeds {VALIDATION_FIRST_SEED}-"
+            f"{VALIDATION_FIRST_SEED + VALIDATION_TASK_COUNT - 1}"
+        )
+    k = len(speed_limits_mps)
+    return [TaskSpec(s, float(speed_limits_mps[s % k])) for s in range(first, last + 1)]
 
 
 def task_for_seed(seed: int) -> TaskSpec:
@@ -549,6 +578,16 @@ class SimWorld:
     def collided(self) -> bool:
         return bool(self.robot.collision)
 
+    def obstacle_states(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """True (n, 2) centres [m], (n, 2) velocities [m/s], world frame, and (n,) circumscribed
+        radii [m] of the obstacles now: the privileged avoider's view (no policy sees it)."""
+        n = len(self.obstacles)
+        centres, velocities = np.empty((n, 2)), np.empty((n, 2))
+        for i, obj in enumerate(self.obstacles):
+            centres[i] = obj.state[:2, 0]
+            velocities[i] = obj.velocity_xy[:2, 0]
+        return centres, velocities, self._margin.copy()
+
 
 _WORLDS: dict[tuple, SimWorld] = {}
 
@@ -918,6 +957,7 @@ class NavEnv(EnvBase):
 
 
 __all__ = [
+    "CALIBRATION_FIRST_SEED",
     "NavEnv",
     "ObstacleLayout",
     "SimWorld",
@@ -927,6 +967,7 @@ __all__ = [
     "add_range_noise",
     "is_validation_seed",
     "sample_task",
+    "seeded_tasks",
     "shared_world",
     "state_vector",
     "task_for_seed",

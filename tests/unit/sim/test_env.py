@@ -16,6 +16,7 @@ from torchrl.envs.utils import check_env_specs
 
 from dclpp_dist.config import VARIANT_CHANNELS, VARIANTS, ObservationConfig, ScenarioConfig
 from dclpp_dist.sim.env import (
+    CALIBRATION_FIRST_SEED,
     CIRCLE_SEGMENTS,
     TRAINING_SEED_LOW,
     NavEnv,
@@ -27,6 +28,7 @@ from dclpp_dist.sim.env import (
     is_validation_seed,
     robot_polygon,
     sample_task,
+    seeded_tasks,
     task_for_seed,
     training_task_seed,
     validation_tasks,
@@ -129,6 +131,63 @@ def test_a_reset_without_seed_takes_the_next_task_of_the_actor_stream():
         training_task_seed(3, 2, 1),
     )
     assert env.layout.speed_limit_mps in (1.0, 2.0, 3.0)
+
+
+def test_calibration_tasks_take_the_limits_in_turn_and_miss_the_other_splits():
+    tasks = seeded_tasks(CALIBRATION_FIRST_SEED, 6)
+    assert [t.seed for t in tasks] == list(
+        range(CALIBRATION_FIRST_SEED, CALIBRATION_FIRST_SEED + 6)
+    )
+    assert [t.speed_limit_mps for t in tasks] == [
+        (1.0, 2.0, 3.0)[s % 3] for s in range(CALIBRATION_FIRST_SEED, CALIBRATION_FIRST_SEED + 6)
+    ]
+    assert sorted({t.speed_limit_mps for t in tasks}) == [1.0, 2.0, 3.0]
+    assert not any(is_validation_seed(t.seed) for t in seeded_tasks(CALIBRATION_FIRST_SEED, 1000))
+    assert seeded_tasks(10, 2, (1.5,)) == [TaskSpec(10, 1.5), TaskSpec(11, 1.5)]
+    assert seeded_tasks(4_000_101, 1)[0].seed == 4_000_101  # just past the validation split
+    assert seeded_tasks(3_999_001, 1000)[-1].seed == 4_000_000  # just before it
+
+
+@pytest.mark.parametrize(
+    ("first", "n"),
+    [
+        (4_000_001, 1),  # the first validation seed
+        (4_000_100, 5),  # the last one
+        (3_999_990, 20),  # straddles the start of the split
+        (2**32 - 1, 2),  # runs into the training seeds
+        (2**32, 1),
+        (-1, 3),
+        (CALIBRATION_FIRST_SEED, 0),
+    ],
+)
+def test_calibration_tasks_refuse_validation_and_training_seeds(first, n):
+    with pytest.raises(ValueError):
+        seeded_tasks(first, n)
+
+
+def test_obstacle_states_are_the_true_centres_velocities_and_radii():
+    env = make_env(TWO)
+    td = env.reset_task(TaskSpec(CALIBRATION_FIRST_SEED, 2.0))
+    centres, velocities, radii = env.world.obstacle_states()
+    assert centres.shape == velocities.shape == (2, 2) and radii.shape == (2,)
+    expected = np.array([o.position for o in env.layout.obstacles])
+    assert np.allclose(centres, expected)
+    assert np.allclose(radii, [o.radius_m for o in env.layout.obstacles])
+    assert np.all(velocities == 0.0)  # every obstacle starts at rest
+    for _ in range(5):
+        td = step(env, td, [0.0, 0.0])
+    before, _, _ = env.world.obstacle_states()
+    td = step(env, td, [0.0, 0.0])
+    after, velocities, _ = env.world.obstacle_states()
+    assert np.any(velocities != 0.0)
+    # The velocity is the one the last step moved the obstacle by: what the avoider extrapolates.
+    assert np.allclose(after, before + 0.1 * velocities, atol=1e-9)
+    # A copy: the caller cannot move the world's margins.
+    radii[:] = 0.0
+    assert np.all(env.world.obstacle_states()[2] > 0.0)
+    empty = make_env(EMPTY)
+    empty.reset_task(CALIBRATION_FIRST_SEED)
+    assert [a.shape for a in empty.world.obstacle_states()] == [(0, 2), (0, 2), (0,)]
 
 
 # --------------------------------------------------------------------------------------- layout
