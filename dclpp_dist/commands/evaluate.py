@@ -55,11 +55,11 @@ def register(subparsers) -> None:
     )
     parser.add_argument(
         "--baseline",
-        choices=("pid", "random", "still"),
+        choices=("pid", "avoider", "random", "still"),
         default=None,
-        help="evaluate a baseline instead: the PID expert, uniformly random "
-        "actions (seeded per task) or standing still (scenario from "
-        "--config/--set)",
+        help="evaluate a baseline instead: the PID expert, the privileged avoider (a "
+        "sampling planner that sees the true obstacle states), uniformly random "
+        "actions (seeded per task) or standing still (scenario from --config/--set)",
     )
     parser.add_argument(
         "--tasks",
@@ -193,7 +193,12 @@ def run(args: argparse.Namespace) -> int:
                 }
             )
         else:
-            names = {"pid": "PID expert", "random": "Random actions", "still": "Standing still"}
+            names = {
+                "pid": "PID expert",
+                "avoider": "Privileged avoider",
+                "random": "Random actions",
+                "still": "Standing still",
+            }
             out.write("\n".join(_summary_lines(names[args.baseline], doc)) + "\n")
         return 0
 

@@ -8,7 +8,8 @@ task seed, so the same checkpoint gives the same results whatever the worker cou
     doc = evaluate_checkpoint("runs/b0_seed1/checkpoints/step_000010000.pt", tasks=100, workers=4)
     doc["metrics"]["rates"]["success"]          # also in step_000010000.eval.json / .eval.csv
     doc = evaluate_expert(load_config(), tasks=10)   # the PID expert baseline, nothing written
-    doc = evaluate_baseline(load_config(), "random")  # also "still" (zero velocity), "pid"
+    doc = evaluate_baseline(load_config(), "random")  # also "still" (zero velocity), "pid",
+                                                      # "avoider" (sees true obstacle states)
     doc = evaluate_checkpoint(path, tasks=20, write=False, empty_scan=True)  # scan ablation
 
 `empty_scan` plays the policy with every scan bin replaced by an empty bin (what it would see
@@ -35,7 +36,12 @@ Progress = Callable[[str, int, int, int], None]
 """progress(label, episodes done, episodes total, successes so far)."""
 DEFAULT_MAX_WORKERS = 4
 EXPERT_LABEL = "pid_expert"
-BASELINES = {"pid": EXPERT_LABEL, "random": "random_actions", "still": "standing_still"}
+BASELINES = {
+    "pid": EXPERT_LABEL,
+    "avoider": "privileged_avoider",
+    "random": "random_actions",
+    "still": "standing_still",
+}
 """Baseline agents of the results table (`--baseline NAME`) and the label each is filed under."""
 _WORKER_ENV = {
     "OPENBLAS_NUM_THREADS": "1",
@@ -141,12 +147,56 @@ class StillAgent:
         return np.array([-1.0, 0.0], np.float32)
 
 
-def make_baseline_agent(name: str, cfg: Config) -> Agent:
-    """The baseline agent `name` (one of BASELINES)."""
+class AvoiderAgent:
+    """The privileged avoider (`dclpp_dist.sim.avoider`): it ignores the scan and reads the true
+    robot and obstacle states from `env`'s world at every step."""
+
+    def __init__(self, env, avoider=None) -> None:
+        from dclpp_dist.sim.avoider import Avoider
+
+        self.env = env
+        self.avoider = avoider or Avoider()
+
+    def reset(self, task_seed: int = 0) -> None:
+        pass
+
+    def views(self):
+        """(RobotView, ObstacleView) of the env's current state."""
+        from dclpp_dist.sim.avoider import ObstacleView, RobotView
+
+        env, s = self.env, self.env.scenario_config
+        world, layout = env.world, env.layout
+        centres, velocities, radii = world.obstacle_states()
+        robot = RobotView(
+            pose=world.robot_pose,
+            velocity=world.robot_velocity,
+            goal=(float(layout.goal[0]), float(layout.goal[1])),
+            accel_v_mps2=layout.accel_v_mps2,
+            accel_omega_radps2=layout.accel_omega_radps2,
+            v_max_mps=s.v_max_mps,
+            omega_max_radps=s.omega_max_radps,
+            half_length_m=s.robot_half_length_m,
+            half_width_m=s.robot_half_width_m,
+            step_time_s=s.step_time_s,
+            world_size_m=s.world_size_m,
+            goal_threshold_m=s.goal_threshold_m,
+        )
+        return robot, ObstacleView(centres, velocities, radii)
+
+    def act(self, points, state):
+        return self.avoider.act(*self.views())
+
+
+def make_baseline_agent(name: str, cfg: Config, env=None) -> Agent:
+    """The baseline agent `name` (one of BASELINES); the avoider needs the `NavEnv` it plays."""
     if name == "pid":
         from dclpp_dist.sim.expert import PIDExpert
 
         return ExpertAgent(PIDExpert(dt_s=cfg.scenario.step_time_s))
+    if name == "avoider":
+        if env is None:
+            raise ValueError("the privileged avoider reads the true state of the env it plays")
+        return AvoiderAgent(env)
     if name == "random":
         return RandomAgent()
     if name == "still":
@@ -157,7 +207,8 @@ def make_baseline_agent(name: str, cfg: Config) -> Agent:
 def as_agent(policy_or_expert) -> Agent:
     """A Policy (has `load_weights`) or a PIDExpert (has `act(state)`) as an `Agent`."""
     if isinstance(
-        policy_or_expert, (PolicyAgent, EmptyScanAgent, ExpertAgent, RandomAgent, StillAgent)
+        policy_or_expert,
+        (PolicyAgent, EmptyScanAgent, ExpertAgent, RandomAgent, StillAgent, AvoiderAgent),
     ):
         return policy_or_expert
     if hasattr(policy_or_expert, "load_weights"):
@@ -309,7 +360,7 @@ def _build_worker(
     cfg = config_from_dict(config_dict)
     _WORKER["env"] = NavEnv(cfg.scenario, cfg.observation, run_seed=cfg.run.seed)
     if checkpoint_path is None:
-        _WORKER["agent"] = make_baseline_agent(baseline, cfg)
+        _WORKER["agent"] = make_baseline_agent(baseline, cfg, _WORKER["env"])
     else:
         loaded = load_for_evaluation(checkpoint_path)
         _WORKER["agent"] = PolicyAgent(make_policy(loaded.config, loaded.weights, checkpoint_path))
@@ -464,7 +515,8 @@ def evaluate_baseline(
     workers: int | None = None,
     progress: Progress | None = None,
 ) -> dict[str, Any]:
-    """A baseline agent (pid, random, still) on the validation tasks; returns a result document."""
+    """A baseline agent (pid, avoider, random, still) on the validation tasks; returns a result
+    document."""
     from dclpp_dist.evaluation.metrics import summarize_episodes
 
     if name not in BASELINES:

@@ -56,6 +56,7 @@ RESULTS_COLUMNS = (
 )
 BASELINE_LABELS = {
     "pid_expert": "PID expert (no obstacle avoidance)",
+    "privileged_avoider": "Privileged avoider (sees true obstacle states)",
     "random_actions": "Uniformly random actions",
     "standing_still": "Standing still",
 }

@@ -378,3 +378,97 @@ def test_baseline_flag_mistakes_are_one_line(capsys):
     ):
         code, _out, err = cli(capsys, *argv)
         assert code == 2 and len(err.strip().splitlines()) == 1, argv
+
+
+@pytest.mark.slow
+def test_avoider_baseline_runs_end_to_end_and_is_filed_as_privileged_avoider(tmp_path, capsys):
+    from pathlib import Path
+
+    smoke = Path(__file__).resolve().parents[3] / "configs" / "smoke.yaml"
+    out_file = tmp_path / "avoider.json"
+    code, out, err = cli(
+        capsys,
+        "evaluate",
+        "--baseline",
+        "avoider",
+        "--config",
+        str(smoke),
+        "--tasks",
+        "2",
+        "--workers",
+        "2",
+        "--json",
+        "--out",
+        str(out_file),
+    )
+    assert code == 0, err[-2000:]
+    assert "[evaluate privileged_avoider] 2/2 tasks" in err
+    result = json.loads(out.strip().splitlines()[-1])["results"][0]
+    assert result["agent"] == "privileged_avoider" and result["n_tasks"] == 2
+    doc = json.loads(out_file.read_text())
+    assert doc["agent"] == "privileged_avoider" and doc["baseline"] == "avoider"
+    assert doc["scenario"]["max_steps"] == 200 and doc["scenario"]["n_obstacles"] == 20
+    assert [e["task_seed"] for e in doc["episodes"]] == [4_000_001, 4_000_002]
+    assert all(e["steps"] <= 200 and e["path_length_m"] > 0.5 for e in doc["episodes"])
+
+
+def test_the_avoider_baseline_needs_the_env_it_plays():
+    from dclpp_dist.evaluation.evaluate import AvoiderAgent, make_baseline_agent
+
+    with pytest.raises(ValueError):
+        make_baseline_agent("avoider", tiny_config())
+    assert isinstance(make_baseline_agent("avoider", tiny_config(), env=object()), AvoiderAgent)
+
+
+def test_avoider_agent_reads_the_true_state_and_beats_pid_on_a_blocked_line():
+    import math
+
+    import numpy as np
+
+    from dclpp_dist.config import ObservationConfig, ScenarioConfig
+    from dclpp_dist.evaluation.evaluate import AvoiderAgent, ExpertAgent
+    from dclpp_dist.sim.env import NavEnv, ObstacleLayout, TaskLayout
+    from dclpp_dist.sim.expert import PIDExpert
+
+    scenario = ScenarioConfig(n_obstacles=1, n_obstacles_consider_robot=0, max_steps=300)
+    env = NavEnv(scenario, ObservationConfig(), run_seed=0)
+    t = np.arange(64) * (2 * math.pi / 64)
+    wall = ObstacleLayout(
+        vertices=np.column_stack((0.8 * np.cos(t), 0.8 * np.sin(t))),
+        position=np.array([10.0, 10.0]),
+        goal=np.array([10.0, 10.0]),
+        speed_mps=0.0,
+        is_circle=True,
+        radius_m=0.8,
+    )
+    blocked = TaskLayout(
+        seed=5_000_001,
+        speed_limit_mps=1.0,
+        accel_v_mps2=2.0,
+        accel_omega_radps2=3.0,
+        start=np.array([5.0, 10.0, 0.0]),
+        goal=np.array([15.0, 10.0]),
+        obstacles=(wall,),
+    )
+
+    def play(agent):
+        td = env.reset_layout(blocked)
+        agent.reset(0)
+        for _ in range(scenario.max_steps):
+            td.set("action", torch.as_tensor(agent.act(None, td["state"].numpy())))
+            nxt = env.step(td)["next"]
+            if bool(nxt["done"]):
+                break
+            td = nxt.select("points", "state").clone(recurse=False)
+        return env.episode_summary()
+
+    avoider = AvoiderAgent(env)
+    env.reset_layout(blocked)
+    robot, obstacles = avoider.views()
+    assert robot.pose == pytest.approx((5.0, 10.0, 0.0)) and robot.goal == (15.0, 10.0)
+    assert (robot.accel_v_mps2, robot.accel_omega_radps2) == (2.0, 3.0)
+    assert obstacles.centres == pytest.approx(np.array([[10.0, 10.0]]))
+    assert obstacles.radii == pytest.approx([0.8])
+    assert play(ExpertAgent(PIDExpert(dt_s=0.1)))["collided"]
+    summary = play(avoider)
+    assert summary["arrived"] and not summary["collided"]
