@@ -156,9 +156,9 @@ def test_a_rollout_into_a_disc_is_a_hit_and_a_clear_one_is_not():
 
 
 def test_a_rollout_leaving_the_world_is_a_hit():
-    robot = robot_view(pose=(19.0, 10.0, 0.0), velocity=(1.0, 0.0), goal=(19.5, 5.0))
+    robot = robot_view(pose=(19.05, 10.0, 0.0), velocity=(1.0, 0.0), goal=(19.5, 5.0))
     out = score_candidates(robot, ObstacleView.empty(), np.array([1.0]), np.array([0.0]), PARAMS)
-    assert out["hit_step"][0] == 9  # x > 19.9 after 9 steps of 0.1 m
+    assert out["hit_step"][0] == 9  # x = 19.95 > 19.9 after 9 steps of 0.1 m
 
 
 def test_steps_after_arriving_do_not_count():
