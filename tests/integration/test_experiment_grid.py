@@ -69,7 +69,11 @@ def test_tiny_grid_trains_evaluates_reports_and_resumes(tmp_path):
         run = tmp_path / f"b0_seed{seed}"
         names = sorted(p.name for p in (run / "checkpoints").glob("step_*.pt"))
         assert names[-1] == "step_000000080.pt", names
-        assert list((run / "checkpoints").glob("*.eval.json"))
+        # On fewer than 100 tasks an evaluation is filed as .eval.<N>tasks.json, beside any other.
+        assert sorted(p.name for p in (run / "checkpoints").glob("*.eval.2tasks.json")) == [
+            "step_000000040.eval.2tasks.json",
+            "step_000000080.eval.2tasks.json",
+        ]
     table = (tmp_path / "report" / "results.md").read_text()
     assert "Clearance (B0)" in table and "Range (E3)" not in table
     png = (tmp_path / "report" / "success_curves.png").read_bytes()
