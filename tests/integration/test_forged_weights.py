@@ -111,6 +111,8 @@ def deliver(
     """Put `payload` until the actor logs one more rejection for `reason` (the weights channel
     keeps only the newest frame, so a learner publish may displace a forged one)."""
     before = rejections(log_path, what, reason)
+    # A large frame takes seconds to cross a loaded box: one more second per 8 MiB.
+    wait_s += len(payload) / 2**23
     for _ in range(tries):
         w.bus.put(key, payload)
         deadline = time.monotonic() + wait_s
@@ -129,6 +131,11 @@ def start_run(tmp: Path, run_id: str, prefix: list[str]):
     # A small learner at a low update-to-data ratio: one slowed by a busy machine does not hold
     # inserts and pause collection (the paper's networks at 0.5 updates/s on a loaded box did).
     common = ["--run-id", run_id, *TINY, *SMALL_MODEL, "--set", "sac.utd_ratio=0.1"]
+    # The learner publishes weights once, at start (the actor fetches them by query): a periodic
+    # publish landing in the actor's one-frame weights slot before it polls displaces a forged
+    # frame. A 64 MiB one, slow to cross a loaded box, was displaced on all 3 tries in a CI run.
+    quiet = ["--set", "transport.weights_every_updates=1000000000"]
+    quiet += ["--set", "transport.weights_every_s=1000000"]
     learner = spawn_cli(
         [
             "learner",
@@ -139,6 +146,7 @@ def start_run(tmp: Path, run_id: str, prefix: list[str]):
             "--env-steps",
             "1000000",
             *common,
+            *quiet,
         ],
         tmp / "learner.log",
         prefix,
