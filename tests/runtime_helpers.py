@@ -54,6 +54,16 @@ def child_env() -> dict:
     return dict(os.environ, MPLBACKEND="Agg", OPENBLAS_NUM_THREADS="1", PYTHONUNBUFFERED="1")
 
 
+def wait_until(predicate: Callable[[], object], timeout_s: float, step_s: float = 0.01) -> bool:
+    """Whether `predicate()` became true within `timeout_s` (checked every `step_s`)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(step_s)
+    return bool(predicate())
+
+
 def spawn_cli(args: list[str], log_path: Path, prefix: list[str] = ()) -> subprocess.Popen:
     """`python -m dclpp_dist ARGS` in its own process group, output to `log_path`."""
     log = open(log_path, "w")
@@ -81,9 +91,11 @@ def kill_group(proc: subprocess.Popen) -> None:
 class StatusWatcher:
     """A Zenoh client that keeps the newest status object of every process of a run."""
 
-    def __init__(self, endpoint: str, run_id: str):
+    def __init__(self, endpoint: str, run_id: str, zenoh_config: str | None = None):
         self.keys = Keys(run_id)
-        self.bus = ZenohBus.open("client", connect=[endpoint], connect_timeout_ms=60_000)
+        self.bus = ZenohBus.open(
+            "client", connect=[endpoint], config_file=zenoh_config, connect_timeout_ms=60_000
+        )
         self.sub = self.bus.subscribe(self.keys.status_all(), capacity=64, newest_only=True)
         self.latest: dict[str, dict] = {}
         self.invalid: list[bytes] = []

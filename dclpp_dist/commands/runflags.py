@@ -92,7 +92,22 @@ def config_from_run_flags(args: argparse.Namespace, extra: dict | None = None) -
                 f"--resume {args.resume}: the run is of variant {stored_variant!r}, "
                 f"not {cfg.observation.variant!r}"
             )
-    return cfg.checked()
+    cfg = cfg.checked()
+    if cfg.transport.zenoh_config:
+        check_zenoh_config(cfg.transport.zenoh_config)
+    return cfg
+
+
+def check_zenoh_config(path: str) -> None:
+    """A UserError for a Zenoh config file that no session could open with (bad JSON5, a
+    password left at CHANGE-ME, an unreadable user dictionary), before any process starts."""
+    from dclpp_dist.transport.bus import BusError
+    from dclpp_dist.transport.zenoh_bus import make_config
+
+    try:
+        make_config("client", config_file=path)
+    except BusError as exc:
+        raise UserError(str(exc)) from None
 
 
 def resolve_auto_resume(args: argparse.Namespace) -> None:

@@ -20,6 +20,12 @@ log = logging.getLogger("dclpp.process")
 
 IDLE_SLEEP_S = 0.002
 FLUSH_BEFORE_CLOSE_S = 0.5
+CONNECT_TRY_MS = 5_000
+"""One try of an actor's connection [ms]: between tries it checks for a stop signal and says
+that it still cannot reach its endpoint."""
+UNREACHABLE_NOTICE_EVERY_S = 30.0
+"""An actor that cannot reach its endpoint says so at once, then this often [s] (an actor
+started before the router, pointed at the wrong host, or refused by the router's users)."""
 
 
 class StopFlag:
@@ -66,7 +72,7 @@ class Endpoints:
     zenoh_config: str = ""
 
 
-def open_bus(mode: str, endpoints: Endpoints, cfg: Config):
+def open_bus(mode: str, endpoints: Endpoints, cfg: Config, connect_timeout_ms: int = -1):
     from dclpp_dist.transport.zenoh_bus import ZenohBus
 
     return ZenohBus.open(
@@ -75,7 +81,44 @@ def open_bus(mode: str, endpoints: Endpoints, cfg: Config):
         connect=endpoints.connect,
         config_file=endpoints.zenoh_config or None,
         wait_before_close_ms=cfg.transport.wait_before_close_ms,
+        connect_timeout_ms=connect_timeout_ms,
     )
+
+
+def open_client_until_reached(
+    endpoints: Endpoints,
+    cfg: Config,
+    stop,
+    who: str,
+    try_ms: int = CONNECT_TRY_MS,
+    notice_every_s: float = UNREACHABLE_NOTICE_EVERY_S,
+):
+    """A client bus once `endpoints` answer; None if `stop()` came first. While they do not, it
+    says so on stderr at once and every `notice_every_s`, naming the endpoint and the causes a
+    user can fix (a client that waits inside Zenoh's open says nothing, forever)."""
+    from dclpp_dist.transport.bus import BusError
+
+    where = ",".join(endpoints.connect) or "the local network (scouting)"
+    started = time.monotonic()
+    said_at = None
+    while not stop():
+        try:
+            return open_bus("client", endpoints, cfg, connect_timeout_ms=try_ms)
+        except BusError as exc:
+            if "Unable to connect" not in str(exc):
+                raise
+        now = time.monotonic()
+        if said_at is None or now - said_at >= notice_every_s:
+            said_at = now
+            auth = f", or it refused this {who}'s user/password" if endpoints.zenoh_config else ""
+            log.warning(
+                "%s cannot reach %s (%.0f s so far): nothing listens there yet%s; retrying",
+                who,
+                where,
+                now - started,
+                auth,
+            )
+    return None
 
 
 def learner_main(
@@ -214,7 +257,9 @@ def actor_main(
 
     wiring.setup_logging(log_level)
     cfg = config_from_dict(cfg_dict)
-    bus = open_bus("client", endpoints, cfg)
+    bus = open_client_until_reached(endpoints, cfg, stop, "actor")
+    if bus is None:
+        return 0
     taken = alive_actor_ids(bus, Keys(cfg.run.run_id))
     if actor_id is None:
         actor_id = draw_actor_id(taken, random.SystemRandom())

@@ -76,6 +76,40 @@ def _set_unless_file_set(
     config.insert_json5(key, json.dumps(value))
 
 
+PLACEHOLDER_PASSWORD = "CHANGE-ME"
+"""The password the shipped configs/zenoh/ files carry until the user picks one."""
+
+
+def _refuse_placeholder_password(config: zenoh.Config, config_file: str | None) -> None:
+    """A shipped usrpwd file left as shipped would make its access control worthless: refuse."""
+    password = _json(config, "transport/auth/usrpwd/password")
+    dictionary = _json(config, "transport/auth/usrpwd/dictionary_file")
+    users = []
+    if dictionary:
+        try:
+            lines = Path(dictionary).read_text(encoding="utf-8", errors="replace").splitlines()
+        except OSError as exc:
+            raise BusError(
+                f"zenoh config {config_file!r}: cannot read its user dictionary: {exc}"
+            ) from None
+        users = [
+            u
+            for u, _, pw in (ln.strip().partition(":") for ln in lines)
+            if pw.strip() == PLACEHOLDER_PASSWORD
+        ]
+    if password == PLACEHOLDER_PASSWORD:
+        user = _json(config, "transport/auth/usrpwd/user")
+        raise BusError(
+            f"zenoh config {config_file!r}: the password of user {user!r} is still "
+            f"{PLACEHOLDER_PASSWORD!r}; set it to that user's password in the router's dictionary"
+        )
+    if users:
+        raise BusError(
+            f"zenoh config {config_file!r}: user(s) {', '.join(users)} in {dictionary} still "
+            f"have the password {PLACEHOLDER_PASSWORD!r}; choose one for each"
+        )
+
+
 def make_config(
     mode: str,
     listen: Sequence[str] = (),
@@ -94,6 +128,7 @@ def make_config(
         file_keys = _file_keys(config_file)
     except (zenoh.ZError, OSError) as exc:
         raise BusError(f"cannot read zenoh config {config_file!r}: {exc}") from None
+    _refuse_placeholder_password(config, config_file)
     config.insert_json5("mode", json.dumps(mode))
     for name, endpoints in (("listen", listen), ("connect", connect)):
         if endpoints:

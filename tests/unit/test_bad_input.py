@@ -2,12 +2,16 @@
 
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 import torch
 
 from dclpp_dist.config import Config
 from dclpp_dist.learning.checkpoint import save_checkpoint
+
+ZENOH_CONFIGS = Path(__file__).resolve().parents[2] / "configs" / "zenoh"
+"""Shipped with the password CHANGE-ME and a dictionary in /etc/dclpp: unusable as shipped."""
 
 CASES = [
     (["train", "--variant", "zz"], "unknown variant"),
@@ -26,6 +30,24 @@ CASES = [
     (["train", "--zenoh-config", "/nonexistent.json5"], "zenoh_config"),
     (["learner", "--threads", "0"], "positive integer"),
     (["train", "--set", "replay.utd_error_buffer_updates=0"], "utd_error_buffer_updates"),
+    (
+        ["actor", "--zenoh-config", str(ZENOH_CONFIGS / "actor.json5")],
+        "the password of user 'dclpp-actor' is still 'CHANGE-ME'",
+    ),
+    (
+        ["learner", "--zenoh-config", str(ZENOH_CONFIGS / "learner.json5")],
+        "the password of user 'dclpp-learner' is still 'CHANGE-ME'",
+    ),
+    (
+        [
+            "router",
+            "--listen",
+            "tcp/127.0.0.1:1",
+            "--zenoh-config",
+            str(ZENOH_CONFIGS / "router-acl.json5"),
+        ],
+        "cannot read its user dictionary",
+    ),
 ]
 
 

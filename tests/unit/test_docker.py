@@ -15,6 +15,7 @@ jsonschema = pytest.importorskip("jsonschema")
 ROOT = Path(__file__).resolve().parents[2]
 COMPOSE = ROOT / "docker" / "compose.yaml"
 LOOPBACK = ROOT / "docker" / "compose.loopback.yaml"
+ACL = ROOT / "docker" / "compose.acl.yaml"
 DOCKERFILE = ROOT / "docker" / "Dockerfile"
 SCHEMA = ROOT / "tests" / "data" / "compose_spec.json"
 OUR_IMAGE = "dclpp-dist:cpu"
@@ -145,6 +146,37 @@ def test_loopback_override_is_valid_and_only_changes_endpoints():
             assert argv == ["router", "--listen", "tcp/127.0.0.1:17447"]
         else:
             assert argv[argv.index("--connect") + 1] == "tcp/127.0.0.1:17447"
+
+
+def test_acl_override_only_adds_the_zenoh_configs_and_their_mounts():
+    """compose.acl.yaml repeats each command of compose.yaml with `--zenoh-config` appended (the
+    router's from the image's configs/zenoh/, the others' mounted from DCLPP_ZENOH_DIR), and
+    mounts the three files the user filled in, read-only."""
+    over = yaml.safe_load(ACL.read_text())
+    errors = list(validator().iter_errors(over))
+    assert not errors, [e.message for e in errors]
+    base, over = compose()["services"], over["services"]
+    assert set(over) == {"router", "learner", "actor"}
+    inside = {
+        "router": "configs/zenoh/router-acl.json5",
+        "learner": "/etc/dclpp/learner.json5",
+        "actor": "/etc/dclpp/actor.json5",
+    }
+    mounted = {
+        "router": "/etc/dclpp/zenoh-users.txt",
+        "learner": "/etc/dclpp/learner.json5",
+        "actor": "/etc/dclpp/actor.json5",
+    }
+    for name, service in over.items():
+        assert set(service) == {"command", "volumes"}, name
+        assert service["command"] == [*base[name]["command"], "--zenoh-config", inside[name]], name
+        assert (ROOT / inside["router"]).is_file()
+        ours = [v for v in service["volumes"] if v not in base[name].get("volumes", [])]
+        assert len(ours) == 1 and ours[0].endswith(f":{mounted[name]}:ro"), service["volumes"]
+        assert ours[0].startswith("${DCLPP_ZENOH_DIR:?"), "a missing folder must stop compose"
+        assert base[name].get("volumes", []) == [v for v in service["volumes"] if v not in ours]
+    # The router's dictionary is where the shipped router config reads it.
+    assert f'dictionary_file: "{mounted["router"]}"' in (ROOT / inside["router"]).read_text()
 
 
 @pytest.mark.parametrize("name", ["router", "learner", "actor"])
