@@ -32,6 +32,7 @@ from pathlib import Path
 import pytest
 
 from tests import netns
+from tests.runtime_helpers import wait_until
 
 REPO = Path(__file__).resolve().parents[2]
 CUT_S = 10.0
@@ -136,15 +137,6 @@ class Proc:
         self.proc.stdout.close()
         self.proc.stderr.close()
         return err
-
-
-def wait_until(predicate, timeout_s):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.05)
-    return bool(predicate())
 
 
 @pytest.fixture

@@ -13,7 +13,6 @@ import shutil
 import subprocess
 import sys
 import threading
-import time
 
 import pytest
 
@@ -21,6 +20,7 @@ from dclpp_dist.runtime.status import StatusPublisherState, encode_status
 from dclpp_dist.transport.bus import BusError
 from dclpp_dist.transport.keys import Keys
 from dclpp_dist.transport.zenoh_bus import ZenohBus
+from tests.runtime_helpers import wait_until
 
 K = Keys("tlstest")
 
@@ -145,15 +145,6 @@ def buses():
     yield opened
     for bus in reversed(opened):
         bus.close()
-
-
-def wait_until(predicate, timeout_s):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.01)
-    return bool(predicate())
 
 
 def check_round_trip_and_liveliness(peer, client):

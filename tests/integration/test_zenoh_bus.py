@@ -12,18 +12,9 @@ import pytest
 from dclpp_dist.transport.bus import BusClosed
 from dclpp_dist.transport.keys import Keys
 from dclpp_dist.transport.zenoh_bus import ZenohBus, make_config
+from tests.runtime_helpers import wait_until
 
 K = Keys("itest")
-
-
-def wait_until(predicate, timeout_s, step_s=0.005):
-    """Whether `predicate()` became true within `timeout_s`."""
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(step_s)
-    return bool(predicate())
 
 
 @pytest.fixture
