@@ -195,6 +195,10 @@ class TransportConfig:
     sends one every 0.5 s from its loop, so a checkpoint or a partition silences it."""
     status_every_s: float = 1.0
     """Status message period [s]."""
+    linger_s: float = 60.0
+    """After the run's last step the learner stays this long at most [s], repeating its final
+    control and answering `run/finished`, so that an actor that was reconnecting, restarting or
+    partitioned at the end still hears it; it leaves earlier once every actor it knew said so."""
     ingest_thread: bool = False
     """Decode received chunks on a learner thread of their own. Off by default: under one GIL the
     thread slowed the updates more than decoding on the training thread between them does
@@ -333,6 +337,7 @@ class Config:
         check(t.chunk_transitions >= 1, "transport.chunk_transitions must be >= 1")
         check(t.weights_every_updates >= 1, "transport.weights_every_updates must be >= 1")
         check(t.weights_every_s > 0, "transport.weights_every_s must be > 0")
+        check(t.linger_s >= 0, "transport.linger_s must be >= 0")
         check(t.wait_before_close_ms >= 1000, "transport.wait_before_close_ms must be >= 1000")
         check(
             t.learner_silent_s >= 1.0,

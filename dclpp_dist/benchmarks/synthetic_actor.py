@@ -126,7 +126,7 @@ class SyntheticActor:
         self._status_time = float("-inf")
         self._weights = bus.subscribe(self.keys.weights(), capacity=1, newest_only=True)
         self._control = bus.subscribe(self.keys.control(), capacity=4, newest_only=True)
-        self._learner = bus.watch_alive(self.keys.alive("learner", 0))
+        self._learner = bus.watch_alive(self.keys.learner_alive_all())
         self._token = bus.declare_alive(self.keys.alive("actor", actor_id))
 
     @property

@@ -38,6 +38,9 @@ def run(args) -> int:
     listen = args.listen if args.listen is not None else [cfg.transport.listen]
     for endpoint in listen:
         check_listen_endpoint(endpoint)
+    from dclpp_dist.runtime.run_lock import check_run_dir_free
+
+    check_run_dir_free(Path(cfg.run.run_dir))  # first: a live learner there is the real reason
     if not args.resume:
         check_fresh_run_dir(Path(cfg.run.run_dir))
     endpoints = Endpoints(

@@ -43,7 +43,9 @@ def run(args) -> int:
     run_dir = Path(cfg.run.run_dir)
     from dclpp_dist.runtime import wiring
     from dclpp_dist.runtime.resume import check_fresh_run_dir
+    from dclpp_dist.runtime.run_lock import check_run_dir_free
 
+    check_run_dir_free(run_dir)  # first: a live learner there is the real reason
     if not args.resume:
         check_fresh_run_dir(run_dir)
     if not args.serial:

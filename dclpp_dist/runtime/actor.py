@@ -116,19 +116,24 @@ class Actor:
         """Version of the weights in use; -1 before any weights arrived."""
         return int(self.policy.version) if self.has_weights else PID_POLICY_VERSION
 
-    def on_weights(self, weights: Any, warm_start_done: bool) -> Chunk | None:
+    def on_weights(
+        self, weights: Any, warm_start_done: bool, switch_lineage: bool = False
+    ) -> Chunk | None:
         """Adopt weights newer by (epoch, version); the mode switches at the next episode start.
 
-        A higher epoch (a resumed learner) wins even with a lower version. Returns the partial
-        chunk cut when the epoch changes, so that every chunk holds one lineage (send it).
+        A higher epoch (a resumed learner) wins even with a lower version. `switch_lineage`:
+        the caller knows `weights.epoch` is the live learner's, so a lower epoch wins too (the
+        newer version within one lineage still rules). Returns the partial chunk cut when the
+        epoch changes, so that every chunk holds one lineage (send it).
         """
         self.warm_start_done = self.warm_start_done or warm_start_done
         epoch = int(getattr(weights, "epoch", 0))
-        if self.has_weights and (epoch, weights.version) <= (
-            self.policy_epoch,
-            self.policy.version,
-        ):
-            return None
+        if self.has_weights:
+            if epoch == self.policy_epoch:
+                if weights.version <= self.policy.version:
+                    return None
+            elif epoch < self.policy_epoch and not switch_lineage:
+                return None
         cut = self.flush() if self.has_weights and epoch != self.policy_epoch else None
         self.policy.load_weights(weights)
         self.has_weights = True

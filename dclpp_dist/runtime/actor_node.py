@@ -32,7 +32,7 @@ from dclpp_dist.runtime.actor import Actor
 from dclpp_dist.runtime.status import RateMeter, StatusPublisherState, encode_status
 from dclpp_dist.transport.auth import Credentials, credentials_of
 from dclpp_dist.transport.codec import CodecError
-from dclpp_dist.transport.keys import Keys
+from dclpp_dist.transport.keys import KeyFormatError, Keys
 from dclpp_dist.transport.messages import (
     MessageError,
     TransitionChunk,
@@ -106,7 +106,10 @@ class ActorNode:
         self._status_time = float("-inf")
         self._weights = bus.subscribe(self.keys.weights(), capacity=1, newest_only=True)
         self._control = bus.subscribe(self.keys.control(), capacity=4, newest_only=True)
-        self._learner = bus.watch_alive(self.keys.alive("learner", 0))
+        self._learner = bus.watch_alive(self.keys.learner_alive_all())
+        self._live_epochs: set[int] = set()
+        """Epochs on the live learner tokens (`alive/learner/0/<epoch>`); empty: none carry one
+        (an older learner build), and lineage is judged by (epoch, version) alone."""
         self._token = bus.declare_alive(self.keys.alive("actor", actor.actor_id))
 
     def _check(self, key: str):
@@ -129,8 +132,15 @@ class ActorNode:
             self.weights_rejected += 1
             log.warning("actor %d rejected weights: %s", self.actor.actor_id, exc.reason)
             return
+        if not self._of_live_lineage(w.epoch):
+            # Not a live learner's lineage (a gone incarnation, or a new one whose token has
+            # not arrived yet: its weights are fetched when it does). Not a rejection.
+            log.debug("actor %d: ignored weights of epoch %d", self.actor.actor_id, w.epoch)
+            return
         self._heard(w.epoch)
-        cut = self.actor.on_weights(w, w.warm_start_done)
+        cut = self.actor.on_weights(
+            w, w.warm_start_done, switch_lineage=w.epoch == self._followed_epoch()
+        )
         if cut is not None and self.learner_alive:
             self.send(cut)
 
@@ -141,23 +151,48 @@ class ActorNode:
         if item is not None:
             self._on_weights_frame(item[1])
         while (nxt := self._control.try_recv()) is not None:
-            try:
-                control = decode_control(nxt[1], check=self._check(self.keys.control()))
-                self._fresh(control)
-            except CodecError as exc:
-                self.control_rejected += 1
-                log.warning("actor %d rejected control: %s", self.actor.actor_id, exc.reason)
-                continue
-            self._control_heard = time.monotonic()
-            if control.pause != self.paused:
-                # Observers see every pause and resume, even one shorter than a status period.
-                self._status_time = float("-inf")
-            self.paused = control.pause
-            if control.run_finished and self._finish_believed(control):
-                self.run_finished = True
+            self._on_control_frame(nxt[1], self.keys.control())
+
+    def _on_control_frame(self, payload: bytes, key: str) -> None:
+        """A control message from `key` (`control`, or the reply to `run/finished`, sealed for
+        that key): checked, then its pause and run_finished taken; rejections are counted."""
+        try:
+            control = decode_control(payload, check=self._check(key))
+            if not self._of_live_lineage(control.epoch):
+                log.debug(
+                    "actor %d: ignored control of epoch %d", self.actor.actor_id, control.epoch
+                )
+                return
+            self._fresh(control)
+        except CodecError as exc:
+            self.control_rejected += 1
+            log.warning("actor %d rejected control: %s", self.actor.actor_id, exc.reason)
+            return
+        self._control_heard = time.monotonic()
+        if control.pause != self.paused:
+            # Observers see every pause and resume, even one shorter than a status period.
+            self._status_time = float("-inf")
+        self.paused = control.pause
+        if control.run_finished and self._finish_believed(control):
+            self.run_finished = True
+
+    def _followed_epoch(self) -> int | None:
+        """The lineage this actor follows: the newest live learner token's epoch, whatever its
+        number (a learner resumed on another host may have a lower one); None without tokens
+        that carry one."""
+        return max(self._live_epochs) if self._live_epochs else None
+
+    def _of_live_lineage(self, epoch: int) -> bool:
+        """Whether a frame of `epoch` may be taken: it is a live learner's (or tokens carry no
+        epoch, and the older (epoch, version) rule decides alone)."""
+        return not self._live_epochs or epoch in self._live_epochs
 
     def _heard(self, epoch: int) -> None:
-        self.learner_epoch = max(self.learner_epoch, epoch)
+        followed = self._followed_epoch()
+        if followed is not None and epoch == followed:
+            self.learner_epoch = epoch  # may go down: the live learner's number rules
+        else:
+            self.learner_epoch = max(self.learner_epoch, epoch)
         self._epoch_heard = True
 
     def _fresh(self, control) -> None:
@@ -167,8 +202,14 @@ class ActorNode:
             self._heard(control.epoch)
             return
         mark = (control.epoch, control.counter)
+        if self._control_mark is not None and mark[0] != self._control_mark[0]:
+            if mark[0] == self._followed_epoch():
+                self._control_mark = None  # the live learner's lineage: its counters start anew
         newest = max(self._control_mark or (0, 0), (self.learner_epoch, -1))
-        if mark[0] < newest[0] or (self.actor.has_weights and mark[0] < self.actor.policy_epoch):
+        followed = mark[0] == self._followed_epoch()
+        if not followed and (
+            mark[0] < newest[0] or (self.actor.has_weights and mark[0] < self.actor.policy_epoch)
+        ):
             raise MessageError("stale_epoch", f"control of epoch {mark[0]}")
         if self._control_mark is not None and mark <= self._control_mark:
             raise MessageError("replayed", f"control {mark} after {self._control_mark}")
@@ -191,8 +232,21 @@ class ActorNode:
         return False
 
     def _check_learner(self) -> None:
-        alive = bool(self._learner.alive())
-        if alive and not self.learner_alive:
+        tokens = self._learner.alive()
+        alive = bool(tokens)
+        epochs = set()
+        for key in tokens:
+            try:
+                epoch = self.keys.parse_learner_epoch(key)
+            except KeyFormatError:
+                continue
+            if epoch is not None:
+                epochs.add(epoch)
+        # A token of a new epoch is a new incarnation even if the old token has not gone yet
+        # (a restart within Zenoh's lease): fetch its weights as on any (re)appearance.
+        new_lineage = bool(epochs - self._live_epochs)
+        self._live_epochs = epochs
+        if alive and (not self.learner_alive or new_lineage):
             self.learner_alive = True  # a chunk cut by a new lineage goes to this learner
             self._control_heard = None  # a new link: silence is measured from its first control
             self._epoch_heard = False  # maybe another incarnation: hear its epoch first
@@ -200,6 +254,11 @@ class ActorNode:
             self._on_weights_frame(
                 self.bus.query(self.keys.weights_latest(), WEIGHTS_QUERY_TIMEOUT_S)
             )
+            # A learner that finished while this actor was away (partitioned, reconnecting,
+            # restarting) and still lingers answers this; one still training does not.
+            finished = self.bus.query(self.keys.run_finished(), WEIGHTS_QUERY_TIMEOUT_S)
+            if finished is not None:
+                self._on_control_frame(finished, self.keys.run_finished())
         self.learner_alive = alive
         self._notice_waiting(alive)
 
@@ -221,6 +280,14 @@ class ActorNode:
                 where,
                 now - self._waiting_since,
             )
+
+    @property
+    def learner_unheard_s(self) -> float:
+        """Seconds since this actor last saw a learner alive (or since it started); 0 while one
+        is: the status says how long an actor has been waiting, not only its stderr."""
+        if self.learner_alive or self._waiting_since is None:
+            return 0.0
+        return round(max(0.0, self._clock() - self._waiting_since), 1)
 
     def _check_silence(self) -> None:
         """`learner_silent`: the learner is alive and has sent no control for `learner_silent_s`.
@@ -280,6 +347,8 @@ class ActorNode:
             paused=self.paused,
             learner_alive=self.learner_alive,
             learner_silent=self.learner_silent,
+            learner_unheard_s=self.learner_unheard_s,
+            run_finished=self.run_finished,
             weights_rejected=self.weights_rejected,
             control_rejected=self.control_rejected,
         )

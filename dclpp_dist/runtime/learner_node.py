@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import collections
 import logging
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -132,6 +133,7 @@ class LearnerNode:
         scalar_logger=None,
         collect_only: bool = False,
         ingest_thread: bool = False,
+        epoch: int | None = None,
     ):
         self.cfg = cfg
         # Benchmarks only (`bench scaling`): insert but never update nor pause collection.
@@ -173,8 +175,9 @@ class LearnerNode:
         self._started = time.monotonic()
         self.start_counts = Start(env_steps=self.env_steps, updates=learner.updates)
         """Counters at this incarnation's start: its rates and ETAs count only its own work."""
-        self.epoch = next_epoch(int(c.get("learner_epoch", -1)))
-        """This incarnation's weights lineage (see `Weights.epoch`)."""
+        self.epoch = epoch if epoch is not None else next_epoch(int(c.get("learner_epoch", -1)))
+        """This incarnation's weights lineage (see `Weights.epoch`): `lineage.take_epoch`'s,
+        recorded in the run directory; else (benchmarks, tests) above the counters' one."""
         self.warm_start_done = bool(c.get("warm_start_done", False)) or (
             self.episodes >= cfg.run.warmup_episodes
         )
@@ -187,6 +190,12 @@ class LearnerNode:
             log.info("dedup state of %d streams restored from the checkpoint", restored)
         self._frames_sent = 0
         """Weights and control frames this incarnation sent (their `counter`)."""
+        self._counter_lock = threading.Lock()
+        """`run/finished` replies take counters on the transport's thread."""
+        self._known_actors: set[int] = set()
+        """Every actor id that was a member in this incarnation (who the linger waits for)."""
+        self._told_finished: set[int] = set()
+        """Actor ids whose status said they heard that the run finished."""
         self._vouched: collections.OrderedDict[int, None] = collections.OrderedDict()
         """Actor ids an authenticated status spoke for (membership needs one, with credentials)."""
         self._members: set[int] = set()
@@ -222,9 +231,12 @@ class LearnerNode:
         self._backlog: Ingested | None = None
         """A received chunk held back by the rate limiter (inserted once the learner catches up)."""
         self._serving = bus.serve(self.keys.weights_latest(), lambda: self._latest_weights_frame)
+        self._serving_finished = bus.serve(self.keys.run_finished(), self._run_finished_frame)
         self._alive = bus.watch_alive(self.keys.alive_all())
         self._statuses = bus.subscribe(self.keys.status_all(), capacity=4096, newest_only=True)
-        self._token = bus.declare_alive(self.keys.alive("learner", 0))
+        # The epoch rides on the token: actors follow the live learner's lineage, whatever
+        # its number (`ActorNode.live_epochs`).
+        self._token = bus.declare_alive(self.keys.learner_alive(self.epoch))
         self.publish_weights()
 
     # ---- inputs ------------------------------------------------------------------------------
@@ -354,8 +366,29 @@ class LearnerNode:
         return None if self.credentials is None else self.credentials.seal(self.keys.run_id, key)
 
     def _next_counter(self) -> int:
-        self._frames_sent += 1
-        return self._frames_sent - 1
+        with self._counter_lock:
+            self._frames_sent += 1
+            return self._frames_sent - 1
+
+    def _control_frame(self, key: str, run_finished: bool) -> bytes:
+        return encode_control(
+            Control(
+                pause=self.paused,
+                learner_updates=self.learner.updates,
+                learner_inserts=self.env_steps,
+                run_finished=run_finished,
+                epoch=self.epoch,
+                counter=self._next_counter(),
+            ),
+            seal=self._seal(key),
+        )
+
+    def _run_finished_frame(self) -> bytes | None:
+        """The answer to `run/finished` (on the transport's thread): a control saying so, sealed
+        for that key with a fresh counter, once the run reached its target; else no answer."""
+        if not self.run_finished:
+            return None
+        return self._control_frame(self.keys.run_finished(), run_finished=True)
 
     def publish_weights(self) -> None:
         w = self.learner.policy_weights()
@@ -384,20 +417,7 @@ class LearnerNode:
         # behind a stalled link to one actor (a reliable put waits for queue space). Only the
         # last one, which may say that the run finished, is sent reliably.
         put = self.bus.put if reliable else self.bus.put_latest
-        put(
-            self.keys.control(),
-            encode_control(
-                Control(
-                    pause=self.paused,
-                    learner_updates=self.learner.updates,
-                    learner_inserts=self.env_steps,
-                    run_finished=self.run_finished,
-                    epoch=self.epoch,
-                    counter=self._next_counter(),
-                ),
-                seal=self._seal(self.keys.control()),
-            ),
-        )
+        put(self.keys.control(), self._control_frame(self.keys.control(), self.run_finished))
 
     @property
     def run_finished(self) -> bool:
@@ -428,6 +448,7 @@ class LearnerNode:
             if role == "actor" and (self.credentials is None or ident in self._vouched):
                 members.add(ident)
         now = time.monotonic()
+        self._known_actors |= members
         for ident in members - self._members:
             self.ledger.on_return(ident)
             if ident in self._departed:
@@ -528,6 +549,8 @@ class LearnerNode:
         if not taken:
             self._reject("replayed", key)
             return
+        if m.get("run_finished") is True and self.run_finished:
+            self._told_finished.add(ident)
         if self.credentials is not None and ident not in self._vouched:
             self._vouched[ident] = None
             while len(self._vouched) > MAX_VOUCHED:
@@ -746,15 +769,77 @@ class LearnerNode:
 
     def close(self, final_checkpoint: bool = True) -> Path | None:
         """Final checkpoint (none after a non-finite stop) and status, then withdraw."""
+        try:
+            return self.finish(final_checkpoint)
+        finally:
+            self.withdraw()
+
+    def finish(self, final_checkpoint: bool = True) -> Path | None:
+        """Final checkpoint (none after a non-finite stop), then the final control and status,
+        sent reliably; the node stays on the bus (`linger`, then `withdraw`)."""
         if final_checkpoint and self.failed is None and self._check_finite():
             final_checkpoint = False
         path = self.checkpoint(final=True) if final_checkpoint and self.failed is None else None
         self.paused = True
-        try:
-            self.publish_control(reliable=True)
-            self.publish_status(reliable=True)
-        finally:
-            self._ingest.close()
-            for h in (self._chunks, self._statuses, self._serving, self._alive, self._token):
-                h.close()
+        self.publish_control(reliable=True)
+        self.publish_status(reliable=True)
         return path
+
+    def awaiting_finish(self) -> set[int]:
+        """Actors of this incarnation that have not yet said they heard the run finished."""
+        return self._known_actors - self._told_finished
+
+    def linger(self, linger_s: float, should_stop=lambda: False, sleep_s: float = 0.05) -> None:
+        """After a finished run, stay up to `linger_s` repeating the final control (and answering
+        `run/finished`) until every actor this incarnation knew said it heard it. An actor that
+        was partitioned, reconnecting or restarting at the end hears it on its return; one that
+        never returns costs the full `linger_s`, no more."""
+        if not self.run_finished or linger_s <= 0:
+            return
+        started = time.monotonic()
+        self.update_membership()
+        self.read_ledger()
+        waiting = self.awaiting_finish()
+        if waiting:
+            log.info(
+                "run finished; staying up to %.0f s until actor(s) %s say they heard it",
+                linger_s,
+                _ids(waiting),
+            )
+        while waiting and not should_stop() and time.monotonic() - started < linger_s:
+            now = time.monotonic()
+            if now - self._control_time >= CONTROL_EVERY_S:
+                self.publish_control()  # latest-value: never blocks on a partitioned actor
+            if now - self._status_time >= self.cfg.transport.status_every_s:
+                self.publish_status()
+            if now - self._ledger_time >= LEDGER_EVERY_S / 4:
+                self._ledger_time = now
+                self.update_membership()
+                self.read_ledger()
+            waiting = self.awaiting_finish()
+            time.sleep(sleep_s)
+        if waiting:
+            log.warning(
+                "stopped waiting after %.0f s: actor(s) %s never said they heard the run "
+                "finished (gone, or still cut off)",
+                time.monotonic() - started,
+                _ids(waiting),
+            )
+
+    def withdraw(self) -> None:
+        """Leave the bus: subscriptions, queryables, the liveliness token."""
+        self._ingest.close()
+        for h in (
+            self._chunks,
+            self._statuses,
+            self._serving,
+            self._serving_finished,
+            self._alive,
+            self._token,
+        ):
+            h.close()
+
+
+def _ids(idents: set[int], most: int = 8) -> str:
+    shown = ", ".join(str(i) for i in sorted(idents)[:most])
+    return shown + (f" and {len(idents) - most} more" if len(idents) > most else "")

@@ -140,13 +140,53 @@ def learner_main(
     `local_actors`: actor processes on this machine, each left a core by the default threads.
     """
     stop = StopFlag().install()  # first: a signal during the imports below must not kill us
-    from dclpp_dist.runtime.learner_node import LearnerNode
-    from dclpp_dist.runtime.resume import restore_learner
-    from dclpp_dist.runtime.serial import progress_line
+    from dclpp_dist.errors import UserError
+    from dclpp_dist.runtime.run_lock import lock_run_dir
 
     wiring.setup_logging(log_level)
     cfg = config_from_dict(cfg_dict)
     run_dir_p = Path(run_dir)
+    try:
+        # Before anything in the run directory is touched: one learner per run directory.
+        run_lock = lock_run_dir(run_dir_p)
+    except UserError as exc:
+        print(f"dclpp-dist: error: {exc}", file=sys.stderr, flush=True)
+        return 2
+    try:
+        return _learn(
+            cfg,
+            run_dir_p,
+            endpoints,
+            stop,
+            resume=resume,
+            secret=secret,
+            credentials=credentials,
+            progress_every_s=progress_every_s,
+            collect_only=collect_only,
+            local_actors=local_actors,
+        )
+    finally:
+        run_lock.release()
+
+
+def _learn(
+    cfg: Config,
+    run_dir_p: Path,
+    endpoints: Endpoints,
+    stop,
+    *,
+    resume: bool,
+    secret: bytes | None,
+    credentials,
+    progress_every_s: float,
+    collect_only: bool,
+    local_actors: int,
+) -> int:
+    from dclpp_dist.runtime.learner_node import LearnerNode
+    from dclpp_dist.runtime.lineage import take_epoch
+    from dclpp_dist.runtime.resume import restore_learner
+    from dclpp_dist.runtime.serial import progress_line
+
     wiring.write_run_config(cfg, run_dir_p)
     import torch
 
@@ -155,6 +195,8 @@ def learner_main(
     learner = wiring.make_learner(cfg)
     replay = wiring.make_replay(cfg, run_dir_p)
     counters = restore_learner(run_dir_p, cfg, learner, replay) if resume else None
+    # Recorded before anything is published: the next incarnation starts above it.
+    epoch = take_epoch(run_dir_p, (counters or {}).get("learner_epoch"))
     bus = open_bus("peer", endpoints, cfg)
     node = LearnerNode(
         cfg,
@@ -169,6 +211,7 @@ def learner_main(
         scalar_logger=wiring.make_scalar_logger(cfg, run_dir_p),
         collect_only=collect_only,
         ingest_thread=cfg.transport.ingest_thread,
+        epoch=epoch,
     )
     log.info(
         "learner listening on %s (run %s, variant %s, device %s, %d torch threads: %s)",
@@ -198,7 +241,12 @@ def learner_main(
     finally:
         node.ending = True  # actors leaving from here on are the run's end, not a loss
         node.drain()
-        path = node.close(final_checkpoint=True)
+        try:
+            path = node.finish(final_checkpoint=True)
+            # Actors cut off at the end hear it when they return (bounded by linger_s).
+            node.linger(cfg.transport.linger_s, stop)
+        finally:
+            node.withdraw()
         # The last control (run finished?) and status are reliable puts: let them leave.
         time.sleep(FLUSH_BEFORE_CLOSE_S)
         bus.close()

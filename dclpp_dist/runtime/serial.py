@@ -48,14 +48,25 @@ def run_serial(
     optimisers, counters, lambda, warm-start progress); the actor's task stream continues after
     the episodes already counted, so no task is played twice.
     """
-    from dclpp_dist.runtime.resume import restore_learner
+    from dclpp_dist.runtime.run_lock import lock_run_dir
 
     run_dir = Path(run_dir)
+    with lock_run_dir(run_dir):  # one learner per run directory, serial ones too
+        return _run_serial(cfg, run_dir, resume, progress_every_s, out, should_stop)
+
+
+def _run_serial(
+    cfg: Config, run_dir: Path, resume: bool, progress_every_s: float, out, should_stop
+) -> LearnerNode:
+    from dclpp_dist.runtime.lineage import take_epoch
+    from dclpp_dist.runtime.resume import restore_learner
+
     wiring.write_run_config(cfg, run_dir)
     bus = LocalBus()
     learner = wiring.make_learner(cfg)
     replay = wiring.make_replay(cfg, run_dir)
     counters = restore_learner(run_dir, cfg, learner, replay) if resume else None
+    epoch = take_epoch(run_dir, (counters or {}).get("learner_epoch"))
     node = LearnerNode(
         cfg,
         bus,
@@ -65,6 +76,7 @@ def run_serial(
         run_dir,
         counters=counters,
         scalar_logger=wiring.make_scalar_logger(cfg, run_dir),
+        epoch=epoch,
     )
     actor = ActorNode(
         cfg.run.run_id,

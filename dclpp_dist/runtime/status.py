@@ -242,6 +242,8 @@ FIELD_RULES: dict[str, dict[str, Callable[[Any], bool]]] = {
         "paused": _flag,
         "learner_alive": _flag,
         "learner_silent": _flag,
+        "learner_unheard_s": _number(0.0),
+        "run_finished": _flag,
         "weights_rejected": _COUNT,
         "control_rejected": _COUNT,
     },

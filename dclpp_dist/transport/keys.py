@@ -125,6 +125,30 @@ class Keys:
     def alive_all(self) -> str:
         return f"{self.prefix}/alive/**"
 
+    def learner_alive(self, epoch: int) -> str:
+        """The learner's liveliness token, which carries its epoch: `alive/learner/0/<epoch>`."""
+        if isinstance(epoch, bool) or not isinstance(epoch, int) or not 0 <= epoch <= MAX_ID:
+            raise KeyFormatError(f"epoch must be an integer in [0, {MAX_ID}], got {epoch!r}")
+        return f"{self.alive('learner', LEARNER_ID)}/{epoch}"
+
+    def learner_alive_all(self) -> str:
+        """Every learner token: `alive/learner/0` (no epoch) and `alive/learner/0/<epoch>`."""
+        return f"{self.alive('learner', LEARNER_ID)}/**"
+
+    def parse_learner_epoch(self, key: str) -> int | None:
+        """The epoch of a learner token of this run, None for one without (an older build's);
+        KeyFormatError for a key that is no learner token of this run."""
+        base = self.alive("learner", LEARNER_ID)
+        if key == base:
+            return None
+        if not key.startswith(base + "/"):
+            raise KeyFormatError(f"not a learner token of run {self.run_id}: {key!r}")
+        return _parse_id(key[len(base) + 1 :], key)
+
+    def run_finished(self) -> str:
+        """Queried by actors on every (re)connect: the learner answers once the run finished."""
+        return f"{self.prefix}/run/finished"
+
     def parse_transitions(self, key: str) -> int:
         """The actor id of a `transitions/<actor_id>` key of this run, or KeyFormatError."""
         (ident,) = self._tail(key, "transitions", 1)

@@ -7,6 +7,7 @@ the product's own `dclpp-dist status --json`, run inside the learner's namespace
 from __future__ import annotations
 
 import json
+import re
 import signal
 import subprocess
 import sys
@@ -187,3 +188,70 @@ def test_learner_and_actor_on_two_hosts_survive_a_10s_partition(tmp_path):
                     p.wait(10)
     assert "Traceback" not in (tmp_path / "learner.log").read_text()
     assert "Traceback" not in (tmp_path / "actor.log").read_text()
+
+
+def test_an_actor_partitioned_over_the_end_of_the_run_exits_0_after_the_heal(tmp_path):
+    """Actor 3 is cut off (longer than Zenoh's 10 s lease, so its link closes) while actor 1,
+    on the learner's host, takes the run to its target. The learner stays up (linger, default
+    60 s) repeating its end; after the heal actor 3 reconnects, asks `run/finished`, and exits
+    0 within 30 s; the learner then leaves before its linger is out."""
+    ok, why = netns.netns_available()
+    if not ok:
+        pytest.skip(why)
+    env_steps = 800
+    with netns.two_hosts() as hosts:
+        endpoint = hosts.endpoint(PORT)
+        common = ["--run-id", RUN_ID, *TINY, "--set", "run.checkpoint_every_env_steps=1000000"]
+        learner = spawn_in(
+            hosts,
+            hosts.learner_ns,
+            ["learner", "--listen", endpoint, "--run-dir", str(tmp_path / "run")]
+            + ["--env-steps", str(env_steps), *common],
+            tmp_path / "learner.log",
+        )
+        near = spawn_in(
+            hosts,
+            hosts.learner_ns,
+            ["actor", "--connect", endpoint, "--actors", "1", "--actor-id-base", "1", *common],
+            tmp_path / "near.log",
+        )
+        far = spawn_in(
+            hosts,
+            hosts.actor_ns,
+            ["actor", "--connect", endpoint, "--actors", "1", "--actor-id-base", "3", *common],
+            tmp_path / "far.log",
+        )
+        status = NsStatus(hosts, endpoint)
+        logs = [tmp_path / n for n in ("learner.log", "near.log", "far.log")]
+        try:
+
+            def both_collect(s):
+                lr, ac = s.get("learner", 0), s.get("actor", 3)
+                return lr is not None and ac is not None and lr["actors_alive"] == 2
+
+            assert status.wait_for(both_collect, 180), logs[0].read_text()[-2000:]
+            hosts.cut()
+            cut_at = time.monotonic()
+            deadline = cut_at + 240
+            while "staying up" not in logs[0].read_text() and time.monotonic() < deadline:
+                assert learner.poll() is None, logs[0].read_text()[-2000:]
+                time.sleep(0.5)
+            said = logs[0].read_text()
+            assert re.search(r"until actor\(s\) (1, )?3 say they heard it", said), said[-2000:]
+            assert near.wait(30) == 0, "the actor on the learner's host heard the end at once"
+            time.sleep(max(0.0, cut_at + 15 - time.monotonic()))  # past the lease: link closed
+            assert far.poll() is None, "the cut-off actor cannot have heard the end"
+            hosts.heal()
+            healed_at = time.monotonic()
+            assert far.wait(30) == 0, logs[2].read_text()[-2000:]
+            print(f"cut-off actor exited {time.monotonic() - healed_at:.1f} s after the heal")
+            assert learner.wait(60) == 0, logs[0].read_text()[-2000:]
+            assert "never said they heard" not in logs[0].read_text()
+        finally:
+            status.close()
+            for p in (learner, near, far):
+                if p.poll() is None:
+                    p.kill()
+                    p.wait(10)
+    for path in logs:
+        assert "Traceback" not in path.read_text(), path.read_text()[-3000:]

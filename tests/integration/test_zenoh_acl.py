@@ -142,7 +142,9 @@ def test_only_the_learners_user_publishes_weights_control_its_status_and_livelin
         actor_host.put(key, b"forged by an actor host")
     forged_token = actor_host.declare_alive(K.alive("learner", 0))
     forged_server = actor_host.serve(K.weights_latest(), lambda: b"forged latest weights")
+    forged_end = actor_host.serve(K.run_finished(), lambda: b"forged end of the run")
     assert observer.query(K.weights_latest(), timeout_s=2.0) is None
+    assert observer.query(K.run_finished(), timeout_s=2.0) is None
     time.sleep(1.0)  # what the router let through would have arrived by now
     assert {key: drain(sub) for key, sub in subs.items()} == {key: [] for key in obeyed}
     assert alive.alive() == {K.alive("actor", 7)}, "the actor host declared the learner alive"
@@ -162,7 +164,14 @@ def test_only_the_learners_user_publishes_weights_control_its_status_and_livelin
     )
     learner_server = learner.serve(K.weights_latest(), lambda: b"latest weights")
     assert wait_until(lambda: observer.query(K.weights_latest(), 1.0) == b"latest weights", 10)
-    for handle in (learner_server, learner_token, forged_server, forged_token, actor_token):
+    for handle in (
+        learner_server,
+        learner_token,
+        forged_end,
+        forged_server,
+        forged_token,
+        actor_token,
+    ):
         handle.close()
 
 

@@ -242,3 +242,53 @@ def test_an_actor_without_a_learner_says_so_at_once_and_every_30_s_with_its_endp
         if token is not None:
             token.close()
         bus.close()
+
+
+def test_an_actor_back_at_a_lingering_finished_learner_hears_it_by_query():
+    """An actor cut off when the run ended (the final control went while it was away) asks
+    `run/finished` as soon as it sees the learner again, and stops; while the learner trains,
+    the query has no answer and the actor goes on."""
+    bus, node, _chunks = make()
+    finished = [False]
+
+    def answer():
+        if not finished[0]:
+            return None
+        return encode_control(Control(True, 9, 9, run_finished=True))
+
+    serving = bus.serve(KEYS.run_finished(), answer)
+    token = bus.declare_alive(KEYS.alive("learner", 0))
+    try:
+        for _ in range(5):
+            node.poll()
+        assert not node.run_finished and node.status_fields()["run_finished"] is False
+        token.close()
+        node.poll()  # the learner is gone (the actor's side of a partition)
+        assert not node.learner_alive
+        finished[0] = True
+        token = bus.declare_alive(KEYS.alive("learner", 0))
+        node.poll()
+        assert node.run_finished
+        assert node.status_fields()["run_finished"] is True
+    finally:
+        token.close()
+        serving.close()
+        bus.close()
+
+
+def test_the_status_says_how_long_the_actor_has_not_seen_a_learner():
+    now = [500.0]
+    bus = LocalBus()
+    actor = Actor(FakeEnv(), ShapedPolicy(), FakeExpert(), actor_id=4, chunk_transitions=5, seed=0)
+    node = ActorNode("node", bus, actor, clock=lambda: now[0])
+    try:
+        node.poll()
+        now[0] += 42.0
+        node.poll()
+        assert node.status_fields()["learner_unheard_s"] == 42.0
+        token = bus.declare_alive(KEYS.alive("learner", 0))
+        node.poll()
+        assert node.status_fields()["learner_unheard_s"] == 0.0
+        token.close()
+    finally:
+        bus.close()

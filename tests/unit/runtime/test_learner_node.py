@@ -447,3 +447,104 @@ def test_actors_leaving_at_the_runs_end_are_info_and_mid_run_a_warning(tmp_path,
         actors.close()
         node.close(final_checkpoint=False)
         bus.close()
+
+
+def _finished_node_with_actor(tmp_path, linger_overrides=()):
+    """A finished run's node that knew actor 4 (an unauthenticated run: its token suffices)."""
+    node, bus = _node_with_data(tmp_path, linger_overrides)
+    token = bus.declare_alive(node.keys.alive("actor", 4))
+    assert node.update_membership() == {4}
+    node.finished = True
+    return node, bus, token
+
+
+def _actor_status(node, **fields):
+    from dclpp_dist.runtime.status import StatusPublisherState, encode_status
+
+    state = StatusPublisherState(run_id=node.keys.run_id, role="actor", id=4)
+    base = dict(
+        env_steps=0,
+        env_steps_per_s=0.0,
+        episodes=0,
+        policy_version=0,
+        transitions_sent=0,
+        mode="policy",
+        incarnation=7,
+    )
+    return encode_status(state.message(**{**base, **fields}))
+
+
+def test_a_finished_learner_repeats_its_end_until_every_known_actor_said_it_heard_it(tmp_path):
+    import threading
+    import time
+
+    from dclpp_dist.transport.messages import decode_control
+
+    node, bus, token = _finished_node_with_actor(tmp_path)
+    controls = bus.subscribe(node.keys.control(), capacity=64)
+    try:
+        node.finish(final_checkpoint=False)
+        assert node.awaiting_finish() == {4}
+        said = threading.Timer(
+            1.2,
+            lambda: bus.put(node.keys.status("actor", 4), _actor_status(node, run_finished=True)),
+        )
+        said.start()
+        started = time.monotonic()
+        node.linger(30.0)
+        took_s = time.monotonic() - started
+        said.join()
+        assert 1.0 < took_s < 10.0, "it waits for the actor's word, then leaves at once"
+        assert node.awaiting_finish() == set()
+        repeated = []
+        while (item := controls.try_recv()) is not None:
+            repeated.append(decode_control(item[1]))
+        assert len(repeated) >= 3 and all(c.run_finished for c in repeated)
+        counters = [c.counter for c in repeated]
+        assert counters == sorted(set(counters)), "each repeat is a fresh (epoch, counter)"
+    finally:
+        token.close()
+        node.withdraw()
+        bus.close()
+
+
+def test_the_linger_is_bounded_and_names_the_actors_that_never_answered(tmp_path, caplog):
+    import time
+
+    node, bus, token = _finished_node_with_actor(tmp_path)
+    token.close()  # actor 4 is cut off: its token went, and it never says anything
+    try:
+        node.finish(final_checkpoint=False)
+        started = time.monotonic()
+        with caplog.at_level("INFO", logger="dclpp.learner"):
+            node.linger(0.6)
+        assert 0.5 < time.monotonic() - started < 5.0
+        said = " ".join(r.getMessage() for r in caplog.records)
+        assert "staying up to 1 s until actor(s) 4" in said
+        assert "actor(s) 4 never said they heard the run finished" in said
+    finally:
+        node.withdraw()
+        bus.close()
+
+
+def test_a_learner_that_did_not_finish_the_run_does_not_linger_and_answers_no_finish(tmp_path):
+    import time
+
+    from dclpp_dist.transport.messages import decode_control
+
+    node, bus, token = _finished_node_with_actor(tmp_path)
+    node.finished = False
+    try:
+        assert bus.query(node.keys.run_finished(), 1.0) is None, "still training: no answer"
+        started = time.monotonic()
+        node.linger(30.0)
+        assert time.monotonic() - started < 0.5
+        node.finished = True
+        first = decode_control(bus.query(node.keys.run_finished(), 1.0))
+        second = decode_control(bus.query(node.keys.run_finished(), 1.0))
+        assert first.run_finished and first.epoch == node.epoch
+        assert second.counter > first.counter, "a fresh counter per answer: never 'replayed'"
+    finally:
+        token.close()
+        node.close(final_checkpoint=False)
+        bus.close()

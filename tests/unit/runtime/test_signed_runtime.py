@@ -341,3 +341,60 @@ def test_with_a_secret_the_ledger_takes_authenticated_statuses_only(tmp_path):
             token.close()
         node.close(final_checkpoint=False)
         bus.close()
+
+
+# ---- issue 27 item 1: actors follow the live learner's lineage, whatever its number ------------
+
+
+def test_actors_follow_a_resumed_learner_whose_epoch_is_lower(key_dir):
+    """The learner resumed on a host whose epoch came out lower (before the epoch file: its
+    predecessor died before a checkpoint, and this host's clock is behind). Its token carries
+    its epoch, so the actors take its weights and control at once; the gone lineage's frames
+    are refused from then on, and chunks name the live epoch."""
+    learner = load_credentials(key_dir / "learner", "learner")
+    host_a = load_credentials(key_dir / "a", "actor")
+    node, bus = actor_node(host_a)
+    high, low = EPOCH + 1000, EPOCH
+    chunks = bus.subscribe(KEYS.transitions_all(), capacity=100)
+    try:
+        old = learner_weights(learner, 7, high)
+        serving = bus.serve(KEYS.weights_latest(), lambda: old)
+        token = bus.declare_alive(KEYS.learner_alive(high))
+        node.poll()
+        assert node.actor.policy_epoch == high
+        bus.put_latest(KEYS.control(), learner_control(learner, high, 50))
+        node.poll()
+        token.close()
+        serving.close()
+        node.poll()  # the old learner is gone
+        new = learner_weights(learner, 0, low)
+        bus.serve(KEYS.weights_latest(), lambda: new)
+        token = bus.declare_alive(KEYS.learner_alive(low))
+        node.poll()
+        assert (node.actor.policy_epoch, node.actor.policy_version) == (low, 0)
+        assert node.learner_epoch == low
+        bus.put_latest(KEYS.control(), learner_control(learner, low, 1, pause=True))
+        node.poll()
+        assert node.paused, "the live learner's control (counter 1 < 50 of the gone one) is taken"
+        bus.put_latest(KEYS.control(), learner_control(learner, low, 2, pause=False))
+        node.poll()
+        # The gone lineage's frames (a capture, or its last ones in flight) are not taken.
+        bus.put_latest(KEYS.weights(), learner_weights(learner, 9, high, counter=60))
+        bus.put_latest(KEYS.control(), learner_control(learner, high, 61, pause=True))
+        node.poll()
+        assert node.actor.policy_epoch == low and not node.paused
+        while not node.poll() or node.actor.env_steps < 12:
+            pass
+        node.close()
+        sent = []
+        while (item := chunks.try_recv()) is not None:
+            sent.append(item)
+        assert sent, "the actor collected for the live learner"
+        from dclpp_dist.transport.messages import TransitionSpec, decode_transitions
+
+        spec = TransitionSpec(n_bins=3, channels=2, state_dim=8)
+        check = learner.actor_check(RUN, sent[-1][0])
+        last = decode_transitions(sent[-1][1], spec, key_actor_id=4, check=check)
+        assert last.learner_epoch == low
+    finally:
+        bus.close()

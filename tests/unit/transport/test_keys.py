@@ -85,3 +85,33 @@ def test_wildcard_matching_follows_zenoh():
     assert matches(k.weights(), k.weights()) and not matches(k.weights(), k.weights_latest())
     assert matches("a/**/c", "a/c") and matches("a/**/c", "a/b/x/c")
     assert not matches("a/**/c", "a/b")
+
+
+def test_the_learner_token_carries_its_epoch():
+    from dclpp_dist.transport.keys import KeyFormatError, Keys, matches
+
+    k = Keys("r1")
+    key = k.learner_alive(1_765_000_000_000)
+    assert key == "dclpp/r1/alive/learner/0/1765000000000"
+    assert k.parse_learner_epoch(key) == 1_765_000_000_000
+    assert k.parse_learner_epoch(k.alive("learner", 0)) is None  # an older build's token
+    assert matches(k.learner_alive_all(), key) and matches(
+        k.learner_alive_all(), k.alive("learner", 0)
+    )
+    assert not matches(k.learner_alive_all(), k.alive("actor", 3))
+    for bad in (
+        "dclpp/r1/alive/learner/0/07",
+        "dclpp/r1/alive/learner/0/x",
+        "dclpp/r2/alive/learner/0/5",
+    ):
+        try:
+            k.parse_learner_epoch(bad)
+        except KeyFormatError:
+            continue
+        raise AssertionError(bad)
+    for bad_epoch in (-1, True, 2**63):
+        try:
+            k.learner_alive(bad_epoch)
+        except KeyFormatError:
+            continue
+        raise AssertionError(bad_epoch)
