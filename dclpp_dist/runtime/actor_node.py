@@ -159,10 +159,8 @@ class ActorNode:
         try:
             control = decode_control(payload, check=self._check(key))
             if not self._of_live_lineage(control.epoch):
-                log.debug(
-                    "actor %d: ignored control of epoch %d", self.actor.actor_id, control.epoch
-                )
-                return
+                # No live learner has this lineage: a gone incarnation's (or a capture).
+                raise MessageError("stale_epoch", f"control of epoch {control.epoch}, not live")
             self._fresh(control)
         except CodecError as exc:
             self.control_rejected += 1
