@@ -24,6 +24,10 @@ _NAME = re.compile(r"^step_(\d{9})\.pt$")
 REQUIRED_KEYS = ("format", "package_version", "variant", "config", "env_steps", "learner")
 
 
+class CheckpointDamaged(UserError):
+    """A checkpoint file that does not load (truncated, corrupt, not ours): an older one may."""
+
+
 def checkpoint_name(env_steps: int) -> str:
     return f"step_{env_steps:09d}.pt"
 
@@ -81,12 +85,12 @@ def load_checkpoint(path: str | Path, expected_variant: str | None = None) -> di
     try:
         data = torch.load(p, map_location="cpu", weights_only=True)
     except Exception as exc:  # torch raises many types for corrupt files
-        raise UserError(
+        raise CheckpointDamaged(
             f"{p}: not a readable checkpoint ({load_failure_reason(exc)}); expected a "
             f"checkpoints/step_N.pt written by `dclpp-dist train`"
         ) from None
     if not isinstance(data, dict) or any(k not in data for k in REQUIRED_KEYS):
-        raise UserError(f"{p}: not a dclpp-dist checkpoint (missing keys)")
+        raise CheckpointDamaged(f"{p}: not a dclpp-dist checkpoint (missing keys)")
     if data["format"] != CHECKPOINT_FORMAT:
         raise UserError(
             f"{p}: checkpoint format {data['format']} is not supported "
@@ -97,3 +101,22 @@ def load_checkpoint(path: str | Path, expected_variant: str | None = None) -> di
             f"{p}: checkpoint is of variant {data['variant']!r}, expected {expected_variant!r}"
         )
     return data
+
+
+def newest_good_checkpoint(
+    run_dir: str | Path, expected_variant: str | None = None
+) -> tuple[Path, dict[str, Any], list[str]]:
+    """The newest checkpoint of `run_dir` that loads, its dict, and why each newer one did not.
+
+    UserError when none loads (one line naming each) or the run has none.
+    """
+    skipped: list[str] = []
+    for path in reversed(list_checkpoints(run_dir)):
+        try:
+            return path, load_checkpoint(path, expected_variant), skipped
+        except CheckpointDamaged as exc:
+            reason = str(exc).removeprefix(f"{path}: ").split(";")[0]
+            skipped.append(f"{path.name}: {reason}")
+    if not skipped:
+        raise UserError(f"--resume {run_dir}: the run directory has no checkpoint yet")
+    raise UserError(f"--resume {run_dir}: no checkpoint loads: {'; '.join(skipped)}")

@@ -6,7 +6,7 @@ limiter (in the spirit of Reverb's SampleToInsertRatio).
     rb.extend(transitions)                # TensorDict (T,) with TorchRL keys
     batch = rb.sample()                   # (batch_size,) on the CPU
     drain_prefetch(rb)                    # no sample in flight (before a CUDA graph capture)
-    save_replay(rb, run_dir / "replay")   # zero-copy when the directory is the scratch dir
+    state = persist_replay(rb, run_dir / "replay")   # replay_store: what a checkpoint records
 """
 
 from __future__ import annotations
@@ -21,13 +21,14 @@ from torchrl.data import (
     LazyTensorStorage,
     RandomSampler,
     ReplayBuffer,
-    RoundRobinWriter,
 )
 
 from dclpp_dist.config import ReplayConfig
+from dclpp_dist.learning.replay_store import STORAGE_SUBDIR, FencedWriter
 
-STORAGE_SUBDIR = "storage"
-"""The memmap files live in `<dir>/storage`, where `ReplayBuffer.dumps(<dir>)` writes them too."""
+FENCE_SLACK_FRACTION = 1 / 64
+"""Rows a fence write covers beyond the insert, as a fraction of the capacity: one durable write
+per 1/64 of the ring, and a crash costs at most that many rows more than were overwritten."""
 
 
 def make_replay(
@@ -44,6 +45,8 @@ def make_replay(
     """
     device = torch.device(device)
     scratch = Path(scratch_dir).absolute()
+    slack_rows = max(1, int(cfg.capacity * FENCE_SLACK_FRACTION))
+    writer = FencedWriter(scratch, slack_rows, fence_inserts=not cfg.device_storage)
     if cfg.device_storage:
         storage = LazyTensorStorage(cfg.capacity, device=device)
     else:
@@ -54,7 +57,7 @@ def make_replay(
     return ReplayBuffer(
         storage=storage,
         sampler=RandomSampler(),
-        writer=RoundRobinWriter(),
+        writer=writer,
         batch_size=batch_size,
         prefetch=cfg.prefetch_batches or None,
     )
@@ -69,14 +72,8 @@ def drain_prefetch(rb: ReplayBuffer) -> None:
         future.exception()  # waits; an error surfaces on the `sample()` that pops it
 
 
-def save_replay(rb: ReplayBuffer, directory: Path) -> None:
-    """Persist contents, write cursor and sampler state; no copy when `directory` is the scratch dir
-    of a memmap replay (a device replay is written out in full)."""
-    rb.dumps(Path(directory).absolute())
-
-
-def load_replay(rb: ReplayBuffer, directory: Path) -> None:
-    """Restore what `save_replay` wrote into `rb` (a fresh buffer from `make_replay`)."""
+def load_legacy_replay(rb: ReplayBuffer, directory: Path) -> None:
+    """Restore a replay that TorchRL's `dumps` wrote (checkpoints without a RingState)."""
     directory = Path(directory).absolute()
     if not (directory / "buffer_metadata.json").is_file():
         raise FileNotFoundError(f"no saved replay buffer in {directory}")

@@ -26,8 +26,8 @@ import torch
 from tensordict import TensorDict
 
 from dclpp_dist.config import STATE_DIM, VARIANT_CHANNELS, Config
-from dclpp_dist.learning.checkpoint import save_checkpoint
 from dclpp_dist.learning.replay import drain_prefetch
+from dclpp_dist.learning.snapshot import save_snapshot
 from dclpp_dist.runtime.ingest import Ingested, IngestThread, Inline
 from dclpp_dist.runtime.progress import Start, log_run_scalars
 from dclpp_dist.runtime.status import (
@@ -676,7 +676,8 @@ class LearnerNode:
             return None  # never save the broken state: the last good checkpoint stays newest
         weights = self.learner.policy_weights()
         health = self.learner.health()
-        path = save_checkpoint(
+        # The replay's rows are made durable first; the checkpoint records their state.
+        path = save_snapshot(
             self.run_dir,
             self.nominal_step(final),
             {
@@ -690,13 +691,9 @@ class LearnerNode:
                 "learner": self.learner.state_dict(),
                 "health": health,
             },
+            self.replay,
         )
         write_health(path, health)
-        # The replay snapshot follows the checkpoint: a resume restores both to about this point.
-        from dclpp_dist.learning.replay import save_replay
-
-        if len(self.replay):
-            save_replay(self.replay, self.run_dir / "replay")
         log.info("checkpoint %s", path)
         return path
 

@@ -1,4 +1,5 @@
-"""Restoring a learner from its run directory: newest checkpoint, then the replay snapshot."""
+"""Restoring a learner from its run directory: the newest checkpoint that loads, and the replay
+rows it vouches for (`learning.snapshot`)."""
 
 from __future__ import annotations
 
@@ -8,11 +9,12 @@ from typing import Any
 
 from dclpp_dist.config import Config
 from dclpp_dist.errors import UserError
-from dclpp_dist.learning.checkpoint import latest_checkpoint, list_checkpoints, load_checkpoint
+from dclpp_dist.learning.checkpoint import list_checkpoints, newest_good_checkpoint
+from dclpp_dist.learning.snapshot import REPLAY_DIR
 
 log = logging.getLogger("dclpp.resume")
 
-REPLAY_DIR = "replay"
+__all__ = ["REPLAY_DIR", "check_fresh_run_dir", "restore_learner", "resume_config"]
 
 
 def check_fresh_run_dir(run_dir: Path) -> None:
@@ -25,41 +27,31 @@ def check_fresh_run_dir(run_dir: Path) -> None:
 
 
 def resume_config(run_dir: Path) -> dict[str, Any]:
-    """The config dict stored in the newest checkpoint of `run_dir` (UserError if none)."""
+    """The config dict stored in the newest checkpoint of `run_dir` that loads (UserError if
+    none; `restore_learner` warns about the ones skipped)."""
     if not Path(run_dir).is_dir():
         raise UserError(f"--resume {run_dir}: no such run directory")
-    path = latest_checkpoint(run_dir)
-    if path is None:
-        raise UserError(f"--resume {run_dir}: the run directory has no checkpoint yet")
     from dclpp_dist.config import without_retired_keys
 
-    return without_retired_keys(load_checkpoint(path)["config"])
+    return without_retired_keys(newest_good_checkpoint(run_dir)[1]["config"])
 
 
 def restore_learner(run_dir: Path, cfg: Config, learner, replay) -> dict[str, Any]:
-    """Load the newest checkpoint into `learner` and the replay snapshot into `replay`.
+    """Load the newest checkpoint that loads into `learner` and its replay rows into `replay`.
 
     Returns the checkpoint's counters (env steps, episodes, warm-start progress, losses seen).
     """
-    from dclpp_dist.learning.replay import load_replay
+    from dclpp_dist.learning.snapshot import load_snapshot
 
-    path = latest_checkpoint(run_dir)
-    if path is None:
-        raise UserError(f"--resume {run_dir}: the run directory has no checkpoint yet")
-    data = load_checkpoint(path, expected_variant=cfg.observation.variant)
+    path, data = load_snapshot(Path(run_dir), replay, cfg.observation.variant)
     learner.load_state_dict(data["learner"])
     counters = dict(data.get("counters", {}))
     counters.setdefault("env_steps", int(data["env_steps"]))
-    replay_dir = Path(run_dir) / REPLAY_DIR
-    try:
-        load_replay(replay, replay_dir)
-        log.info("restored %d transitions of replay from %s", len(replay), replay_dir)
-    except FileNotFoundError:
-        log.warning("no replay snapshot in %s: resuming with an empty replay buffer", replay_dir)
     log.info(
-        "resumed from %s: %d env steps, %d updates",
+        "resumed from %s: %d env steps, %d updates, %d transitions of replay",
         path.name,
         counters["env_steps"],
         learner.updates,
+        len(replay),
     )
     return counters

@@ -7,7 +7,9 @@ from hypothesis import strategies as st
 
 from dclpp_dist.benchmarks.learner import synthetic_transitions
 from dclpp_dist.config import ReplayConfig
-from dclpp_dist.learning.replay import UTDRateLimiter, load_replay, make_replay, save_replay
+from dclpp_dist.learning.replay import UTDRateLimiter, make_replay
+from dclpp_dist.learning.replay_ring import RingState
+from dclpp_dist.learning.replay_store import ReplayDamaged, persist_replay, restore_replay
 
 CFG = ReplayConfig(capacity=200)
 
@@ -23,33 +25,30 @@ def test_sample_has_torchrl_keys_and_batch_shape(tmp_path):
     assert any((tmp_path / "storage").rglob("*.memmap"))
 
 
-@pytest.mark.parametrize("same_dir", [True, False])
-def test_save_and_load_restore_contents_and_write_cursor(tmp_path, same_dir):
+def test_persist_and_restore_give_back_contents_and_write_cursor(tmp_path):
     scratch = tmp_path / "replay"
     rb = make_replay(CFG, scratch, batch_size=16)
     data = synthetic_transitions(250, "b0", seed=1)  # wraps the 200-slot ring once
     rb.extend(data[:150])
     rb.extend(data[150:])
-    save_dir = scratch if same_dir else tmp_path / "saved"
-    save_replay(rb, save_dir)
+    state = persist_replay(rb, scratch)
+    assert state == RingState(write_count=250, size=200, capacity=200)
+    original = rb[:].clone()
 
-    restored = make_replay(CFG, scratch if same_dir else tmp_path / "other", batch_size=16)
-    load_replay(restored, save_dir)
-    assert len(restored) == len(rb) == 200
-    original, loaded = rb[:], restored[:]
-    assert (original == loaded).all()
-    # The next write goes to the same slot in both.
+    restored = make_replay(CFG, scratch, batch_size=16)
+    assert restore_replay(restored, scratch, state) == (state, False)
+    assert len(restored) == 200 and (restored[:] == original).all()
+    # The next write goes to slot 50, where the first save left it.
     more = synthetic_transitions(10, "b0", seed=2)
-    rb.extend(more)
     restored.extend(more)
-    assert (rb[:] == restored[:]).all()
+    assert (restored[50:60] == more).all() and (restored[60:] == original[60:]).all()
     assert restored.sample()["points"].shape == (16, 90, 3)
 
 
-def test_load_from_an_empty_directory_fails_loudly(tmp_path):
+def test_restore_without_files_is_damage_not_a_crash(tmp_path):
     rb = make_replay(CFG, tmp_path / "a", batch_size=4)
-    with pytest.raises(FileNotFoundError):
-        load_replay(rb, tmp_path / "nothing")
+    with pytest.raises(ReplayDamaged):
+        restore_replay(rb, tmp_path / "nothing", RingState(10, 10, 200))
 
 
 def test_rate_limiter_hand_cases():

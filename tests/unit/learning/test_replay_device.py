@@ -8,7 +8,8 @@ import torch
 from dclpp_dist.benchmarks.learner import synthetic_transitions
 from dclpp_dist.config import ModelConfig, ReplayConfig, SACConfig, load_config
 from dclpp_dist.learning.learner import Learner
-from dclpp_dist.learning.replay import drain_prefetch, load_replay, make_replay, save_replay
+from dclpp_dist.learning.replay import drain_prefetch, make_replay
+from dclpp_dist.learning.replay_store import persist_replay, restore_replay
 
 DEVICE_CFG = ReplayConfig(capacity=40, device_storage=True)
 
@@ -45,9 +46,11 @@ def test_memmap_replay_is_still_the_default_storage(tmp_path):
 def test_device_replay_saves_and_restores_contents_and_cursor(tmp_path):
     rb = make_replay(DEVICE_CFG, tmp_path / "a", batch_size=8, device="cpu")
     rb.extend(synthetic_transitions(45, "b0", seed=2))
-    save_replay(rb, tmp_path / "saved")
-    restored = make_replay(DEVICE_CFG, tmp_path / "b", batch_size=8, device="cpu")
-    load_replay(restored, tmp_path / "saved")
+    persist_replay(rb, tmp_path / "a")
+    rb.extend(synthetic_transitions(7, "b0", seed=4))  # the next persist copies only these
+    state = persist_replay(rb, tmp_path / "a")
+    restored = make_replay(DEVICE_CFG, tmp_path / "a", batch_size=8, device="cpu")
+    assert restore_replay(restored, tmp_path / "a", state) == (state, False)
     assert (restored[:] == rb[:]).all()
     more = synthetic_transitions(5, "b0", seed=3)
     rb.extend(more)
