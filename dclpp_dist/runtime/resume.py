@@ -47,11 +47,11 @@ def restore_learner(run_dir: Path, cfg: Config, learner, replay) -> dict[str, An
     learner.load_state_dict(data["learner"])
     counters = dict(data.get("counters", {}))
     counters.setdefault("env_steps", int(data["env_steps"]))
+    log.info("restored %d transitions of replay from %s", len(replay), REPLAY_DIR)
     log.info(
-        "resumed from %s: %d env steps, %d updates, %d transitions of replay",
+        "resumed from %s: %d env steps, %d updates",
         path.name,
         counters["env_steps"],
         learner.updates,
-        len(replay),
     )
     return counters
