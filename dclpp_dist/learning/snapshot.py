@@ -84,6 +84,10 @@ def _load_legacy(rb: ReplayBuffer, replay_dir: Path) -> None:
 
     try:
         load_legacy_replay(rb, replay_dir)
+        writer, capacity = rb._writer, int(rb._storage.max_size)
+        if writer._write_count % capacity != writer._cursor:
+            # RingStates name rows by write count: make it agree with where the rows are.
+            writer._write_count = writer._cursor + (capacity if len(rb) == capacity else 0)
     except FileNotFoundError:
         log.warning("no replay snapshot in %s: resuming with an empty replay buffer", replay_dir)
     except Exception as exc:  # a truncated JSON, a half-written memmap

@@ -111,3 +111,17 @@ def test_a_truncated_replay_json_of_an_older_run_resumes_with_an_empty_replay(tm
     assert "unreadable" in warning
     restored.extend(synthetic_transitions(4, cfg.observation.variant, seed=3))
     assert len(restored) == 4 and restored.sample().batch_size == (16,)
+
+
+def test_a_run_from_before_ring_states_resumes_its_replay_then_records_one(tmp_path):
+    cfg = tiny(tmp_path)
+    learner, replay = wiring.make_learner(cfg), wiring.make_replay(cfg, tmp_path)
+    replay.extend(synthetic_transitions(25, cfg.observation.variant, seed=1))
+    save_checkpoint(tmp_path, 10, payload(cfg, learner, 10))
+    replay.dumps(tmp_path / "replay")
+    _, restored = resume(tmp_path, cfg)
+    assert len(restored) == 20 and (restored[:] == replay[:]).all()
+    restored.extend(synthetic_transitions(3, cfg.observation.variant, seed=2))
+    save_snapshot(tmp_path, 20, payload(cfg, learner, 20), restored)
+    counters, again = resume(tmp_path, cfg)
+    assert counters["env_steps"] == 20 and (again[:] == restored[:]).all()
