@@ -5,7 +5,8 @@
     weights/latest           learner queryable: the newest weights for a late joiner
     control                  learner -> actors, pause/resume collection
     status/<role>/<id>       periodic status of every process (role `learner` or `actor`)
-    alive/<role>/<id>        liveliness tokens
+    alive/<role>/<id>[/<holder>]  liveliness tokens; an actor's carries its process's holder
+                             (random, see `valid_holder`): two processes claiming one id differ
 
 Example:
     >>> k = Keys("run1")
@@ -26,6 +27,19 @@ LEARNER_ID = 0
 MAX_ID = 2**63 - 1
 """Largest id a key may carry: a longer digit string is refused before int() (which raises a
 plain ValueError above 4300 digits, and would cost quadratic time below that)."""
+
+
+HOLDER_MAX_LEN = 32
+
+
+def valid_holder(holder: str) -> bool:
+    """True for 1-32 ASCII lowercase letters or digits (one key chunk, no wildcard)."""
+    return (
+        isinstance(holder, str)
+        and 0 < len(holder) <= HOLDER_MAX_LEN
+        and holder.isascii()
+        and all(ch.isdigit() or ch.islower() for ch in holder)
+    )
 
 
 class KeyFormatError(ValueError):
@@ -118,9 +132,14 @@ class Keys:
     def status_all(self) -> str:
         return f"{self.prefix}/status/**"
 
-    def alive(self, role: str, ident: int) -> str:
+    def alive(self, role: str, ident: int, holder: str = "") -> str:
+        """`holder` "": the bare `alive/<role>/<id>` (the learner's, serial mode's)."""
         _check_role_id(role, ident)
-        return f"{self.prefix}/alive/{role}/{ident}"
+        if not holder:
+            return f"{self.prefix}/alive/{role}/{ident}"
+        if not valid_holder(holder):
+            raise KeyFormatError(f"holder must be 1-32 lowercase letters or digits: {holder!r}")
+        return f"{self.prefix}/alive/{role}/{ident}/{holder}"
 
     def alive_all(self) -> str:
         return f"{self.prefix}/alive/**"
@@ -135,8 +154,18 @@ class Keys:
         return self._role_id(key, "status")
 
     def parse_alive(self, key: str) -> tuple[str, int]:
-        """(role, id) of an `alive/<role>/<id>` key of this run, or KeyFormatError."""
-        return self._role_id(key, "alive")
+        """(role, id) of an `alive/<role>/<id>[/<holder>]` key of this run, or KeyFormatError."""
+        role, ident, _ = self.parse_alive_holder(key)
+        return role, ident
+
+    def parse_alive_holder(self, key: str) -> tuple[str, int, str]:
+        """(role, id, holder) of an `alive/...` key of this run ("" for a bare one)."""
+        if not (isinstance(key, str) and key.count("/") == self.prefix.count("/") + 4):
+            return (*self._role_id(key, "alive"), "")
+        bare, _, holder = key.rpartition("/")
+        if not valid_holder(holder):
+            raise KeyFormatError(f"bad holder {holder[:40]!r} in key {key[:200]!r}")
+        return (*self._role_id(bare, "alive"), holder)
 
     def _role_id(self, key: str, channel: str) -> tuple[str, int]:
         role, ident_text = self._tail(key, channel, 2)

@@ -74,6 +74,40 @@ def test_malformed_status_keys_are_refused(key):
         Keys("r").parse_status(key)
 
 
+def test_an_actors_liveliness_key_carries_its_holder():
+    k = Keys("r")
+    key = k.alive("actor", 5, "0a1b")
+    assert key == "dclpp/r/alive/actor/5/0a1b"
+    assert k.parse_alive_holder(key) == ("actor", 5, "0a1b")
+    assert k.parse_alive(key) == ("actor", 5)
+    assert k.parse_alive_holder(k.alive("learner", 0)) == ("learner", 0, "")
+    assert matches(k.alive_all(), key)
+
+
+@pytest.mark.parametrize(
+    "key",
+    [
+        "dclpp/r/alive/actor/5/",
+        "dclpp/r/alive/actor/5/A",
+        "dclpp/r/alive/actor/5/*",
+        "dclpp/r/alive/actor/5/" + "a" * 33,
+        "dclpp/r/alive/actor/05/ab",
+        "dclpp/r/alive/learner/1/ab",
+        "dclpp/r/alive/actor/5/ab/c",
+        "dclpp/r/status/actor/5/ab",
+    ],
+)
+def test_malformed_liveliness_keys_are_refused(key):
+    with pytest.raises(KeyFormatError):
+        Keys("r").parse_alive_holder(key)
+
+
+@pytest.mark.parametrize("holder", ["A", "a/b", "*", "a" * 33, "é"])
+def test_a_bad_holder_is_refused_when_building(holder):
+    with pytest.raises(KeyFormatError):
+        Keys("r").alive("actor", 1, holder)
+
+
 def test_wildcard_matching_follows_zenoh():
     k = Keys("r")
     assert matches(k.transitions_all(), k.transitions(3))
