@@ -67,7 +67,10 @@ class ActorNode:
         learner_silent_s: float | None = LEARNER_SILENT_S,
         endpoint: str = "",
         clock=time.monotonic,
+        alive_token=None,
     ):
+        """`alive_token`: the token `identity.claim_actor_id` declared (None: declare the bare
+        `alive/actor/<id>`, as serial mode and tests do); the node closes it."""
         self.bus = bus
         self.actor = actor
         self.keys = Keys(run_id)
@@ -107,7 +110,11 @@ class ActorNode:
         self._weights = bus.subscribe(self.keys.weights(), capacity=1, newest_only=True)
         self._control = bus.subscribe(self.keys.control(), capacity=4, newest_only=True)
         self._learner = bus.watch_alive(self.keys.alive("learner", 0))
-        self._token = bus.declare_alive(self.keys.alive("actor", actor.actor_id))
+        self._token = (
+            alive_token
+            if alive_token is not None
+            else bus.declare_alive(self.keys.alive("actor", actor.actor_id))
+        )
 
     def _check(self, key: str):
         creds = self.credentials

@@ -235,22 +235,25 @@ def actor_main(
     secret: bytes | None = None,
     credentials=None,
     log_level: str = "INFO",
+    holder: str | None = None,
+    predecessor: str | None = None,
 ) -> int:
     """Run one actor until a signal arrives or the learner says the run finished (exit 0).
 
     It waits for, and outlives, any learner that did not finish the run. `actor_id` None: an id
-    drawn collision-free once the run is reachable; an explicit id already alive in the run is
-    refused (one line on stderr, exit 2). Every process plays a task stream of its own.
+    drawn collision-free once the run is reachable; an explicit id held by another process of
+    the run is refused (one line on stderr, exit 2). `holder`: this process's liveliness holder
+    (None: a new one); `predecessor`: the holder of the process this one restarts, whose token
+    it waits out (`identity.claim_actor_id`). Every process plays a task stream of its own.
     """
     stop = StopFlag().install()
     wiring.set_actor_threads()
-    import random
-
     from dclpp_dist.runtime.actor_node import ActorNode
     from dclpp_dist.runtime.identity import (
         EXIT_ID_TAKEN,
-        alive_actor_ids,
-        draw_actor_id,
+        IdTaken,
+        claim_actor_id,
+        new_holder,
         new_task_stream,
     )
     from dclpp_dist.transport.keys import Keys
@@ -260,10 +263,16 @@ def actor_main(
     bus = open_client_until_reached(endpoints, cfg, stop, "actor")
     if bus is None:
         return 0
-    taken = alive_actor_ids(bus, Keys(cfg.run.run_id))
-    if actor_id is None:
-        actor_id = draw_actor_id(taken, random.SystemRandom())
-    elif actor_id in taken:
+    try:
+        claim = claim_actor_id(
+            bus,
+            Keys(cfg.run.run_id),
+            actor_id,
+            holder or new_holder(),
+            predecessor=predecessor,
+            stop=stop,
+        )
+    except IdTaken:
         print(
             f"dclpp-dist: actor id {actor_id} is already alive in run {cfg.run.run_id}; "
             f"give this machine another --actor-id-base, or leave it out",
@@ -272,6 +281,10 @@ def actor_main(
         )
         bus.close()
         return EXIT_ID_TAKEN
+    if claim is None:
+        bus.close()
+        return 0
+    actor_id = claim.actor_id
     actor = wiring.make_actor(cfg, actor_id, task_stream=new_task_stream())
     node = ActorNode(
         cfg.run.run_id,
@@ -282,6 +295,7 @@ def actor_main(
         credentials=credentials,
         learner_silent_s=cfg.transport.learner_silent_s,
         endpoint=",".join(endpoints.connect) or "the local network (scouting)",
+        alive_token=claim.token,
     )
     log.info("actor %d connected to %s", actor_id, ",".join(endpoints.connect))
     try:
