@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING
 
 from dclpp_dist.config import Config
 from dclpp_dist.errors import UserError
-from dclpp_dist.runtime.identity import EXIT_ID_TAKEN
+from dclpp_dist.runtime.identity import EXIT_ID_TAKEN, new_holder
 from dclpp_dist.runtime.processes import Endpoints, StopFlag, actor_entry, learner_main
 
 if TYPE_CHECKING:
@@ -120,6 +120,8 @@ class ActorSlot:
     """Exited 0 (the run finished, or it was asked to stop): never restarted."""
     refused: bool = False
     """Its explicit id was already alive in the run (exit 2): never restarted."""
+    holder: str | None = None
+    """The liveliness holder of its current process (`identity.claim_actor_id`)."""
 
     @property
     def label(self) -> str:
@@ -148,10 +150,18 @@ class ActorPool:
         return sum(s.restarts for s in self.slots.values())
 
     def _start(self, slot: ActorSlot) -> None:
+        # A restart waits out its predecessor's token, which can outlive the process by the
+        # lease; any other holder of its id is a refusal.
+        predecessor, slot.holder = slot.holder, new_holder()
         slot.process = self._ctx.Process(
             target=actor_entry,
             args=(self._cfg_dict, slot.actor_id, self.endpoints),
-            kwargs={"secret": self.secret, "credentials": self.credentials},
+            kwargs={
+                "secret": self.secret,
+                "credentials": self.credentials,
+                "holder": slot.holder,
+                "predecessor": predecessor,
+            },
             name=f"dclpp-actor-{slot.index}",
             daemon=False,
         )
@@ -174,7 +184,9 @@ class ActorPool:
             if p is not None and not p.is_alive() and p.exitcode in (0, EXIT_ID_TAKEN):
                 slot.done = True
                 slot.refused = p.exitcode == EXIT_ID_TAKEN
-                if not slot.refused:
+                if slot.refused:
+                    log.warning("actor %s refused its id; the other actors go on", slot.label)
+                else:
                     log.info("actor %s exited (the run finished)", slot.label)
                 continue
             if p is not None and not p.is_alive() and slot.restart_at is None:
@@ -289,18 +301,20 @@ def run_actors(
     credentials: Credentials | None = None,
     poll_s: float = 0.2,
 ) -> int:
-    """N actor processes on this machine, restarted when they die, until a signal arrives."""
+    """N actor processes on this machine, restarted when they die, until a signal arrives or
+    every one is done. A refused id (exit 2) ends only its own process; the command then exits
+    2 once the others are done too (each refused process printed the one line saying why)."""
     stop = StopFlag().install()
     pool = ActorPool(cfg, endpoints, actor_ids, secret=secret, credentials=credentials)
     pool.start()
     try:
-        while not stop() and not pool.all_done() and not pool.any_refused():
+        while not stop() and not pool.all_done():
             pool.check()
             time.sleep(poll_s)
     finally:
         pool.stop()
     if pool.any_refused():
-        return EXIT_ID_TAKEN  # the refused process printed the one line saying why
+        return EXIT_ID_TAKEN
     if pool.all_done():
         log.info("the run finished: all %d actors exited", len(actor_ids))
     return 0

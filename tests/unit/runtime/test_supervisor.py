@@ -93,6 +93,77 @@ def test_a_refused_id_is_not_restarted(pool):
     assert p.any_refused() and p.restarts == 0
 
 
+def test_a_restart_names_its_predecessors_holder(pool, monkeypatch):
+    p, clock = pool
+    started = []
+
+    class Recorded(FakeProcess):
+        def __init__(self, *args, **kwargs):
+            super().__init__()
+            started.append(kwargs["kwargs"])
+
+    monkeypatch.setattr(p._ctx, "Process", Recorded)
+    FakeProcess.exitcodes = [1, 1]
+    p.start()
+    clock.now += 0.1
+    p.check()
+    clock.now = p.slots[0].restart_at
+    p.check()
+    first, second = started
+    assert first["predecessor"] is None and first["holder"]
+    assert second["predecessor"] == first["holder"] != second["holder"]
+
+
+class Lives:
+    """Alive for `polls` calls of is_alive, then exits with `exitcode`; terminate() ends it."""
+
+    def __init__(self, exitcode: int, polls: int):
+        self.code, self.polls, self.terminated, self.pid = exitcode, polls, False, 1
+        self.exitcode = None
+
+    def start(self):
+        pass
+
+    def is_alive(self):
+        if self.terminated or self.polls <= 0:
+            self.exitcode = -15 if self.terminated else self.code
+            return False
+        self.polls -= 1
+        return True
+
+    def terminate(self):
+        self.terminated = True
+
+    def join(self, timeout=None):
+        pass
+
+
+def test_a_refused_id_stops_only_its_own_actor(monkeypatch):
+    refused, running = Lives(EXIT_ID_TAKEN, 0), Lives(0, 20)
+    processes = iter([refused, running])
+
+    class Ctx:
+        @staticmethod
+        def Process(*args, **kwargs):
+            return next(processes)
+
+    class NoSignals:
+        def install(self):
+            return self
+
+        def __call__(self):
+            return False
+
+    monkeypatch.setattr(supervisor.mp, "get_context", lambda method: Ctx)
+    monkeypatch.setattr(supervisor, "start_shielded", lambda process: process.start())
+    monkeypatch.setattr(supervisor, "StopFlag", NoSignals)
+    code = supervisor.run_actors(
+        Config(), Endpoints(connect=("tcp/127.0.0.1:1",)), [5, 6], poll_s=0
+    )
+    assert not running.terminated, "the refusal of id 5 stopped actor 6"
+    assert running.exitcode == 0 and code == EXIT_ID_TAKEN
+
+
 def _record_first_signal(out: str) -> None:
     from pathlib import Path
 
