@@ -28,6 +28,7 @@ from tensordict import TensorDict
 from dclpp_dist.config import STATE_DIM, VARIANT_CHANNELS, Config
 from dclpp_dist.learning.checkpoint import save_checkpoint
 from dclpp_dist.learning.replay import drain_prefetch
+from dclpp_dist.runtime.identity import AUTO_ID_LOW
 from dclpp_dist.runtime.ingest import Ingested, IngestThread, Inline
 from dclpp_dist.runtime.progress import Start, log_run_scalars
 from dclpp_dist.runtime.status import (
@@ -66,6 +67,8 @@ RUN_SCALARS_EVERY_S = 10.0
 """Period of the status figures in the scalar logger (`run/*`) [s]."""
 MAX_VOUCHED = 65_536
 """Actor ids remembered as spoken for by an authenticated status (oldest forgotten first)."""
+MAX_UNREPLACED = 4_096
+"""Departed drawn ids remembered until a new drawn id replaces one (oldest forgotten first)."""
 
 
 def next_epoch(previous: int) -> int:
@@ -192,6 +195,8 @@ class LearnerNode:
         self._members: set[int] = set()
         self._members_generation: int | None = None
         self._departed: set[int] = set()
+        self._unreplaced: collections.OrderedDict[int, None] = collections.OrderedDict()
+        """Drawn ids that left the run and no new drawn id has replaced yet, oldest first."""
         self._other_learners: set[Any] = set()
         """Epochs of other learners heard publishing status in this run (warned once each)."""
         self.recent_outcomes: collections.deque = collections.deque(maxlen=RECENT_EPISODES)
@@ -411,7 +416,8 @@ class LearnerNode:
         return self.finished and self.failed is None
 
     def update_membership(self) -> set[int]:
-        """Ids of the actors alive now; an id that left and came back counts as a restart.
+        """Ids of the actors alive now; an id that left and came back counts as a restart, and
+        so does a new drawn id (>= `AUTO_ID_LOW`) while a drawn id that left is unreplaced.
 
         The set is kept from liveliness events: keys are re-read only after one.
         """
@@ -428,14 +434,26 @@ class LearnerNode:
             if role == "actor" and (self.credentials is None or ident in self._vouched):
                 members.add(ident)
         now = time.monotonic()
-        for ident in members - self._members:
+        for ident in sorted(members - self._members):
             self.ledger.on_return(ident)
             if ident in self._departed:
                 self.actor_restarts += 1
                 self._departed.discard(ident)
+                self._unreplaced.pop(ident, None)
                 log.info("actor %d is back (restart #%d)", ident, self.actor_restarts)
+            elif ident >= AUTO_ID_LOW and self._unreplaced:
+                # A restarted drawn-id process (compose's restart policy) draws a new id.
+                gone, _ = self._unreplaced.popitem(last=False)
+                self.actor_restarts += 1
+                log.info(
+                    "actor %d replaced actor %d (restart #%d)", ident, gone, self.actor_restarts
+                )
         for ident in self._members - members:
             self._departed.add(ident)
+            if ident >= AUTO_ID_LOW:
+                self._unreplaced[ident] = None
+                while len(self._unreplaced) > MAX_UNREPLACED:
+                    self._unreplaced.popitem(last=False)
             self.ledger.on_departure(ident, now)
             if self.finished or self.ending:
                 log.info("actor %d left the run (the run is ending)", ident)

@@ -109,9 +109,12 @@ def test_liveliness_and_transition_keys_with_huge_ids_are_refused_not_raised(tmp
         bus.declare_alive("dclpp/utd/alive/actor/18446744073709551616"),  # 2^64
         bus.declare_alive("dclpp/utd/alive/actor/x"),
         bus.declare_alive("dclpp/utd/alive/actor/3"),
+        bus.declare_alive("dclpp/utd/alive/actor/4/0a1b"),
+        bus.declare_alive("dclpp/utd/alive/actor/5/NOT-A-HOLDER"),
+        bus.declare_alive("dclpp/utd/alive/actor/6/a/b"),
     ]
     try:
-        assert node.update_membership() == {3}
+        assert node.update_membership() == {3, 4}
         bus.put(f"dclpp/utd/transitions/{HUGE_ID}", b"any frame")
         node.poll()
         assert dict(node.rejected_by_reason) == {"bad_key": 1}

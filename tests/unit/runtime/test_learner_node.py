@@ -264,6 +264,29 @@ def test_membership_is_kept_from_liveliness_events(tmp_path):
         bus.close()
 
 
+def test_a_drawn_id_actor_replaced_by_a_new_drawn_id_counts_as_a_restart(tmp_path):
+    """Compose restarts a drawn-id actor's container: the new process draws a new id."""
+    from dclpp_dist.runtime.identity import AUTO_ID_LOW
+
+    node, bus = _node_for_fake_actors(tmp_path)
+    first, second, third = AUTO_ID_LOW + 11, AUTO_ID_LOW + 12, AUTO_ID_LOW + 13
+    try:
+        token = bus.declare_alive(node.keys.alive("actor", first))
+        explicit = bus.declare_alive(node.keys.alive("actor", 3))
+        assert node.update_membership() == {first, 3} and node.actor_restarts == 0
+        token.close()
+        explicit.close()
+        assert node.update_membership() == set()
+        bus.declare_alive(node.keys.alive("actor", second))
+        assert node.update_membership() == {second} and node.actor_restarts == 1
+        bus.declare_alive(node.keys.alive("actor", third))
+        assert node.update_membership() == {second, third}
+        assert node.actor_restarts == 1, "one drawn id left, one replaced it: a new one is new"
+    finally:
+        node.close(final_checkpoint=False)
+        bus.close()
+
+
 def _node_for_fake_actors(tmp_path, ingest_thread=False):
     """A node of run `utd` on a LocalBus, for `FakeActors` (chunks of 10 transitions)."""
     cfg = load_config([], [*TINY, "run.run_id=utd", "transport.chunk_transitions=10"]).checked()
