@@ -1,12 +1,20 @@
 """Actor identity across machines, with real processes: two `actor` commands without id flags
 join with distinct ids and disjoint task streams; an explicit id already alive is refused with
-one line and exit 2, and the running actor goes on."""
+one line and exit 2, and the running actor goes on; of two started at one instant with one id,
+one is refused."""
 
 from __future__ import annotations
 
 import pytest
 
-from tests.runtime_helpers import SMALL_MODEL, TINY, StatusWatcher, kill_group, spawn_cli
+from tests.runtime_helpers import (
+    SMALL_MODEL,
+    TINY,
+    StatusWatcher,
+    kill_group,
+    spawn_cli,
+    wait_until,
+)
 
 pytestmark = pytest.mark.slow
 
@@ -101,4 +109,60 @@ def test_an_explicit_id_already_alive_is_refused(tmp_path, free_port):
     text = (tmp_path / "second.log").read_text()
     refusals = [line for line in text.splitlines() if "actor id 5 is already alive" in line]
     assert len(refusals) == 1, text
+    assert "Traceback" not in text
+
+
+def test_two_actors_started_at_one_instant_with_one_id_leave_one(tmp_path, free_port):
+    """Both wait for the learner, so both reach it at once: each claim must see the other's
+    token, declared after its own check (before, both passed the check and both ran as 5)."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    common = ["--run-id", "race", *TINY, *SMALL_MODEL]
+    actors = [
+        spawn_cli(
+            ["actor", "--connect", endpoint, "--actor-id-base", "5", *common],
+            tmp_path / f"actor{i}.log",
+        )
+        for i in range(2)
+    ]
+    learner = None
+    w = None
+    try:
+        learner = spawn_cli(
+            [
+                "learner",
+                "--listen",
+                endpoint,
+                "--run-dir",
+                str(tmp_path / "run"),
+                "--env-steps",
+                "1000000",
+                *common,
+            ],
+            tmp_path / "learner.log",
+        )
+        assert wait_until(lambda: any(a.poll() is not None for a in actors), 120, 0.2), (
+            "neither actor refused id 5"
+        )
+        refused = [a for a in actors if a.poll() is not None]
+        assert [a.returncode for a in refused] == [2]
+        (running,) = [a for a in actors if a.poll() is None]
+        w = StatusWatcher(endpoint, "race")
+        assert w.wait_for(
+            lambda w: (
+                w.learner is not None
+                and w.learner["actors_alive"] == 1
+                and any(m["id"] == 5 for m in w.actors(fresh_s=1.5))
+            ),
+            60,
+        ), w.learner
+        assert running.poll() is None
+    finally:
+        if w is not None:
+            w.close()
+        for p in (*actors, learner):
+            if p is not None:
+                kill_group(p)
+    i = actors.index(refused[0])
+    text = (tmp_path / f"actor{i}.log").read_text()
+    assert sum("actor id 5 is already alive" in line for line in text.splitlines()) == 1, text
     assert "Traceback" not in text
