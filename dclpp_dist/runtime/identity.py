@@ -15,6 +15,7 @@ Zenoh's 10 s lease), any other holder of the id is a refusal.
 
 from __future__ import annotations
 
+import logging
 import secrets
 import time
 from collections.abc import Callable
@@ -36,6 +37,8 @@ PREDECESSOR_WAIT_S = 15.0
 plus a margin."""
 POLL_S = 0.1
 DRAW_TRIES = 8
+
+log = logging.getLogger("dclpp.identity")
 
 
 class RandomInts(Protocol):
@@ -140,6 +143,13 @@ def claim_actor_id(
             else:
                 actor_id = wanted
                 deadline = clock() + predecessor_wait_s
+                if predecessor in held.get(actor_id, ()):
+                    log.info(
+                        "actor %d: waiting up to %.0f s for the token of the process it "
+                        "restarts to go",
+                        actor_id,
+                        predecessor_wait_s,
+                    )
                 while predecessor in held.get(actor_id, ()) and clock() < deadline:
                     if stop():
                         return None

@@ -166,3 +166,68 @@ def test_two_actors_started_at_one_instant_with_one_id_leave_one(tmp_path, free_
     text = (tmp_path / f"actor{i}.log").read_text()
     assert sum("actor id 5 is already alive" in line for line in text.splitlines()) == 1, text
     assert "Traceback" not in text
+
+
+def test_a_restart_waits_out_its_predecessors_token(tmp_path, free_port):
+    """The token of the process a supervisor restarts can outlive it by the 10 s lease: the
+    restart waits for that one token to go, then joins as the same id (before: exit 2)."""
+    import json
+    import subprocess
+    import sys
+
+    from dclpp_dist.config import load_config
+    from dclpp_dist.transport.keys import Keys
+    from dclpp_dist.transport.zenoh_bus import ZenohBus
+    from tests.runtime_helpers import child_env
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    learner = spawn_cli(
+        [
+            "learner",
+            "--listen",
+            endpoint,
+            "--run-dir",
+            str(tmp_path / "run"),
+            "--env-steps",
+            "1000000",
+            "--run-id",
+            "restart",
+            *TINY,
+        ],
+        tmp_path / "learner.log",
+    )
+    cfg = load_config([], ["run.run_id=restart", *TINY[1::2]])
+    (tmp_path / "cfg.json").write_text(json.dumps(cfg.to_dict()))
+    old = ZenohBus.open("client", connect=[endpoint], connect_timeout_ms=60_000)
+    lingering = old.declare_alive(Keys("restart").alive("actor", 5, "old"))
+    log_path = tmp_path / "actor.log"
+    # The supervisor's restart, as ActorPool starts it: holder and predecessor named.
+    script = (
+        "import json, sys; from dclpp_dist.runtime.processes import Endpoints, actor_entry; "
+        "actor_entry(json.load(open(sys.argv[1])), 5, Endpoints(connect=(sys.argv[2],)), "
+        "holder='new', predecessor='old')"
+    )
+    with open(log_path, "w") as out:
+        actor = subprocess.Popen(
+            [sys.executable, "-c", script, str(tmp_path / "cfg.json"), endpoint],
+            stdout=out,
+            stderr=subprocess.STDOUT,
+            env=child_env(),
+            start_new_session=True,
+        )
+    w = StatusWatcher(endpoint, "restart")
+    try:
+        waiting = lambda: "waiting up to" in log_path.read_text()  # noqa: E731
+        wait_until(lambda: waiting() or actor.poll() is not None, 120, 0.1)
+        assert waiting(), f"exit {actor.poll()}: {log_path.read_text()[-2000:]}"
+        w.pump(2.0)
+        assert actor.poll() is None and not any(m["id"] == 5 for m in w.actors())
+        lingering.close()
+        assert w.wait_for(lambda w: any(m["id"] == 5 for m in w.actors(fresh_s=1.5)), 60)
+        assert actor.poll() is None
+    finally:
+        w.close()
+        old.close()
+        kill_group(actor)
+        kill_group(learner)
+    assert "already alive" not in log_path.read_text()
