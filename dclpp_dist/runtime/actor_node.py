@@ -67,7 +67,10 @@ class ActorNode:
         learner_silent_s: float | None = LEARNER_SILENT_S,
         endpoint: str = "",
         clock=time.monotonic,
+        alive_token=None,
     ):
+        """`alive_token`: the token `identity.claim_actor_id` declared (None: declare the bare
+        `alive/actor/<id>`, as serial mode and tests do); the node closes it."""
         self.bus = bus
         self.actor = actor
         self.keys = Keys(run_id)
@@ -110,7 +113,11 @@ class ActorNode:
         self._live_epochs: set[int] = set()
         """Epochs on the live learner tokens (`alive/learner/0/<epoch>`); empty: none carry one
         (an older learner build), and lineage is judged by (epoch, version) alone."""
-        self._token = bus.declare_alive(self.keys.alive("actor", actor.actor_id))
+        self._token = (
+            alive_token
+            if alive_token is not None
+            else bus.declare_alive(self.keys.alive("actor", actor.actor_id))
+        )
 
     def _check(self, key: str):
         creds = self.credentials
