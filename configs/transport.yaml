@@ -10,3 +10,4 @@ transport:
   learner_silent_s: 2.0         # actors wait while no control came from the learner for this long
   status_every_s: 1.0
   ingest_thread: false   # true: decode chunks on a thread of their own (slower under the GIL here)
+  transitions_queue_bytes: 67108864   # received chunks waiting for the learner (64 MiB); full: actors wait

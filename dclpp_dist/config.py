@@ -199,6 +199,9 @@ class TransportConfig:
     """Decode received chunks on a learner thread of their own. Off by default: under one GIL the
     thread slowed the updates more than decoding on the training thread between them does
     (pinned learner, 10,000 t/s fleet: 0.75-0.78 x alone with the thread, 0.83-0.92 without)."""
+    transitions_queue_bytes: int = 64 * 2**20
+    """Byte budget of the learner's queue of received chunks [bytes]; when full, actors' puts
+    wait (backpressure). 64 MiB holds ~600 chunks of 50 b0 transitions (~110 kB each)."""
 
 
 @dataclass(frozen=True)
@@ -334,6 +337,9 @@ class Config:
         check(t.weights_every_updates >= 1, "transport.weights_every_updates must be >= 1")
         check(t.weights_every_s > 0, "transport.weights_every_s must be > 0")
         check(t.wait_before_close_ms >= 1000, "transport.wait_before_close_ms must be >= 1000")
+        check(
+            t.transitions_queue_bytes >= 2**20, "transport.transitions_queue_bytes must be >= 1 MiB"
+        )
         check(
             t.learner_silent_s >= 1.0,
             "transport.learner_silent_s must be >= 1.0 (the "

@@ -55,6 +55,8 @@ from dclpp_dist.transport.sent_ledger import SentLedger
 log = logging.getLogger("dclpp.learner")
 
 MAX_CHUNKS_PER_POLL = 64
+CHUNKS_CAPACITY = 256
+"""Received chunks that may wait; `transport.transitions_queue_bytes` bounds their bytes."""
 CONTROL_EVERY_S = 0.5
 RECENT_EPISODES = 100
 LOG_EVERY_UPDATES = 100
@@ -214,7 +216,11 @@ class LearnerNode:
         self._insert_rate = RateMeter()
         self._status = StatusPublisherState(run_id=cfg.run.run_id, role="learner", id=0)
 
-        self._chunks = bus.subscribe(self.keys.transitions_all(), capacity=256)
+        self._chunks = bus.subscribe(
+            self.keys.transitions_all(),
+            capacity=CHUNKS_CAPACITY,
+            max_bytes=cfg.transport.transitions_queue_bytes,
+        )
         self._ingest = (IngestThread if ingest_thread else Inline)(self._chunks, self._decode)
         self._pending: list[TensorDict] = []
         self._pending_rows = 0

@@ -8,8 +8,9 @@ transport's own thread into a bounded channel per subscription; the consumer dra
                               transitions, control
     put_latest(key, payload)  never waits, may drop at saturation: repeated newest-wins state
                               (status, weights: a slow actor must not stall the learner)
-    subscribe(expr, n)        FIFO of n (the publisher waits when full); `newest_only=True`
-                              keeps the newest n and drops older ones (weights, status)
+    subscribe(expr, n)        FIFO of n items and `max_bytes` of payload (the publisher waits
+                              when full); `newest_only=True` keeps the newest that fit and
+                              drops older ones (weights, status)
     serve(key, fn)/query      request/reply, e.g. the newest weights for a late joiner
     declare_alive/watch_alive liveliness: membership that follows process lifetime
 
@@ -83,8 +84,11 @@ class Bus(Protocol):
     def has_subscribers(self, key: str) -> bool:
         """Whether any subscriber currently matches `key` (e.g. wait for the learner)."""
 
-    def subscribe(self, key_expr: str, capacity: int, newest_only: bool = False) -> Subscription:
-        """A bounded subscription: FIFO with backpressure, or the newest `capacity` items."""
+    def subscribe(
+        self, key_expr: str, capacity: int, newest_only: bool = False, max_bytes: int = ...
+    ) -> Subscription:
+        """A subscription bounded by `capacity` items and `max_bytes` of payload (default
+        `bounded_queue.DEFAULT_MAX_BYTES`): FIFO with backpressure, or the newest that fit."""
 
     def serve(self, key: str, get_payload: Callable[[], bytes | None]) -> Handle:
         """Answer queries on `key` with `get_payload()` (None: no answer)."""

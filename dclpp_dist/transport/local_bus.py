@@ -3,7 +3,8 @@
 Several LocalBus objects may share one in-process network (`bus.connect()`), like Zenoh
 sessions: closing one withdraws only its own subscriptions, queryables and liveliness tokens.
 
-Pitfall: `put` blocks while a FIFO subscription is full, exactly like Zenoh's BLOCK. In a
+Pitfall: `put` blocks while a FIFO subscription is full (by count or by bytes), exactly like
+Zenoh's BLOCK. In a
 single-threaded serial loop, drain subscriptions before they fill (or give them room for a
 whole round); after `block_timeout_s` a blocked put raises TimeoutError instead of hanging.
 
@@ -18,11 +19,10 @@ Example:
 
 from __future__ import annotations
 
-import collections
 import threading
-import time
 from collections.abc import Callable
 
+from dclpp_dist.transport.bounded_queue import DEFAULT_MAX_BYTES, BoundedQueue
 from dclpp_dist.transport.bus import BusClosed
 from dclpp_dist.transport.keys import matches
 
@@ -40,69 +40,37 @@ class _Network:
 
 
 class LocalSubscription:
-    """A bounded deque of (key, payload); FIFO with backpressure or newest-only ring."""
+    """A `BoundedQueue` of (key, payload): FIFO with backpressure or newest-only ring."""
 
-    def __init__(self, owner: LocalBus, key_expr: str, capacity: int, newest_only: bool):
-        if capacity < 1:
-            raise ValueError(f"capacity must be >= 1, got {capacity}")
+    def __init__(
+        self,
+        owner: LocalBus,
+        key_expr: str,
+        capacity: int,
+        newest_only: bool,
+        max_bytes: int = DEFAULT_MAX_BYTES,
+    ):
         self.key_expr = key_expr
         self._owner = owner
-        self._capacity = capacity
-        self._newest_only = newest_only
-        self._items: collections.deque[tuple[str, bytes]] = collections.deque()
-        self._cond = threading.Condition()
-        self._closed = False
+        self._queue = BoundedQueue(capacity, max_bytes, newest_only)
 
     def _deliver(self, key: str, payload: bytes, wait: bool, timeout_s: float) -> None:
-        with self._cond:
-            if self._closed:
-                return
-            if len(self._items) >= self._capacity:
-                if self._newest_only:
-                    self._items.popleft()
-                elif not wait:
-                    return  # best effort: dropped, as Zenoh's DROP would
-                else:
-                    deadline = time.monotonic() + timeout_s
-                    while len(self._items) >= self._capacity and not self._closed:
-                        left = deadline - time.monotonic()
-                        if left <= 0:
-                            raise TimeoutError(
-                                f"subscriber of {self.key_expr!r} stalled for {timeout_s} s"
-                            )
-                        self._cond.wait(left)
-                    if self._closed:
-                        return
-            self._items.append((key, payload))
-            self._cond.notify_all()
+        try:
+            # Not waiting, a full FIFO drops the payload, as Zenoh's DROP would.
+            self._queue.put((key, payload), wait=wait, timeout_s=timeout_s)
+        except TimeoutError:
+            raise TimeoutError(
+                f"subscriber of {self.key_expr!r} stalled for {timeout_s} s"
+            ) from None
 
     def try_recv(self) -> tuple[str, bytes] | None:
-        with self._cond:
-            if not self._items:
-                return None
-            item = self._items.popleft()
-            self._cond.notify_all()
-            return item
+        return self._queue.try_get()
 
     def recv(self, timeout_s: float) -> tuple[str, bytes] | None:
-        deadline = time.monotonic() + timeout_s
-        with self._cond:
-            while not self._items and not self._closed:
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    return None
-                self._cond.wait(left)
-            if not self._items:
-                return None
-            item = self._items.popleft()
-            self._cond.notify_all()
-            return item
+        return self._queue.get(timeout_s)
 
     def close(self) -> None:
-        with self._cond:
-            self._closed = True
-            self._items.clear()
-            self._cond.notify_all()
+        self._queue.close()
         self._owner._forget(self)
 
 
@@ -166,10 +134,14 @@ class LocalBus:
             return any(matches(s.key_expr, key) for s in self._network.subscriptions)
 
     def subscribe(
-        self, key_expr: str, capacity: int, newest_only: bool = False
+        self,
+        key_expr: str,
+        capacity: int,
+        newest_only: bool = False,
+        max_bytes: int = DEFAULT_MAX_BYTES,
     ) -> LocalSubscription:
         self._check_open()
-        sub = LocalSubscription(self, key_expr, capacity, newest_only)
+        sub = LocalSubscription(self, key_expr, capacity, newest_only, max_bytes)
         with self._network.lock:
             self._network.subscriptions.append(sub)
         return sub

@@ -8,7 +8,8 @@ flatter same-host benchmarks).
 
 Pitfalls (see shared/notes/zenoh.md): never fork after a session was opened (use the spawn
 start method and open the session in the child); DROP loses data silently at saturation (only
-`put_latest` uses it); a stalled FIFO reader holds back publishers until `wait_before_close`,
+`put_latest` uses it); a subscription's queue is bounded by bytes as well as count (see
+`ZenohSubscription`); a stalled FIFO reader holds back publishers until `wait_before_close`,
 then Zenoh closes the link and later puts are lost: sequence numbers count that loss. A put
 waiting for room holds its priority queue's lock, and closing the link (a lease that expired in a
 partition) takes that lock: the link, and the client's reconnection, wait until the put's
@@ -34,15 +35,14 @@ from pathlib import Path
 from typing import Any
 
 import zenoh
-from zenoh.handlers import FifoChannel, RingChannel
+from zenoh.handlers import Callback
 
+from dclpp_dist.transport.bounded_queue import DEFAULT_MAX_BYTES, BoundedQueue
 from dclpp_dist.transport.bus import BusClosed, BusError
 
 MODES = ("peer", "client", "router")
 CLIENT_RETRY = {"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2}
 """How often a client retries its connection [ms]: it picks up a late learner within ~1 s."""
-_POLL_MIN_S = 50e-6
-_POLL_MAX_S = 2e-3
 RECHECK_TIMEOUT_S = 0.5
 """Longest wait for the liveliness get that checks a withdrawn key [s]."""
 
@@ -196,39 +196,43 @@ class _Declared:
             _undeclare(self._entity)
             self._bus._forget(self)
 
+    def _release(self) -> None:
+        """The bus closes: release whatever waits on this entity (it goes with the session)."""
+        self._closed = True
+
 
 class ZenohSubscription(_Declared):
-    """A subscriber with a FifoChannel (backpressure) or RingChannel (newest only)."""
+    """A subscriber whose samples a direct callback puts into a `BoundedQueue`.
 
-    def __init__(self, bus: ZenohBus, subscriber: zenoh.Subscriber):
-        super().__init__(bus, subscriber)
-        self._subscriber = subscriber
+    Zenoh's channels count messages only (256 frames of up to 64 MiB each is 16 GiB), so the
+    callback counts bytes too. It runs on Zenoh's network thread (`indirect=False`): waiting
+    there for room is the backpressure a full FifoChannel gives (the link stops reading, the
+    publisher's BLOCK put waits); the default indirect callback would queue up to 256 more
+    samples in front of it, unbounded in bytes.
+    """
+
+    def __init__(self, bus: ZenohBus, key_expr: str, queue: BoundedQueue):
+        self._queue = queue
+        callback = Callback(self._on_sample, indirect=False)
+        super().__init__(bus, bus._call(bus._session.declare_subscriber, key_expr, callback))
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        if sample.kind == zenoh.SampleKind.PUT:
+            self._queue.put((str(sample.key_expr), sample.payload.to_bytes()))
 
     def try_recv(self) -> tuple[str, bytes] | None:
-        while not self._closed:
-            try:
-                sample = self._subscriber.try_recv()
-            except zenoh.ZError:  # channel closed with its session
-                return None
-            if sample is None:
-                return None
-            if sample.kind == zenoh.SampleKind.PUT:
-                return str(sample.key_expr), sample.payload.to_bytes()
-        return None
+        return self._queue.try_get()
 
     def recv(self, timeout_s: float) -> tuple[str, bytes] | None:
-        # Handler.recv() has no timeout: poll, backing off so an idle wait costs little CPU.
-        deadline = time.monotonic() + timeout_s
-        pause = _POLL_MIN_S
-        while True:
-            item = self.try_recv()
-            if item is not None or self._closed:
-                return item
-            left = deadline - time.monotonic()
-            if left <= 0:
-                return None
-            time.sleep(min(pause, left))
-            pause = min(pause * 2, _POLL_MAX_S)
+        return self._queue.get(timeout_s)
+
+    def close(self) -> None:
+        self._queue.close()  # first: a callback waiting for room returns, undeclare can finish
+        super().close()
+
+    def _release(self) -> None:
+        self._queue.close()
+        super()._release()
 
 
 def _undeclare(entity: Any) -> None:
@@ -375,14 +379,13 @@ class ZenohBus:
         return _matching(self._publisher(key, block=True))
 
     def subscribe(
-        self, key_expr: str, capacity: int, newest_only: bool = False
+        self,
+        key_expr: str,
+        capacity: int,
+        newest_only: bool = False,
+        max_bytes: int = DEFAULT_MAX_BYTES,
     ) -> ZenohSubscription:
-        if capacity < 1:
-            raise ValueError(f"capacity must be >= 1, got {capacity}")
-        channel = RingChannel(capacity) if newest_only else FifoChannel(capacity)
-        return ZenohSubscription(
-            self, self._call(self._session.declare_subscriber, key_expr, channel)
-        )
+        return ZenohSubscription(self, key_expr, BoundedQueue(capacity, max_bytes, newest_only))
 
     def serve(self, key: str, get_payload: Callable[[], bytes | None]) -> _Declared:
         def on_query(query: zenoh.Query) -> None:
@@ -424,7 +427,7 @@ class ZenohBus:
             self._publishers.clear()
             declared, self._declared = list(self._declared), set()
         for entity in declared:
-            entity._closed = True  # undeclared with the session
+            entity._release()  # undeclared with the session
         self._session.close()
 
     def _keep(self, entity: _Declared) -> None:

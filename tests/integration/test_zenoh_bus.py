@@ -326,3 +326,33 @@ def test_a_client_sees_the_token_of_its_killed_peer_go(endpoint):
         child.join(10)
         if client is not None:
             client.close()
+
+
+def test_a_subscription_holds_at_most_its_bytes_and_loses_nothing(net):
+    peer, c1, _ = net
+    n, size = 60, 1_000_000
+    sub = peer.subscribe(K.transitions_all(), capacity=256, max_bytes=3 * size)
+    assert wait_until(lambda: c1.has_subscribers(K.transitions(1)), 2.0)
+    sent = []
+
+    def publish():
+        body = bytes(size - 4)
+        for i in range(n):
+            c1.put(K.transitions(1), i.to_bytes(4, "little") + body)
+            sent.append(i)
+
+    writer = threading.Thread(target=publish, daemon=True)
+    writer.start()
+    time.sleep(2.0)  # nobody reads: the publisher waits once the links' buffers are full too
+    # A FifoChannel(256) took every frame (256 MB could wait); 3 MB wait here, plus what
+    # Zenoh's and TCP's link buffers hold (~20 frames of 1 MB on loopback).
+    assert len(sent) < n
+    assert sub._queue.queued_bytes <= 3 * size
+    received = []
+    deadline = time.monotonic() + 30
+    while len(received) < n and time.monotonic() < deadline:
+        item = sub.recv(0.5)
+        if item is not None:
+            received.append(int.from_bytes(item[1][:4], "little"))
+    writer.join(5)
+    assert received == list(range(n))

@@ -447,3 +447,12 @@ def test_actors_leaving_at_the_runs_end_are_info_and_mid_run_a_warning(tmp_path,
         actors.close()
         node.close(final_checkpoint=False)
         bus.close()
+
+
+def test_the_chunk_queue_is_bounded_by_transport_transitions_queue_bytes(tmp_path):
+    node, bus = _node_with_data(tmp_path, ["transport.transitions_queue_bytes=1048576"])
+    try:
+        assert node._chunks._queue.max_bytes == 2**20
+    finally:
+        node.close(final_checkpoint=False)
+        bus.close()
