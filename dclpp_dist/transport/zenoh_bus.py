@@ -44,7 +44,7 @@ MODES = ("peer", "client", "router")
 CLIENT_RETRY = {"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2}
 """How often a client retries its connection [ms]: it picks up a late learner within ~1 s."""
 RECHECK_TIMEOUT_S = 0.5
-"""Longest wait for the liveliness get that checks a withdrawn key [s]."""
+"""Longest a liveliness get that rechecks a withdrawn key runs [s] (nobody waits for it)."""
 
 
 def _json(config: zenoh.Config, key: str) -> Any:
@@ -254,7 +254,9 @@ class ZenohAliveWatcher(_Declared):
         self._alive: set[str] = set()
         self._seen: set[str] = set()  # keys the subscriber reported (PUT or DELETE)
         self._recheck: set[str] = set()
-        """Keys withdrawn since the last `alive()`: checked with a get there (see `alive`)."""
+        """Keys withdrawn and not rechecked yet: `alive()` starts a get for them."""
+        self._checking: set[str] | None = None
+        """Keys the get in flight rechecks (None: no get in flight)."""
         self._session = session
         self._generation = 0
         deadline = time.monotonic() + initial_timeout_s
@@ -290,38 +292,67 @@ class ZenohAliveWatcher(_Declared):
             if sample.kind == zenoh.SampleKind.PUT:
                 self._alive.add(key)
                 self._recheck.discard(key)
+                if self._checking is not None:
+                    self._checking.discard(key)
             else:
-                self._alive.discard(key)
+                # Kept alive until a recheck confirms it (see `alive`): a stale withdrawal must
+                # not make a live member leave and come back.
                 self._recheck.add(key)
             self._generation += 1
             self._changed.notify_all()
 
     def alive(self) -> set[str]:
-        """The keys alive now.
+        """The keys alive now; never waits on the network.
 
         A withdrawal can be stale: after a partition a client that reconnected redeclares its
         token on its new link, and the old link's lease expiring later withdraws the same key,
         leaving a live member out (seen: `actors_alive` 0 while its chunks arrive). So a key
-        withdrawn since the last call is asked for with a liveliness get (not a callback: those
-        must not call Zenoh) and kept if a token answers.
+        withdrawn since the last call stays in the set while a liveliness get, started here and
+        answered on Zenoh's callback thread (a subscriber callback must not call Zenoh), asks
+        for it: a token that answers keeps it, none removes it. One get at a time, so a token
+        that keeps coming and going costs one get per RECHECK_TIMEOUT_S at most, and `generation`
+        changes when a get ends.
         """
         with self._lock:
             if self._closed:
                 return set()
-            recheck, self._recheck = self._recheck, set()
-            if not recheck:  # the common case, once per poll: one lock, no Zenoh call
-                return set(self._alive)
-        answered = set()
+            alive = set(self._alive)
+            if not self._recheck or self._checking is not None:
+                return alive  # the common case, once per poll: one lock, no Zenoh call
+            checking = self._checking = set(self._recheck)
+            self._recheck = set()
+        answered: set[str] = set()
+
+        def on_reply(reply: zenoh.Reply) -> None:
+            if reply.ok is not None:
+                answered.add(str(reply.ok.key_expr))
+
+        def on_done() -> None:
+            self._settle(checking, answered)
+
         try:
-            for reply in self._session.liveliness().get(self.key_expr, timeout=RECHECK_TIMEOUT_S):
-                if reply.ok is not None:
-                    answered.add(str(reply.ok.key_expr))
+            self._session.liveliness().get(
+                self.key_expr, Callback(on_reply, drop=on_done), timeout=RECHECK_TIMEOUT_S
+            )
         except zenoh.ZError:
-            answered = set()  # the session is closing
-        with self._lock:
-            # Not if it was withdrawn again meanwhile: that is a fresh event to recheck.
-            self._alive |= (recheck & answered) - self._recheck
-            return set(self._alive)
+            on_done()  # the session is closing: what was withdrawn goes
+        return alive
+
+    def _settle(self, checking: set[str], answered: set[str]) -> None:
+        """A recheck's get ended: keep the withdrawn keys a token answered for, drop the rest."""
+        with self._changed:
+            if self._checking is not checking:
+                return  # already settled
+            # Not those declared again meanwhile (PUT took them out of `checking`), nor those
+            # withdrawn again meanwhile: a fresh event for the next recheck.
+            for key in checking - self._recheck:
+                if key in answered:
+                    self._alive.add(key)
+                else:
+                    self._alive.discard(key)
+            self._checking = None
+            self._generation += 1
+            self._changed.notify_all()
 
     @property
     def generation(self) -> int:
