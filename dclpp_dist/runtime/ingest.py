@@ -36,6 +36,8 @@ class Ingested:
     chunk: Any = None
     td: Any = None
     reason: str = ""
+    nbytes: int = 0
+    """Size of the received frame [bytes]: what decoding it cost."""
 
 
 class Inline:

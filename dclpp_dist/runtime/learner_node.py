@@ -29,6 +29,7 @@ from dclpp_dist.config import STATE_DIM, VARIANT_CHANNELS, Config
 from dclpp_dist.learning.checkpoint import save_checkpoint
 from dclpp_dist.learning.replay import drain_prefetch
 from dclpp_dist.runtime.ingest import Ingested, IngestThread, Inline
+from dclpp_dist.runtime.log_limit import WarnEvery
 from dclpp_dist.runtime.progress import Start, log_run_scalars
 from dclpp_dist.runtime.status import (
     RateMeter,
@@ -55,6 +56,8 @@ from dclpp_dist.transport.sent_ledger import SentLedger
 log = logging.getLogger("dclpp.learner")
 
 MAX_CHUNKS_PER_POLL = 64
+DRAIN_BYTES_PER_POLL = 16 * 2**20
+"""Frames one drain decodes at most [bytes]: 64 chunks of 50 b0 transitions are ~7 MB."""
 CHUNKS_CAPACITY = 256
 """Received chunks that may wait; `transport.transitions_queue_bytes` bounds their bytes."""
 CONTROL_EVERY_S = 0.5
@@ -157,6 +160,8 @@ class LearnerNode:
             state_dim=STATE_DIM,
             max_transitions=max(cfg.transport.chunk_transitions, 1) * 4,
         )
+        self._max_frame_bytes = self.spec.max_frame_bytes()
+        self._warn_rejected = WarnEvery(log)
         c = counters or {}
         self.env_steps = int(c.get("env_steps", 0))
         self.episodes = int(c.get("episodes", 0))
@@ -236,9 +241,10 @@ class LearnerNode:
     # ---- inputs ------------------------------------------------------------------------------
 
     def _reject(self, reason: str, key: str) -> None:
+        """Count every rejection; log one line per reason per WARN_EVERY_S at most."""
         self.messages_rejected += 1
         self.rejected_by_reason[reason] += 1
-        log.warning("rejected message on %s: %s", key[:200], reason)
+        self._warn_rejected(reason, "rejected message on %s: %s", key[:200], reason)
 
     def _decode(self, key: str, payload: bytes) -> Ingested:
         """Parse, authenticate, validate, copy into tensors: the ingest thread's work."""
@@ -246,17 +252,26 @@ class LearnerNode:
         try:
             actor_id = self.keys.parse_transitions(key)
             check = None if creds is None else creds.actor_check(self.keys.run_id, key)
-            chunk = decode_transitions(payload, self.spec, key_actor_id=actor_id, check=check)
+            # The size first: a frame no valid chunk can be is refused before its seal is hashed
+            # (a forged 64 MiB frame would cost the training thread ~0.1 s to verify).
+            chunk = decode_transitions(
+                payload,
+                self.spec,
+                key_actor_id=actor_id,
+                check=check,
+                max_bytes=self._max_frame_bytes,
+            )
         except KeyFormatError:
-            return Ingested(key, reason="bad_key")
+            return Ingested(key, reason="bad_key", nbytes=len(payload))
         except CodecError as exc:
-            return Ingested(key, reason=exc.reason)
+            return Ingested(key, reason=exc.reason, nbytes=len(payload))
         if creds is not None and chunk.learner_epoch != self.epoch:
             # Sealed for another incarnation: captured before a restart, or from a learner
             # that is not this one. (Unsealed chunks prove nothing either way.)
             stale = chunk.learner_epoch < self.epoch
-            return Ingested(key, reason="stale_epoch" if stale else "wrong_epoch")
-        return Ingested(key, chunk=chunk, td=chunk_to_tensordict(chunk))
+            reason = "stale_epoch" if stale else "wrong_epoch"
+            return Ingested(key, reason=reason, nbytes=len(payload))
+        return Ingested(key, chunk=chunk, td=chunk_to_tensordict(chunk), nbytes=len(payload))
 
     def _accept(self, item: Ingested) -> int:
         key, chunk = item.key, item.chunk
@@ -315,10 +330,12 @@ class LearnerNode:
         )
 
     def drain(self, max_chunks: int = MAX_CHUNKS_PER_POLL) -> int:
-        """Insert up to `max_chunks` waiting chunks, none while `inserts_held()`; returns the
-        transitions inserted. A frame that failed to decode inserts nothing, so it is counted
-        as rejected at once, held or not (a slow learner must not hide an attack)."""
+        """Insert up to `max_chunks` waiting chunks, or DRAIN_BYTES_PER_POLL of frames, none
+        while `inserts_held()`; returns the transitions inserted. A frame that failed to decode
+        inserts nothing, so it is counted as rejected at once, held or not (a slow learner must
+        not hide an attack)."""
         inserted = 0
+        spent = 0
         try:
             for _ in range(max_chunks):
                 if self._backlog is None:
@@ -327,6 +344,9 @@ class LearnerNode:
                     break
                 item, self._backlog = self._backlog, None
                 inserted += self._accept(item)
+                spent += item.nbytes
+                if spent >= DRAIN_BYTES_PER_POLL:
+                    break  # a flood of large (forged) frames costs one round this much at most
         finally:
             self._flush_pending()
         return inserted

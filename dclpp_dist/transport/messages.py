@@ -31,7 +31,12 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from dclpp_dist.transport.codec import (
+    ALIGN,
+    HEADER_BYTES,
     MAX_BYTES,
+    MAX_META_BYTES,
+    MAX_SENDER_CHARS,
+    TAG_BYTES,
     Check,
     CodecError,
     Message,
@@ -103,6 +108,24 @@ class TransitionSpec:
     """Length of the action vector, each entry in [-1, 1]."""
     max_transitions: int = 10_000
     """Largest chunk T accepted."""
+
+    def max_frame_bytes(self) -> int:
+        """The largest frame a valid chunk of this spec can be [bytes]: header, the largest
+        metadata, `max_transitions` rows of every array (each padded), the largest seal. Larger
+        frames are refused as `oversized` before their seal is hashed or verified."""
+        row = {
+            "points": self.n_bins * self.channels,
+            "next_points": self.n_bins * self.channels,
+            "state": self.state_dim,
+            "next_state": self.state_dim,
+            "action": self.action_dim,
+        }
+        data = sum(
+            self.max_transitions * row.get(name, 1) * np.dtype(dtype).itemsize + ALIGN
+            for name, dtype in TRANSITION_ARRAYS.items()
+        )
+        seal = 2 + MAX_SENDER_CHARS + max(TAG_BYTES.values())
+        return min(MAX_BYTES, HEADER_BYTES + MAX_META_BYTES + ALIGN + data + seal)
 
 
 @dataclass(frozen=True)

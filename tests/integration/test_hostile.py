@@ -33,7 +33,7 @@ pytestmark = pytest.mark.slow
 RUN_ID = "hostile"
 T = 10  # TINY's transport.chunk_transitions
 SPEC = TransitionSpec(n_bins=90, channels=3, state_dim=8)  # variant b0
-REJECTED_LINE = re.compile(r"rejected message on (\S+): (\w+)$", re.M)
+REJECTED_LINE = re.compile(r"rejected message on (\S+): (\w+)(?: \(and \d+ more[^)]*\))?$", re.M)
 
 
 def make_chunk(seq: int, actor_id: int = 0, incarnation: int = 12345) -> TransitionChunk:
@@ -255,7 +255,8 @@ def test_hostile_transitions_are_rejected_counted_and_never_stored(learner):
 
     text = log_path.read_text()
     logged = collections.Counter(reason for _, reason in REJECTED_LINE.findall(text))
-    assert logged == expected, text[-3000:]
+    # One line per reason per period (the counters above count every one).
+    assert set(logged) == set(expected) and max(logged.values()) == 1, text[-3000:]
     assert "Traceback" not in text, text[-3000:]
     # No secret: exactly one warning that the run is unauthenticated.
     assert text.count("messages are not authenticated") == 1, text[-3000:]
