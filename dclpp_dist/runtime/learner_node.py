@@ -771,16 +771,29 @@ class LearnerNode:
         return bool(inserted or trained)
 
     def close(self, final_checkpoint: bool = True) -> Path | None:
-        """Final checkpoint (none after a non-finite stop) and status, then withdraw."""
-        if final_checkpoint and self.failed is None and self._check_finite():
-            final_checkpoint = False
-        path = self.checkpoint(final=True) if final_checkpoint and self.failed is None else None
-        self.paused = True
+        """Final checkpoint (none after a non-finite stop), control and status, then withdraw;
+        each step runs even when an earlier one raised (the first error is raised after)."""
+        path = None
         try:
-            self.publish_control(reliable=True)
-            self.publish_status(reliable=True)
+            if final_checkpoint and self.failed is None and self._check_finite():
+                final_checkpoint = False
+            if final_checkpoint and self.failed is None:
+                path = self.checkpoint(final=True)
         finally:
-            self._ingest.close()
-            for h in (self._chunks, self._statuses, self._serving, self._alive, self._token):
-                h.close()
+            self.paused = True
+            try:
+                self.publish_control(reliable=True)
+            finally:
+                try:
+                    self.publish_status(reliable=True)
+                finally:
+                    self._ingest.close()
+                    for h in (
+                        self._chunks,
+                        self._statuses,
+                        self._serving,
+                        self._alive,
+                        self._token,
+                    ):
+                        h.close()
         return path

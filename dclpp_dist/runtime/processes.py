@@ -188,6 +188,7 @@ def learner_main(
         updates=learner.updates,
     )
     started = last = time.monotonic()
+    crash: BaseException | None = None
     try:
         while not node.finished and not stop():
             if not node.poll():
@@ -195,22 +196,11 @@ def learner_main(
             if time.monotonic() - last >= progress_every_s:
                 last = time.monotonic()
                 print(progress_line(node, started), file=sys.stderr, flush=True)
+    except BaseException as exc:
+        crash = exc
+        raise
     finally:
-        node.ending = True  # actors leaving from here on are the run's end, not a loss
-        node.drain()
-        path = node.close(final_checkpoint=True)
-        # The last control (run finished?) and status are reliable puts: let them leave.
-        time.sleep(FLUSH_BEFORE_CLOSE_S)
-        bus.close()
-        wiring.append_run_log(
-            run_dir_p,
-            "failed" if node.failed else "stop",
-            mode="learner",
-            env_steps=node.env_steps,
-            updates=learner.updates,
-            wall_time_s=round(node.wall_time_s, 1),
-            reason=node.failed,
-        )
+        path = finish_learner(node, bus, run_dir_p, crash)
     stop.ignore_from_now()
     print(progress_line(node, started), file=sys.stderr, flush=True)
     if node.failed is not None:
@@ -218,6 +208,55 @@ def learner_main(
     why = f"stopped by {stop.describe()}" if stop() else "finished"
     log.info("learner %s; final checkpoint %s", why, path)
     return 0
+
+
+def _describe(exc: BaseException) -> str:
+    cause = exc.__cause__ or exc.__context__
+    text = f"{type(exc).__name__}: {exc}"
+    return f"{text} ({type(cause).__name__}: {cause})" if cause is not None else text
+
+
+def finish_learner(
+    node, bus, run_dir: Path, crash: BaseException | None = None, flush_s=FLUSH_BEFORE_CLOSE_S
+) -> Path | None:
+    """The learner's shutdown: the last drain, the final checkpoint, control and status, the bus
+    closed, the run-log entry; each runs even when an earlier one or the loop (`crash`) failed,
+    e.g. the ingest thread died. Returns the final checkpoint's path (None if none)."""
+    problems = [] if crash is None else [f"the learner crashed: {_describe(crash)}"]
+    node.ending = True  # actors leaving from here on are the run's end, not a loss
+    path = None
+    try:
+        try:
+            node.drain()
+        except Exception as exc:
+            problems.append(f"the last drain failed: {_describe(exc)}")
+            log.error("%s; closing without it", problems[-1])
+        try:
+            path = node.close(final_checkpoint=True)
+        except Exception as exc:
+            problems.append(f"closing the learner failed: {_describe(exc)}")
+            log.exception("%s", problems[-1])
+        # The last control (run finished?) and status are reliable puts: let them leave.
+        time.sleep(flush_s)
+    finally:
+        try:
+            bus.close()
+        except Exception:
+            log.exception("closing the bus failed")
+        if node.failed:
+            event, reason = "failed", node.failed
+        else:
+            event, reason = ("crashed", "; ".join(problems)) if problems else ("stop", None)
+        wiring.append_run_log(
+            run_dir,
+            event,
+            mode="learner",
+            env_steps=node.env_steps,
+            updates=node.learner.updates,
+            wall_time_s=round(node.wall_time_s, 1),
+            reason=reason,
+        )
+    return path
 
 
 def actor_entry(*args, **kwargs) -> None:

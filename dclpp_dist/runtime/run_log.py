@@ -2,7 +2,9 @@
 
 One JSON object per line: a "start" event when a session begins, then "stop" when it ends, or
 "failed" when `run.stop_on_nonfinite` stopped it (its `reason` is the one line the user saw:
-`training stopped: non-finite ... after N updates; last good checkpoint: ...`). Each carries the
+`training stopped: non-finite ... after N updates; last good checkpoint: ...`), or "crashed" when
+an error ended the learner (its `reason` names it; the final checkpoint was still written if it
+could be). Each carries the
 env steps and updates at that moment, the commit, host and machine. A line that does not parse (a
 session killed mid-write) is skipped, not fatal: the log is a record, not a control file.
 """
