@@ -208,7 +208,10 @@ class ZenohSubscription(_Declared):
     callback counts bytes too. It runs on Zenoh's network thread (`indirect=False`): waiting
     there for room is the backpressure a full FifoChannel gives (the link stops reading, the
     publisher's BLOCK put waits); the default indirect callback would queue up to 256 more
-    samples in front of it, unbounded in bytes.
+    samples in front of it, unbounded in bytes. Pitfall: each sample takes the GIL on the
+    network thread, so a training thread that holds it slows delivery (a 2 ms pure-Python loop
+    between drains, loaded 2-core box: 800-1,100 chunks of 110 kB/s, FifoChannel 2,500; both
+    far above a 10,000 t/s fleet's 200).
     """
 
     def __init__(self, bus: ZenohBus, key_expr: str, queue: BoundedQueue):
