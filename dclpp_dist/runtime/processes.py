@@ -231,6 +231,7 @@ def _learn(
         updates=learner.updates,
     )
     started = last = time.monotonic()
+    crash: BaseException | None = None
     try:
         while not node.finished and not stop():
             if not node.poll():
@@ -238,26 +239,12 @@ def _learn(
             if time.monotonic() - last >= progress_every_s:
                 last = time.monotonic()
                 print(progress_line(node, started), file=sys.stderr, flush=True)
+    except BaseException as exc:
+        crash = exc
+        raise
     finally:
-        node.ending = True  # actors leaving from here on are the run's end, not a loss
-        node.drain()
-        try:
-            path = node.finish(final_checkpoint=True)
-            # Actors cut off at the end hear it when they return (bounded by linger_s).
-            node.linger(cfg.transport.linger_s, stop)
-        finally:
-            node.withdraw()
-        # The last control (run finished?) and status are reliable puts: let them leave.
-        time.sleep(FLUSH_BEFORE_CLOSE_S)
-        bus.close()
-        wiring.append_run_log(
-            run_dir_p,
-            "failed" if node.failed else "stop",
-            mode="learner",
-            env_steps=node.env_steps,
-            updates=learner.updates,
-            wall_time_s=round(node.wall_time_s, 1),
-            reason=node.failed,
+        path = finish_learner(
+            node, bus, run_dir_p, crash, linger_s=cfg.transport.linger_s, should_stop=stop
         )
     stop.ignore_from_now()
     print(progress_line(node, started), file=sys.stderr, flush=True)
@@ -266,6 +253,70 @@ def _learn(
     why = f"stopped by {stop.describe()}" if stop() else "finished"
     log.info("learner %s; final checkpoint %s", why, path)
     return 0
+
+
+def _describe(exc: BaseException) -> str:
+    cause = exc.__cause__ or exc.__context__
+    text = f"{type(exc).__name__}: {exc}"
+    return f"{text} ({type(cause).__name__}: {cause})" if cause is not None else text
+
+
+def finish_learner(
+    node,
+    bus,
+    run_dir: Path,
+    crash: BaseException | None = None,
+    flush_s=FLUSH_BEFORE_CLOSE_S,
+    linger_s: float = 0.0,
+    should_stop=lambda: False,
+) -> Path | None:
+    """The learner's shutdown: the last drain, the final checkpoint, control and status, the
+    linger of a finished run (`LearnerNode.linger`, up to `linger_s`), the bus closed, the
+    run-log entry; each runs even when an earlier one or the loop (`crash`) failed, e.g. the
+    ingest thread died. Returns the final checkpoint's path (None if none)."""
+    problems = [] if crash is None else [f"the learner crashed: {_describe(crash)}"]
+    node.ending = True  # actors leaving from here on are the run's end, not a loss
+    path = None
+    try:
+        try:
+            node.drain()
+        except Exception as exc:
+            problems.append(f"the last drain failed: {_describe(exc)}")
+            log.error("%s; closing without it", problems[-1])
+        try:
+            path = node.finish(final_checkpoint=True)
+            if crash is None:  # actors cut off at the end hear it when they return
+                node.linger(linger_s, should_stop)
+        except Exception as exc:
+            problems.append(f"closing the learner failed: {_describe(exc)}")
+            log.exception("%s", problems[-1])
+        finally:
+            try:
+                node.withdraw()
+            except Exception as exc:
+                problems.append(f"leaving the bus failed: {_describe(exc)}")
+                log.exception("%s", problems[-1])
+        # The last control (run finished?) and status are reliable puts: let them leave.
+        time.sleep(flush_s)
+    finally:
+        try:
+            bus.close()
+        except Exception:
+            log.exception("closing the bus failed")
+        if node.failed:
+            event, reason = "failed", node.failed
+        else:
+            event, reason = ("crashed", "; ".join(problems)) if problems else ("stop", None)
+        wiring.append_run_log(
+            run_dir,
+            event,
+            mode="learner",
+            env_steps=node.env_steps,
+            updates=node.learner.updates,
+            wall_time_s=round(node.wall_time_s, 1),
+            reason=reason,
+        )
+    return path
 
 
 def actor_entry(*args, **kwargs) -> None:

@@ -8,7 +8,8 @@ flatter same-host benchmarks).
 
 Pitfalls (see shared/notes/zenoh.md): never fork after a session was opened (use the spawn
 start method and open the session in the child); DROP loses data silently at saturation (only
-`put_latest` uses it); a stalled FIFO reader holds back publishers until `wait_before_close`,
+`put_latest` uses it); a subscription's queue is bounded by bytes as well as count (see
+`ZenohSubscription`); a stalled FIFO reader holds back publishers until `wait_before_close`,
 then Zenoh closes the link and later puts are lost: sequence numbers count that loss. A put
 waiting for room holds its priority queue's lock, and closing the link (a lease that expired in a
 partition) takes that lock: the link, and the client's reconnection, wait until the put's
@@ -34,17 +35,16 @@ from pathlib import Path
 from typing import Any
 
 import zenoh
-from zenoh.handlers import FifoChannel, RingChannel
+from zenoh.handlers import Callback
 
+from dclpp_dist.transport.bounded_queue import DEFAULT_MAX_BYTES, BoundedQueue
 from dclpp_dist.transport.bus import BusClosed, BusError
 
 MODES = ("peer", "client", "router")
 CLIENT_RETRY = {"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2}
 """How often a client retries its connection [ms]: it picks up a late learner within ~1 s."""
-_POLL_MIN_S = 50e-6
-_POLL_MAX_S = 2e-3
 RECHECK_TIMEOUT_S = 0.5
-"""Longest wait for the liveliness get that checks a withdrawn key [s]."""
+"""Longest a liveliness get that rechecks a withdrawn key runs [s] (nobody waits for it)."""
 
 
 def _json(config: zenoh.Config, key: str) -> Any:
@@ -196,39 +196,46 @@ class _Declared:
             _undeclare(self._entity)
             self._bus._forget(self)
 
+    def _release(self) -> None:
+        """The bus closes: release whatever waits on this entity (it goes with the session)."""
+        self._closed = True
+
 
 class ZenohSubscription(_Declared):
-    """A subscriber with a FifoChannel (backpressure) or RingChannel (newest only)."""
+    """A subscriber whose samples a direct callback puts into a `BoundedQueue`.
 
-    def __init__(self, bus: ZenohBus, subscriber: zenoh.Subscriber):
-        super().__init__(bus, subscriber)
-        self._subscriber = subscriber
+    Zenoh's channels count messages only (256 frames of up to 64 MiB each is 16 GiB), so the
+    callback counts bytes too. It runs on Zenoh's network thread (`indirect=False`): waiting
+    there for room is the backpressure a full FifoChannel gives (the link stops reading, the
+    publisher's BLOCK put waits); the default indirect callback would queue up to 256 more
+    samples in front of it, unbounded in bytes. Pitfall: each sample takes the GIL on the
+    network thread, so a training thread that holds it slows delivery (a 2 ms pure-Python loop
+    between drains, loaded 2-core box: 800-1,100 chunks of 110 kB/s, FifoChannel 2,500; both
+    far above a 10,000 t/s fleet's 200).
+    """
+
+    def __init__(self, bus: ZenohBus, key_expr: str, queue: BoundedQueue):
+        self._queue = queue
+        callback = Callback(self._on_sample, indirect=False)
+        super().__init__(bus, bus._call(bus._session.declare_subscriber, key_expr, callback))
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        if sample.kind == zenoh.SampleKind.PUT:
+            self._queue.put((str(sample.key_expr), sample.payload.to_bytes()))
 
     def try_recv(self) -> tuple[str, bytes] | None:
-        while not self._closed:
-            try:
-                sample = self._subscriber.try_recv()
-            except zenoh.ZError:  # channel closed with its session
-                return None
-            if sample is None:
-                return None
-            if sample.kind == zenoh.SampleKind.PUT:
-                return str(sample.key_expr), sample.payload.to_bytes()
-        return None
+        return self._queue.try_get()
 
     def recv(self, timeout_s: float) -> tuple[str, bytes] | None:
-        # Handler.recv() has no timeout: poll, backing off so an idle wait costs little CPU.
-        deadline = time.monotonic() + timeout_s
-        pause = _POLL_MIN_S
-        while True:
-            item = self.try_recv()
-            if item is not None or self._closed:
-                return item
-            left = deadline - time.monotonic()
-            if left <= 0:
-                return None
-            time.sleep(min(pause, left))
-            pause = min(pause * 2, _POLL_MAX_S)
+        return self._queue.get(timeout_s)
+
+    def close(self) -> None:
+        self._queue.close()  # first: a callback waiting for room returns, undeclare can finish
+        super().close()
+
+    def _release(self) -> None:
+        self._queue.close()
+        super()._release()
 
 
 def _undeclare(entity: Any) -> None:
@@ -250,7 +257,9 @@ class ZenohAliveWatcher(_Declared):
         self._alive: set[str] = set()
         self._seen: set[str] = set()  # keys the subscriber reported (PUT or DELETE)
         self._recheck: set[str] = set()
-        """Keys withdrawn since the last `alive()`: checked with a get there (see `alive`)."""
+        """Keys withdrawn and not rechecked yet: `alive()` starts a get for them."""
+        self._checking: set[str] | None = None
+        """Keys the get in flight rechecks (None: no get in flight)."""
         self._session = session
         self._generation = 0
         deadline = time.monotonic() + initial_timeout_s
@@ -286,38 +295,67 @@ class ZenohAliveWatcher(_Declared):
             if sample.kind == zenoh.SampleKind.PUT:
                 self._alive.add(key)
                 self._recheck.discard(key)
+                if self._checking is not None:
+                    self._checking.discard(key)
             else:
-                self._alive.discard(key)
+                # Kept alive until a recheck confirms it (see `alive`): a stale withdrawal must
+                # not make a live member leave and come back.
                 self._recheck.add(key)
             self._generation += 1
             self._changed.notify_all()
 
     def alive(self) -> set[str]:
-        """The keys alive now.
+        """The keys alive now; never waits on the network.
 
         A withdrawal can be stale: after a partition a client that reconnected redeclares its
         token on its new link, and the old link's lease expiring later withdraws the same key,
         leaving a live member out (seen: `actors_alive` 0 while its chunks arrive). So a key
-        withdrawn since the last call is asked for with a liveliness get (not a callback: those
-        must not call Zenoh) and kept if a token answers.
+        withdrawn since the last call stays in the set while a liveliness get, started here and
+        answered on Zenoh's callback thread (a subscriber callback must not call Zenoh), asks
+        for it: a token that answers keeps it, none removes it. One get at a time, so a token
+        that keeps coming and going costs one get per RECHECK_TIMEOUT_S at most, and `generation`
+        changes when a get ends.
         """
         with self._lock:
             if self._closed:
                 return set()
-            recheck, self._recheck = self._recheck, set()
-            if not recheck:  # the common case, once per poll: one lock, no Zenoh call
-                return set(self._alive)
-        answered = set()
+            alive = set(self._alive)
+            if not self._recheck or self._checking is not None:
+                return alive  # the common case, once per poll: one lock, no Zenoh call
+            checking = self._checking = set(self._recheck)
+            self._recheck = set()
+        answered: set[str] = set()
+
+        def on_reply(reply: zenoh.Reply) -> None:
+            if reply.ok is not None:
+                answered.add(str(reply.ok.key_expr))
+
+        def on_done() -> None:
+            self._settle(checking, answered)
+
         try:
-            for reply in self._session.liveliness().get(self.key_expr, timeout=RECHECK_TIMEOUT_S):
-                if reply.ok is not None:
-                    answered.add(str(reply.ok.key_expr))
+            self._session.liveliness().get(
+                self.key_expr, Callback(on_reply, drop=on_done), timeout=RECHECK_TIMEOUT_S
+            )
         except zenoh.ZError:
-            answered = set()  # the session is closing
-        with self._lock:
-            # Not if it was withdrawn again meanwhile: that is a fresh event to recheck.
-            self._alive |= (recheck & answered) - self._recheck
-            return set(self._alive)
+            on_done()  # the session is closing: what was withdrawn goes
+        return alive
+
+    def _settle(self, checking: set[str], answered: set[str]) -> None:
+        """A recheck's get ended: keep the withdrawn keys a token answered for, drop the rest."""
+        with self._changed:
+            if self._checking is not checking:
+                return  # already settled
+            # Not those declared again meanwhile (PUT took them out of `checking`), nor those
+            # withdrawn again meanwhile: a fresh event for the next recheck.
+            for key in checking - self._recheck:
+                if key in answered:
+                    self._alive.add(key)
+                else:
+                    self._alive.discard(key)
+            self._checking = None
+            self._generation += 1
+            self._changed.notify_all()
 
     @property
     def generation(self) -> int:
@@ -375,14 +413,13 @@ class ZenohBus:
         return _matching(self._publisher(key, block=True))
 
     def subscribe(
-        self, key_expr: str, capacity: int, newest_only: bool = False
+        self,
+        key_expr: str,
+        capacity: int,
+        newest_only: bool = False,
+        max_bytes: int = DEFAULT_MAX_BYTES,
     ) -> ZenohSubscription:
-        if capacity < 1:
-            raise ValueError(f"capacity must be >= 1, got {capacity}")
-        channel = RingChannel(capacity) if newest_only else FifoChannel(capacity)
-        return ZenohSubscription(
-            self, self._call(self._session.declare_subscriber, key_expr, channel)
-        )
+        return ZenohSubscription(self, key_expr, BoundedQueue(capacity, max_bytes, newest_only))
 
     def serve(self, key: str, get_payload: Callable[[], bytes | None]) -> _Declared:
         def on_query(query: zenoh.Query) -> None:
@@ -424,7 +461,7 @@ class ZenohBus:
             self._publishers.clear()
             declared, self._declared = list(self._declared), set()
         for entity in declared:
-            entity._closed = True  # undeclared with the session
+            entity._release()  # undeclared with the session
         self._session.close()
 
     def _keep(self, entity: _Declared) -> None:
