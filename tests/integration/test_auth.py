@@ -194,7 +194,10 @@ def test_transitions_without_the_runs_tag_are_rejected(run):
     assert w.learner["rejected_by_reason"] == expected, w.learner
     assert w.learner["messages_rejected"] == sum(expected.values()), w.learner
     logged = collections.Counter(r for _, r in REJECTED_LINE.findall(run.learner_log.read_text()))
-    assert logged == run.injected
+    # The counters above count every rejection; the log says each reason at least once, at most
+    # once per 10 s (runtime/log_limit.py).
+    assert set(logged) == set(run.injected), logged
+    assert all(1 <= n <= run.injected[r] for r, n in logged.items()), logged
     assert run.learner.poll() is None
 
 
