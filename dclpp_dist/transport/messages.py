@@ -87,6 +87,9 @@ TRANSITION_ARRAYS = {
 MAX_INCARNATION = 2**64 - 1
 MAX_EPOCH = 2**63 - 1
 MAX_COUNTER = 2**63 - 1
+MAX_SEQ = 2**63 - 1
+MAX_CREDITS = 65_536
+"""Most entries of `Control.credits` a decoder takes (one per live actor)."""
 
 
 @dataclass(frozen=True)
@@ -222,6 +225,17 @@ class Control:
     counter: int = 0
     """Frames this learner incarnation sent before it: (epoch, counter) only grows, so a
     receiver refuses a copy of an older control message."""
+    credits: tuple[Credit, ...] | None = None
+    """Ingest credits: stream (actor_id, incarnation) may send chunks with seq < granted_seq.
+    None: a learner that grants none (an older build); a stream not listed keeps what it had."""
+
+
+class Credit(NamedTuple):
+    """One entry of `Control.credits` (on the wire: [actor_id, incarnation, granted_seq])."""
+
+    actor_id: int
+    incarnation: int
+    granted_seq: int
 
 
 def new_incarnation() -> int:
@@ -432,7 +446,7 @@ def validate_weights(
 
 
 def encode_control(control: Control, seal: Seal | None = None) -> bytes:
-    meta = {
+    meta: dict[str, Any] = {
         "pause": bool(control.pause),
         "learner_updates": control.learner_updates,
         "learner_inserts": control.learner_inserts,
@@ -440,6 +454,8 @@ def encode_control(control: Control, seal: Seal | None = None) -> bytes:
         "epoch": control.epoch,
         "counter": control.counter,
     }
+    if control.credits is not None:
+        meta["credits"] = [[c[0], c[1], c[2]] for c in control.credits]
     return encode(Kind.CONTROL, meta, {}, seal=seal)
 
 
@@ -454,7 +470,30 @@ def decode_control(payload: bytes, *, check: Check | None = None) -> Control:
         run_finished=_bool(msg.meta, "run_finished"),
         epoch=_int(msg.meta, "epoch", high=MAX_EPOCH),
         counter=_int(msg.meta, "counter", high=MAX_COUNTER),
+        credits=_credits(msg.meta),
     )
+
+
+def _credits(meta: Mapping[str, Any]) -> tuple[Credit, ...] | None:
+    """`Control.credits` from its wire form (absent: None), every entry checked."""
+    if "credits" not in meta:
+        return None
+    value = meta["credits"]
+    if not isinstance(value, list) or len(value) > MAX_CREDITS:
+        raise _fail("bad_meta", f"credits must be a list of at most {MAX_CREDITS} entries")
+    out = []
+    for entry in value:
+        if not isinstance(entry, list) or len(entry) != 3:
+            raise _fail("bad_meta", "a credit must be [actor_id, incarnation, granted_seq]")
+        row = dict(zip(("actor_id", "incarnation", "granted_seq"), entry, strict=True))
+        out.append(
+            Credit(
+                _int(row, "actor_id", high=MAX_INCARNATION),
+                _int(row, "incarnation", high=MAX_INCARNATION),
+                _int(row, "granted_seq", high=MAX_SEQ),
+            )
+        )
+    return tuple(out)
 
 
 # ---- sequence tracking -------------------------------------------------------------------------
@@ -501,6 +540,8 @@ class SequenceTracker:
         self._next: dict[str, OrderedDict[Stream, tuple[int, int]]] = {}
         self._retired: dict[str, set[Stream]] = {}
         self._resumed: dict[str, set[Stream]] = {}
+        self._newest: OrderedDict[int, tuple[str, int]] = OrderedDict()
+        """actor_id -> (sender, incarnation) of the stream of that id seen last."""
         self._max_streams = max_streams
         self._max_retired = max_retired
         self.lost_transitions = 0
@@ -554,6 +595,16 @@ class SequenceTracker:
         streams = self._next.get(sender)
         return None if streams is None else streams.get((actor_id, incarnation))
 
+    def newest(self, actor_id: int) -> tuple[int, int] | None:
+        """(incarnation, next seq) of the stream of `actor_id` seen last, or None: what the
+        learner's ingest credits (`Control.credits`) are granted from."""
+        found = self._newest.get(actor_id)
+        if found is None:
+            return None
+        sender, incarnation = found
+        expected = self.expected(actor_id, incarnation, sender)
+        return None if expected is None else (incarnation, expected[0])
+
     def state(self) -> dict[str, list[list[Any]]]:
         """The dedup state as JSON-able rows, for a checkpoint: `streams` [sender, actor_id,
         incarnation, next seq, next index] oldest first, `retired` [sender, actor_id,
@@ -598,6 +649,10 @@ class SequenceTracker:
         streams = self._next.setdefault(sender, OrderedDict())
         streams[stream] = (seq + 1, first + n)
         streams.move_to_end(stream)
+        self._newest[stream[0]] = (sender, stream[1])
+        self._newest.move_to_end(stream[0])
+        while len(self._newest) > self._max_streams * 4:
+            self._newest.popitem(last=False)
         while len(streams) > self._max_streams:
             old, _ = streams.popitem(last=False)
             self._retired.setdefault(sender, set()).add(old)

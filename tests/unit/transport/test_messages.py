@@ -387,3 +387,69 @@ def test_the_dedup_state_survives_a_checkpoint_round_trip():
     assert resumed.observe(7, 3, 7, 70, 10, sender="a") == (True, "gap", 10)
     assert SequenceTracker().load_state({"streams": [["a", -1, 0, 1, 1], "x"]}) == 0
     assert SequenceTracker().load_state(None) == 0
+
+
+def test_control_credits_round_trip_and_an_old_frame_without_them_still_decodes():
+    c = Control(False, 1, 2, epoch=3, counter=4, credits=(m.Credit(7, 2**63 - 1, 12),))
+    assert decode_control(encode_control(c)) == c
+    assert decode_control(encode_control(c)).credits[0].granted_seq == 12
+    none = Control(False, 1, 2, epoch=3, counter=4, credits=())
+    assert decode_control(encode_control(none)).credits == ()
+    assert decode_control(encode_control(Control(False, 1, 2, epoch=3))).credits is None
+    old = {
+        "pause": False,
+        "learner_updates": 0,
+        "learner_inserts": 0,
+        "run_finished": False,
+        "epoch": 1,
+        "counter": 0,
+    }
+    assert decode_control(encode(Kind.CONTROL, old, {})).credits is None  # no information
+
+
+@pytest.mark.parametrize(
+    "credits",
+    [
+        None,  # present but null
+        {"7": [1, 2]},
+        [[7, 1]],
+        [[7, 1, 2, 3]],
+        [[7, 1, -1]],
+        [[7, -1, 2]],
+        [[-7, 1, 2]],
+        [[7, 1, True]],
+        [[False, 1, 2]],
+        [[7, 1.0, 2]],
+        [[7, "1", 2]],
+        [[7, 1, 2**63]],
+        [[7, 2**64, 2]],
+        [7, 1, 2],
+        [[7, 1, 2]] * (m.MAX_CREDITS + 1),
+    ],
+)
+def test_hostile_control_credits_are_refused_with_a_reason(credits):
+    meta = {
+        "pause": False,
+        "learner_updates": 0,
+        "learner_inserts": 0,
+        "run_finished": False,
+        "epoch": 1,
+        "counter": 0,
+        "credits": credits,
+    }
+    assert reason_of(decode_control, encode(Kind.CONTROL, meta, {})) == "bad_meta"
+
+
+def test_the_tracker_names_the_newest_stream_of_each_actor_id():
+    t = SequenceTracker()
+    assert t.newest(2) is None
+    t.observe(2, 10, 0, 0, 5)
+    t.observe(2, 10, 1, 5, 5)
+    assert t.newest(2) == (10, 2)
+    t.observe(2, 11, 0, 0, 5)  # a restarted actor: its new incarnation is the newest
+    assert t.newest(2) == (11, 1)
+    t.observe(2, 10, 2, 10, 5, sender="other host")  # streams are per sender: joined late
+    assert t.newest(2) == (10, 3)
+    restored = SequenceTracker()
+    restored.load_state(t.state())  # a resumed learner grants from its checkpoint's view
+    assert restored.newest(2) == (10, 3)
