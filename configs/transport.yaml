@@ -9,4 +9,5 @@ transport:
   wait_before_close_ms: 20000   # > Zenoh's 10 s lease; also how long a put can hold an actor after a partition
   learner_silent_s: 2.0         # actors wait while no control came from the learner for this long
   status_every_s: 1.0
+  credit_chunks: 8       # chunks an actor may have in flight beyond what the learner decoded
   ingest_thread: false   # true: decode chunks on a thread of their own (slower under the GIL here)

@@ -195,6 +195,10 @@ class TransportConfig:
     sends one every 0.5 s from its loop, so a checkpoint or a partition silences it."""
     status_every_s: float = 1.0
     """Status message period [s]."""
+    credit_chunks: int = 8
+    """Ingest credit window [chunks]: an actor sends at most this many chunks beyond what the
+    learner has decoded of its stream, then waits (status mode `waiting_credit`). The learner
+    grants fewer when all its actors' windows would overflow its receive queue."""
     linger_s: float = 60.0
     """After the run's last step the learner stays this long at most [s], repeating its final
     control and answering `run/finished`, so that an actor that was reconnecting, restarting or
@@ -338,6 +342,7 @@ class Config:
         check(t.weights_every_updates >= 1, "transport.weights_every_updates must be >= 1")
         check(t.weights_every_s > 0, "transport.weights_every_s must be > 0")
         check(t.linger_s >= 0, "transport.linger_s must be >= 0")
+        check(t.credit_chunks >= 1, "transport.credit_chunks must be >= 1")
         check(t.wait_before_close_ms >= 1000, "transport.wait_before_close_ms must be >= 1000")
         check(
             t.learner_silent_s >= 1.0,

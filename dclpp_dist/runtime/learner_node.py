@@ -44,6 +44,7 @@ from dclpp_dist.transport.codec import CodecError
 from dclpp_dist.transport.keys import KeyFormatError, Keys
 from dclpp_dist.transport.messages import (
     Control,
+    Credit,
     SequenceTracker,
     TransitionSpec,
     Weights,
@@ -56,6 +57,9 @@ from dclpp_dist.transport.sent_ledger import SentLedger
 log = logging.getLogger("dclpp.learner")
 
 MAX_CHUNKS_PER_POLL = 64
+TRANSITIONS_CAPACITY = 256
+"""Received chunks the learner's subscription queues; the ingest credits of all actors together
+stay within it, so Zenoh never holds a put back because this queue is full."""
 CONTROL_EVERY_S = 0.5
 RECENT_EPISODES = 100
 LOG_EVERY_UPDATES = 100
@@ -223,7 +227,7 @@ class LearnerNode:
         self._insert_rate = RateMeter()
         self._status = StatusPublisherState(run_id=cfg.run.run_id, role="learner", id=0)
 
-        self._chunks = bus.subscribe(self.keys.transitions_all(), capacity=256)
+        self._chunks = bus.subscribe(self.keys.transitions_all(), capacity=TRANSITIONS_CAPACITY)
         self._ingest = (IngestThread if ingest_thread else Inline)(self._chunks, self._decode)
         self._pending: list[TensorDict] = []
         self._pending_rows = 0
@@ -370,7 +374,27 @@ class LearnerNode:
             self._frames_sent += 1
             return self._frames_sent - 1
 
-    def _control_frame(self, key: str, run_finished: bool) -> bytes:
+    def credit_window(self, n_actors: int) -> int:
+        """Chunks each of `n_actors` streams may have in flight: `transport.credit_chunks`, or
+        fewer (at least 1) when all their windows together would overflow the receive queue."""
+        fair = TRANSITIONS_CAPACITY // max(1, n_actors)
+        return max(1, min(self.cfg.transport.credit_chunks, fair))
+
+    def credits(self) -> tuple[Credit, ...]:
+        """The ingest credits of the current members' newest streams (see `Control.credits`):
+        the next seq expected of each + the window; a stream not yet received is not listed."""
+        members = self.update_membership()
+        window = self.credit_window(len(members))
+        out = []
+        for ident in sorted(members):
+            newest = self.tracker.newest(ident)
+            if newest is not None:
+                out.append(Credit(ident, newest[0], newest[1] + window))
+        return tuple(out)
+
+    def _control_frame(
+        self, key: str, run_finished: bool, credits: tuple[Credit, ...] | None = None
+    ) -> bytes:
         return encode_control(
             Control(
                 pause=self.paused,
@@ -379,16 +403,18 @@ class LearnerNode:
                 run_finished=run_finished,
                 epoch=self.epoch,
                 counter=self._next_counter(),
+                credits=self.credits() if credits is None else credits,
             ),
             seal=self._seal(key),
         )
 
     def _run_finished_frame(self) -> bytes | None:
         """The answer to `run/finished` (on the transport's thread): a control saying so, sealed
-        for that key with a fresh counter, once the run reached its target; else no answer."""
+        for that key with a fresh counter, once the run reached its target; else no answer. It
+        lists no credits (membership is the training thread's): actors keep their limits."""
         if not self.run_finished:
             return None
-        return self._control_frame(self.keys.run_finished(), run_finished=True)
+        return self._control_frame(self.keys.run_finished(), run_finished=True, credits=())
 
     def publish_weights(self) -> None:
         w = self.learner.policy_weights()
