@@ -17,10 +17,20 @@ control only when sealed by the learner, and refuses a control message that is n
 once it heard the live learner's epoch, which every chunk names (`learner_epoch`), and takes
 `run_finished` only from the learner incarnation whose weights it holds. Without credentials
 none of this is checked: anyone could forge a fresh message anyway.
+
+Flow control (`runtime/credit.py`): a chunk goes out only within the ingest credit the learner
+grants its stream in control messages (`credit_chunks` beyond what it decoded). Without
+credit the actor holds the chunk, does not step, and its status says `mode` "waiting_credit";
+the held chunk goes out as soon as a control grants it. A chunk cut at a lineage change is
+held the same way (at most two are held: while one is, the actor does not step, so the next
+cut is empty). `close` sends what is held and the partial chunk without waiting for credit, at
+most two chunks beyond the window once per actor life: waiting could hold up a stopping actor
+whose learner is gone, and one reliable put of a bounded backlog does not block for long.
 """
 
 from __future__ import annotations
 
+import collections
 import logging
 import secrets as pysecrets
 import time
@@ -28,7 +38,8 @@ from typing import Any
 
 import numpy as np
 
-from dclpp_dist.runtime.actor import Actor
+from dclpp_dist.runtime.actor import Actor, Chunk
+from dclpp_dist.runtime.credit import IngestCredit
 from dclpp_dist.runtime.status import RateMeter, StatusPublisherState, encode_status
 from dclpp_dist.transport.auth import Credentials, credentials_of
 from dclpp_dist.transport.codec import CodecError
@@ -47,6 +58,10 @@ IDLE_SLEEP_S = 0.005
 WEIGHTS_QUERY_TIMEOUT_S = 2.0
 LEARNER_SILENT_S = 2.0
 """No control message for this long [s] (4 of the learner's 0.5 s periods): collection waits."""
+CREDIT_CHUNKS = 8
+"""Default ingest credit window [chunks] (`transport.credit_chunks`)."""
+WAITING_CREDIT = "waiting_credit"
+"""Status `mode` while a chunk waits for ingest credit (otherwise the actor's own mode)."""
 WAITING_NOTICE_EVERY_S = 30.0
 """While no learner is alive the actor says so at once, then this often [s], with the endpoint:
 an actor started before its learner (or pointed at the wrong host) must not wait silently."""
@@ -67,6 +82,7 @@ class ActorNode:
         learner_silent_s: float | None = LEARNER_SILENT_S,
         endpoint: str = "",
         clock=time.monotonic,
+        credit_chunks: int | None = CREDIT_CHUNKS,
     ):
         self.bus = bus
         self.actor = actor
@@ -77,6 +93,10 @@ class ActorNode:
         self.incarnation = pysecrets.randbits(63)
         self.seq = 0
         self.transitions_sent = 0
+        self.credit = None if credit_chunks is None else IngestCredit(credit_chunks)
+        """None: every chunk goes out at once (serial mode: the learner drains every loop)."""
+        self._held: collections.deque[Chunk] = collections.deque()
+        """Chunks waiting for ingest credit, oldest first."""
         self.paused = False
         self.run_finished = False
         """The learner said the run reached its target: the actor's process may exit."""
@@ -96,6 +116,7 @@ class ActorNode:
         """Where this actor looks for its learner (the connect endpoints), for the notices."""
         self._clock = clock
         self._waiting_since: float | None = None
+        self._waiting_credit_since: float | None = None
         self._waiting_told: float = float("-inf")
         self.weights_rejected = 0
         self.control_rejected = 0
@@ -169,6 +190,11 @@ class ActorNode:
             log.warning("actor %d rejected control: %s", self.actor.actor_id, exc.reason)
             return
         self._control_heard = time.monotonic()
+        if self.credit is not None and control.epoch == self.learner_epoch:
+            # Only the learner the chunks are sealed for grants them (not a lingering old one).
+            self.credit.on_control(
+                control.epoch, control.credits, self.actor.actor_id, self.incarnation, self.seq
+            )
         if control.pause != self.paused:
             # Observers see every pause and resume, even one shorter than a status period.
             self._status_time = float("-inf")
@@ -250,6 +276,9 @@ class ActorNode:
             self.learner_alive = True  # a chunk cut by a new lineage goes to this learner
             self._control_heard = None  # a new link: silence is measured from its first control
             self._epoch_heard = False  # maybe another incarnation: hear its epoch first
+            if self.credit is not None:
+                # What was in flight may be lost (a partition): it would never be acknowledged.
+                self.credit.reset(self.seq)
             log.info("actor %d: learner is up, fetching weights", self.actor.actor_id)
             self._on_weights_frame(
                 self.bus.query(self.keys.weights_latest(), WEIGHTS_QUERY_TIMEOUT_S)
@@ -314,7 +343,32 @@ class ActorNode:
                 )
         self.learner_silent = silent
 
-    def send(self, chunk) -> None:
+    @property
+    def waiting_credit(self) -> bool:
+        """A chunk waits for ingest credit: the actor does not step meanwhile."""
+        return bool(self._held)
+
+    def send(self, chunk: Chunk) -> None:
+        """Send `chunk` now if the ingest credit allows it, else hold it (`send_held`)."""
+        self._held.append(chunk)
+        self.send_held()
+
+    def send_held(self) -> int:
+        """Send the held chunks the credit allows, in order; returns how many went out."""
+        sent = 0
+        while self._held and (self.credit is None or self.credit.allows(self.seq)):
+            self._put(self._held.popleft())
+            sent += 1
+        if self._held and self.credit is not None:
+            if self._waiting_credit_since is None:
+                self._waiting_credit_since = self._clock()
+                self._status_time = float("-inf")  # observers see the wait at once
+        elif self._waiting_credit_since is not None:
+            self._waiting_credit_since = None
+            self._status_time = float("-inf")
+        return sent
+
+    def _put(self, chunk: Chunk) -> None:
         key = self.keys.transitions(self.actor.actor_id)
         frame = encode_transitions(
             TransitionChunk.from_arrays(
@@ -343,7 +397,7 @@ class ActorNode:
             task_seed=getattr(getattr(self.actor.env, "_task", None), "seed", None),
             transitions_sent=self.transitions_sent,
             incarnation=self.incarnation,
-            mode=self.actor.mode,
+            mode=WAITING_CREDIT if self.waiting_credit else self.actor.mode,
             paused=self.paused,
             learner_alive=self.learner_alive,
             learner_silent=self.learner_silent,
@@ -367,7 +421,15 @@ class ActorNode:
         stepped = False
         # With credentials a chunk names the live learner's epoch: hear it first.
         heard = self._epoch_heard or self.credentials is None
-        if self.learner_alive and heard and not self.paused and not self.learner_silent:
+        if self._held and self.learner_alive and heard:
+            self.send_held()
+        if (
+            self.learner_alive
+            and heard
+            and not self.paused
+            and not self.learner_silent
+            and not self.waiting_credit
+        ):
             chunk = self.actor.step()
             stepped = True
             if chunk is not None:
@@ -377,10 +439,15 @@ class ActorNode:
         return stepped
 
     def close(self) -> None:
-        """Send what was collected, then withdraw from the bus."""
+        """Send what was collected (held chunks too, past the credit: see the module's
+        docstring), then withdraw from the bus."""
         chunk = self.actor.flush()
-        if chunk is not None and self.learner_alive:
-            self.send(chunk)
+        if chunk is not None:
+            self._held.append(chunk)
+        while self._held:
+            chunk = self._held.popleft()
+            if self.learner_alive:
+                self._put(chunk)
         # A last status with the final counters, so observers can account for every transition.
         self.publish_status(reliable=True)
         for h in (self._weights, self._control, self._learner, self._token):

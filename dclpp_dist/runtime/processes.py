@@ -329,6 +329,7 @@ def actor_main(
         secret=secret,
         credentials=credentials,
         learner_silent_s=cfg.transport.learner_silent_s,
+        credit_chunks=cfg.transport.credit_chunks,
         endpoint=",".join(endpoints.connect) or "the local network (scouting)",
     )
     log.info("actor %d connected to %s", actor_id, ",".join(endpoints.connect))

@@ -86,6 +86,9 @@ def _run_serial(
         # One loop, no network: a long learner poll (a checkpoint) is not silence,
         # and waiting on the clock would make the run depend on the machine's speed.
         learner_silent_s=None,
+        # The loop drains the bus every round, so nothing queues; credits (renewed by the
+        # learner's control every 0.5 s) would only hold the actor back between two.
+        credit_chunks=None,
     )
     wiring.append_run_log(
         run_dir,

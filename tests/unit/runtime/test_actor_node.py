@@ -195,7 +195,9 @@ def test_a_silent_learner_never_stops_a_node_built_without_the_rule(monkeypatch)
         bus.close()
 
 
-def test_the_serial_loop_builds_its_actor_without_the_silence_rule(monkeypatch, tmp_path):
+def test_the_serial_loop_builds_its_actor_without_the_silence_rule_nor_credits(
+    monkeypatch, tmp_path
+):
     from dclpp_dist.config import load_config
     from dclpp_dist.runtime import serial
 
@@ -204,7 +206,7 @@ def test_the_serial_loop_builds_its_actor_without_the_silence_rule(monkeypatch, 
     class Spy(ActorNode):
         def __init__(self, *args, **kwargs):
             super().__init__(*args, **kwargs)
-            built.append(self.learner_silent_s)
+            built.append((self.learner_silent_s, self.credit))
 
     monkeypatch.setattr(serial, "ActorNode", Spy)
     cfg = load_config(
@@ -213,7 +215,7 @@ def test_the_serial_loop_builds_its_actor_without_the_silence_rule(monkeypatch, 
     serial.run_serial(
         cfg, tmp_path / "run", out=open(tmp_path / "log", "w"), should_stop=lambda: True
     )
-    assert built == [None]
+    assert built == [(None, None)]  # one loop drains every round: nothing queues
 
 
 def test_an_actor_without_a_learner_says_so_at_once_and_every_30_s_with_its_endpoint(caplog):
@@ -292,3 +294,28 @@ def test_the_status_says_how_long_the_actor_has_not_seen_a_learner():
         token.close()
     finally:
         bus.close()
+
+
+def test_a_held_chunk_goes_out_when_a_new_learner_epoch_grants_a_fresh_window():
+    bus = LocalBus()
+    actor = Actor(FakeEnv(), ShapedPolicy(), FakeExpert(), actor_id=4, chunk_transitions=5, seed=0)
+    node = ActorNode("node", bus, actor, credit_chunks=2)
+    chunks = bus.subscribe(KEYS.transitions_all(), capacity=100)
+    try:
+        bus.declare_alive(KEYS.alive("learner", 0))
+        bus.put_latest(KEYS.control(), encode_control(Control(False, 0, 0, epoch=7, credits=())))
+        for _ in range(40):
+            node.poll()
+        assert [c.seq for c in received(chunks)] == [0, 1] and node.waiting_credit
+        assert node.status_fields()["mode"] == actor_node.WAITING_CREDIT
+        # A restarted learner knows nothing of the stream: without a fresh window, a deadlock.
+        bus.put_latest(KEYS.control(), encode_control(Control(False, 0, 0, epoch=8, credits=())))
+        for _ in range(40):
+            node.poll()
+        got = received(chunks)
+        assert [c.seq for c in got] == [2, 3] and {c.learner_epoch for c in got} == {8}
+        assert node.waiting_credit
+    finally:
+        node.close()  # the held chunk and the partial one go out: a close never waits
+        bus.close()
+    assert node.transitions_sent == node.actor.env_steps
