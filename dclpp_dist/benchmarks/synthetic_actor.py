@@ -3,7 +3,8 @@
 A `SyntheticActor` does what `runtime.actor_node.ActorNode` does over its own bus session —
 liveliness token, learner watch, `weights/latest` query when the learner appears, newest-only
 weight and control subscriptions, reliable transition chunks with per-incarnation sequence
-numbers, status once a second, HMAC on every frame when a secret is set — but instead of
+numbers within the learner's ingest credits (`runtime/credit.py`; status mode "waiting_credit"
+while it has none), status once a second, HMAC on every frame when a secret is set — but instead of
 stepping IR-SIM it replays a pool of valid transitions (`make_transition_pool`) at
 `rate_steps_per_s`. `fleet_process_main` is the thin shell: one process holding many synthetic
 actors, each with its own Zenoh client session, so that session count, liveliness and weight
@@ -28,6 +29,7 @@ from typing import Any
 
 import numpy as np
 
+from dclpp_dist.runtime.credit import IngestCredit
 from dclpp_dist.runtime.status import RateMeter, StatusPublisherState, encode_status
 from dclpp_dist.transport.auth import credentials_of
 from dclpp_dist.transport.codec import CodecError
@@ -43,8 +45,10 @@ from dclpp_dist.transport.messages import (
 log = logging.getLogger("dclpp.fleet")
 
 WEIGHTS_QUERY_TIMEOUT_S = 2.0
-MAX_CREDIT_CHUNKS = 4
+MAX_OWED_CHUNKS = 4
 """Unsent steps are capped at this many chunks: a stalled actor does not burst afterwards."""
+CREDIT_CHUNKS = 8
+"""Default ingest credit window [chunks] (`transport.credit_chunks`)."""
 EPISODE_STEPS = 200
 """Length of a replayed episode [transitions]; its last transition is truncated."""
 POOL_TRANSITIONS = 400
@@ -90,6 +94,7 @@ class SyntheticActor:
         secret: bytes | None = None,
         host: str | None = None,
         status_every_s: float = 1.0,
+        credit_chunks: int | None = CREDIT_CHUNKS,
     ):
         self.bus = bus
         self.actor_id = actor_id
@@ -115,7 +120,10 @@ class SyntheticActor:
         self.control_rejected = 0
         self.adopted: list[tuple[int, float]] = []
         """(version, wall time) of every weights version adopted."""
-        self._credit = 0.0
+        self._owed = 0.0
+        """Steps due at the offered rate and not sent yet [transitions]."""
+        self.credit = None if credit_chunks is None else IngestCredit(credit_chunks)
+        self.waiting_credit = False
         self._last_poll: float | None = None
         self._cursor = 0
         self._expected_shapes = expected_shapes
@@ -131,6 +139,8 @@ class SyntheticActor:
 
     @property
     def mode(self) -> str:
+        if self.waiting_credit:
+            return "waiting_credit"
         return "policy" if self.warm_start_done else "pid"
 
     def on_weights_frame(self, payload: bytes | None) -> None:
@@ -158,6 +168,10 @@ class SyntheticActor:
             try:
                 control = decode_control(nxt[1], check=self._check("control"))
                 self.learner_epoch = max(self.learner_epoch, control.epoch)
+                if self.credit is not None and control.epoch == self.learner_epoch:
+                    self.credit.on_control(
+                        control.epoch, control.credits, self.actor_id, self.incarnation, self.seq
+                    )
                 pause = control.pause
                 if pause != self.paused:
                     # A status on every pause and resume, as a real actor.
@@ -176,6 +190,8 @@ class SyntheticActor:
     def _check_learner(self) -> None:
         alive = bool(self._learner.alive())
         if alive and not self.learner_alive:
+            if self.credit is not None:
+                self.credit.reset(self.seq)  # what was in flight may have been lost
             self.on_weights_frame(
                 self.bus.query(self.keys.weights_latest(), WEIGHTS_QUERY_TIMEOUT_S)
             )
@@ -253,15 +269,22 @@ class SyntheticActor:
         # Sealed chunks must name the learner's epoch: hear it first (weights or control).
         heard = self.credentials is None or self.learner_epoch > 0
         if self.learner_alive and heard and not self.paused and not self.held:
-            cap = MAX_CREDIT_CHUNKS * self.chunk_transitions
-            self._credit = min(self._credit + dt * self.rate_steps_per_s, cap)
-            while self._credit >= self.chunk_transitions:
-                self._credit -= self.chunk_transitions
+            cap = MAX_OWED_CHUNKS * self.chunk_transitions
+            self._owed = min(self._owed + dt * self.rate_steps_per_s, cap)
+            while self._owed >= self.chunk_transitions and self._allowed():
+                self._owed -= self.chunk_transitions
                 self.send(self.next_chunk())
                 sent += 1
+            waiting = self._owed >= self.chunk_transitions
+            if waiting != self.waiting_credit:
+                self._status_time = float("-inf")  # observers see every wait at once
+            self.waiting_credit = waiting
         if now - self._status_time >= self.status_every_s:
             self.publish_status(now=now)
         return sent
+
+    def _allowed(self) -> bool:
+        return self.credit is None or self.credit.allows(self.seq)
 
     def close(self) -> None:
         self.publish_status(reliable=True)
@@ -333,6 +356,7 @@ def fleet_process_main(
                     secret=secret,
                     host=host,
                     status_every_s=cfg.transport.status_every_s,
+                    credit_chunks=cfg.transport.credit_chunks,
                 )
             )
         while not stopped:

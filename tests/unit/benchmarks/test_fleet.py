@@ -17,10 +17,12 @@ from dclpp_dist.runtime.status_summary import FULL_TABLE_MAX_ACTORS, format_summ
 from dclpp_dist.transport.auth import Credentials
 from dclpp_dist.transport.local_bus import LocalBus
 from dclpp_dist.transport.messages import (
+    Control,
     SequenceTracker,
     TransitionSpec,
     Weights,
     decode_transitions,
+    encode_control,
     encode_weights,
 )
 
@@ -55,7 +57,8 @@ def test_percentile_and_latency_from_the_first_sighting():
     assert missed == 1
 
 
-def make_actor(bus, actor_id=3, rate=100.0, chunk=50, secret=SECRET):
+def make_actor(bus, actor_id=3, rate=100.0, chunk=50, secret=SECRET, credit_chunks=None):
+    """A synthetic actor; credit_chunks None: no ingest credit (no learner grants any here)."""
     pool = make_transition_pool(SPEC, n=400, seed=1)
     return SyntheticActor(
         "r1",
@@ -66,6 +69,7 @@ def make_actor(bus, actor_id=3, rate=100.0, chunk=50, secret=SECRET):
         chunk_transitions=chunk,
         expected_shapes={"w": (2,)},
         secret=secret,
+        credit_chunks=credit_chunks,
     )
 
 
@@ -87,7 +91,7 @@ def test_synthetic_actor_waits_for_the_learner_then_paces_valid_chunks():
     actor.poll(0.0)
     assert actor.policy_version == 4 and actor.mode == "policy"  # fetched at join
     sent = sum(actor.poll(t) for t in np.arange(1, 1002) * 0.01)
-    assert sent == 20  # 10.01 s x 100 steps/s / 50 per chunk (4-chunk credit cap never reached)
+    assert sent == 20  # 10.01 s x 100 steps/s / 50 per chunk (the 4-chunk cap never reached)
     tracker = SequenceTracker()
     episodes = 0
     while (item := learner_chunks.try_recv()) is not None:
@@ -232,3 +236,27 @@ def test_pin_restricts_every_thread_of_a_process():
     finally:
         child.kill()
         child.wait(10)
+
+
+def test_synthetic_actor_sends_only_within_its_ingest_credit_and_says_it_waits():
+    bus = LocalBus()
+    chunks = bus.subscribe("dclpp/r1/transitions/*", capacity=1000)
+    bus.declare_alive("dclpp/r1/alive/learner/0")
+    actor = make_actor(bus, secret=None, credit_chunks=3)
+
+    def control(credits, counter):
+        frame = encode_control(Control(False, 0, 0, epoch=5, counter=counter, credits=credits))
+        bus.put_latest("dclpp/r1/control", frame)
+
+    control((), 0)
+    sent = sum(actor.poll(t) for t in np.arange(0, 500) * 0.01)  # 5 s: 10 chunks offered
+    assert sent == 3 and actor.waiting_credit and actor.mode == "waiting_credit"
+    control(((3, actor.incarnation, 5), (3, actor.incarnation + 1, 99)), 1)
+    assert actor.poll(5.0) == 2 and actor.seq == 5 and actor.waiting_credit
+    control(((3, actor.incarnation, 100),), 2)
+    assert actor.poll(5.01) == 2  # the owed steps, capped at 4 chunks: no burst beyond
+    seqs = []
+    while (item := chunks.try_recv()) is not None:
+        seqs.append(decode_transitions(item[1], SPEC, key_actor_id=3).seq)
+    assert seqs == list(range(7))
+    assert not actor.waiting_credit and actor.mode == "pid"
