@@ -275,10 +275,8 @@ class SyntheticActor:
                 self._owed -= self.chunk_transitions
                 self.send(self.next_chunk())
                 sent += 1
-            waiting = self._owed >= self.chunk_transitions
-            if waiting != self.waiting_credit:
-                self._status_time = float("-inf")  # observers see every wait at once
-            self.waiting_credit = waiting
+            # No status at each change: under overload it changes with every grant.
+            self.waiting_credit = self._owed >= self.chunk_transitions
         if now - self._status_time >= self.status_every_s:
             self.publish_status(now=now)
         return sent

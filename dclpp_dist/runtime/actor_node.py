@@ -116,7 +116,6 @@ class ActorNode:
         """Where this actor looks for its learner (the connect endpoints), for the notices."""
         self._clock = clock
         self._waiting_since: float | None = None
-        self._waiting_credit_since: float | None = None
         self._waiting_told: float = float("-inf")
         self.weights_rejected = 0
         self.control_rejected = 0
@@ -359,13 +358,8 @@ class ActorNode:
         while self._held and (self.credit is None or self.credit.allows(self.seq)):
             self._put(self._held.popleft())
             sent += 1
-        if self._held and self.credit is not None:
-            if self._waiting_credit_since is None:
-                self._waiting_credit_since = self._clock()
-                self._status_time = float("-inf")  # observers see the wait at once
-        elif self._waiting_credit_since is not None:
-            self._waiting_credit_since = None
-            self._status_time = float("-inf")
+        # No status at each change (unlike pause): under overload it changes with every grant,
+        # and more statuses would only add to the learner's load. The periodic one tells.
         return sent
 
     def _put(self, chunk: Chunk) -> None:
