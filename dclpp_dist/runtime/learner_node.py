@@ -61,6 +61,10 @@ TRANSITIONS_CAPACITY = 256
 """Received chunks the learner's subscription queues; the ingest credits of all actors together
 stay within it, so Zenoh never holds a put back because this queue is full."""
 CONTROL_EVERY_S = 0.5
+CREDIT_RENEW_MIN_S = 0.02
+"""Control goes out early, at most this often [s], once half the granted credit was decoded:
+renewed only every CONTROL_EVERY_S, credits capped a fleet at window x chunk / 0.5 s per
+actor (5,900 t/s for 8 actors of window 8, a third of what the same learner ingested)."""
 RECENT_EPISODES = 100
 LOG_EVERY_UPDATES = 100
 LEDGER_EVERY_S = 1.0
@@ -193,6 +197,10 @@ class LearnerNode:
         if restored:
             log.info("dedup state of %d streams restored from the checkpoint", restored)
         self._frames_sent = 0
+        self._decoded_since_control = 0
+        """Chunks accepted since the last control: half the granted credit renews it early."""
+        self._renew_after = 1
+        """Chunks whose decoding renews the credits early (half of all granted windows)."""
         """Weights and control frames this incarnation sent (their `counter`)."""
         self._counter_lock = threading.Lock()
         """`run/finished` replies take counters on the transport's thread."""
@@ -294,6 +302,7 @@ class LearnerNode:
             )
         self._pending.append(item.td)
         self._pending_rows += item.td.shape[0]
+        self._decoded_since_control += 1
         n = chunk.n_transitions
         self.env_steps += n
         if chunk.policy_epoch == self.epoch:
@@ -385,6 +394,7 @@ class LearnerNode:
         the next seq expected of each + the window; a stream not yet received is not listed."""
         members = self.update_membership()
         window = self.credit_window(len(members))
+        self._renew_after = max(1, window * len(members) // 2)
         out = []
         for ident in sorted(members):
             newest = self.tracker.newest(ident)
@@ -439,6 +449,7 @@ class LearnerNode:
 
     def publish_control(self, reliable: bool = False) -> None:
         self._control_time = time.monotonic()
+        self._decoded_since_control = 0
         # Latest-value state, republished every CONTROL_EVERY_S: it must never block the learner
         # behind a stalled link to one actor (a reliable put waits for queue space). Only the
         # last one, which may say that the run finished, is sent reliably.
@@ -767,7 +778,9 @@ class LearnerNode:
                 return True
         now = time.monotonic()
         pause = self.collection_paused()
-        if pause != self.paused or now - self._control_time >= CONTROL_EVERY_S:
+        since = now - self._control_time
+        renew = self._decoded_since_control >= self._renew_after and since >= CREDIT_RENEW_MIN_S
+        if pause != self.paused or since >= CONTROL_EVERY_S or renew:
             self.paused = pause
             self.publish_control()
         t = self.cfg.transport

@@ -55,13 +55,14 @@ def test_an_actor_without_credit_waits_and_resumes_with_nothing_lost(tmp_path):
         assert actor.waiting_credit and actor.status_fields()["mode"] == WAITING_CREDIT
         steps = actor.actor.env_steps
         assert not actor.poll() and actor.actor.env_steps == steps  # no env step meanwhile
-        # It decodes again: the credits are renewed with every control (every 0.5 s).
+        # It decodes again: credits are renewed every 0.5 s, and early once half of them was
+        # decoded (else a window per 0.5 s would cap the actor: 6 chunks/s here).
         deadline = time.monotonic() + 3.0
         while time.monotonic() < deadline:
             actor.poll()
             node.poll()
             assert queued(node) <= WINDOW
-        assert actor.seq > 3 * WINDOW
+        assert actor.seq > 2 * (WINDOW + 3.0 * WINDOW / 0.5), actor.seq
         actor.close()
         node.drain()
         node.read_ledger()
