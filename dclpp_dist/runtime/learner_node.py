@@ -46,6 +46,7 @@ from dclpp_dist.transport.codec import CodecError
 from dclpp_dist.transport.keys import KeyFormatError, Keys
 from dclpp_dist.transport.messages import (
     Control,
+    Credit,
     SequenceTracker,
     TransitionSpec,
     Weights,
@@ -60,9 +61,15 @@ log = logging.getLogger("dclpp.learner")
 MAX_CHUNKS_PER_POLL = 64
 DRAIN_BYTES_PER_POLL = 16 * 2**20
 """Frames one drain decodes at most [bytes]: 64 chunks of 50 b0 transitions are ~7 MB."""
-CHUNKS_CAPACITY = 256
-"""Received chunks that may wait; `transport.transitions_queue_bytes` bounds their bytes."""
+TRANSITIONS_CAPACITY = 256
+"""Received chunks the learner's subscription queues (`transport.transitions_queue_bytes`
+bounds their bytes); the ingest credits of all actors together stay within it, so Zenoh never
+holds a put back because this queue is full."""
 CONTROL_EVERY_S = 0.5
+CREDIT_RENEW_MIN_S = 0.02
+"""Control goes out early, at most this often [s], once half the granted credit was decoded:
+renewed only every CONTROL_EVERY_S, credits capped a fleet at window x chunk / 0.5 s per
+actor (5,900 t/s for 8 actors of window 8, a third of what the same learner ingested)."""
 RECENT_EPISODES = 100
 LOG_EVERY_UPDATES = 100
 LEDGER_EVERY_S = 1.0
@@ -199,6 +206,10 @@ class LearnerNode:
         if restored:
             log.info("dedup state of %d streams restored from the checkpoint", restored)
         self._frames_sent = 0
+        self._decoded_since_control = 0
+        """Chunks accepted since the last control: half the granted credit renews it early."""
+        self._renew_after = 1
+        """Chunks whose decoding renews the credits early (half of all granted windows)."""
         """Weights and control frames this incarnation sent (their `counter`)."""
         self._counter_lock = threading.Lock()
         """`run/finished` replies take counters on the transport's thread."""
@@ -237,7 +248,7 @@ class LearnerNode:
 
         self._chunks = bus.subscribe(
             self.keys.transitions_all(),
-            capacity=CHUNKS_CAPACITY,
+            capacity=TRANSITIONS_CAPACITY,
             max_bytes=cfg.transport.transitions_queue_bytes,
         )
         self._ingest = (IngestThread if ingest_thread else Inline)(self._chunks, self._decode)
@@ -316,6 +327,7 @@ class LearnerNode:
             )
         self._pending.append(item.td)
         self._pending_rows += item.td.shape[0]
+        self._decoded_since_control += 1
         n = chunk.n_transitions
         self.env_steps += n
         if chunk.policy_epoch == self.epoch:
@@ -401,7 +413,28 @@ class LearnerNode:
             self._frames_sent += 1
             return self._frames_sent - 1
 
-    def _control_frame(self, key: str, run_finished: bool) -> bytes:
+    def credit_window(self, n_actors: int) -> int:
+        """Chunks each of `n_actors` streams may have in flight: `transport.credit_chunks`, or
+        fewer (at least 1) when all their windows together would overflow the receive queue."""
+        fair = TRANSITIONS_CAPACITY // max(1, n_actors)
+        return max(1, min(self.cfg.transport.credit_chunks, fair))
+
+    def credits(self) -> tuple[Credit, ...]:
+        """The ingest credits of the current members' newest streams (see `Control.credits`):
+        the next seq expected of each + the window; a stream not yet received is not listed."""
+        members = self.update_membership()
+        window = self.credit_window(len(members))
+        self._renew_after = max(1, window * len(members) // 2)
+        out = []
+        for ident in sorted(members):
+            newest = self.tracker.newest(ident)
+            if newest is not None:
+                out.append(Credit(ident, newest[0], newest[1] + window))
+        return tuple(out)
+
+    def _control_frame(
+        self, key: str, run_finished: bool, credits: tuple[Credit, ...] | None = None
+    ) -> bytes:
         return encode_control(
             Control(
                 pause=self.paused,
@@ -410,16 +443,18 @@ class LearnerNode:
                 run_finished=run_finished,
                 epoch=self.epoch,
                 counter=self._next_counter(),
+                credits=self.credits() if credits is None else credits,
             ),
             seal=self._seal(key),
         )
 
     def _run_finished_frame(self) -> bytes | None:
         """The answer to `run/finished` (on the transport's thread): a control saying so, sealed
-        for that key with a fresh counter, once the run reached its target; else no answer."""
+        for that key with a fresh counter, once the run reached its target; else no answer. It
+        lists no credits (membership is the training thread's): actors keep their limits."""
         if not self.run_finished:
             return None
-        return self._control_frame(self.keys.run_finished(), run_finished=True)
+        return self._control_frame(self.keys.run_finished(), run_finished=True, credits=())
 
     def publish_weights(self) -> None:
         w = self.learner.policy_weights()
@@ -444,6 +479,7 @@ class LearnerNode:
 
     def publish_control(self, reliable: bool = False) -> None:
         self._control_time = time.monotonic()
+        self._decoded_since_control = 0
         # Latest-value state, republished every CONTROL_EVERY_S: it must never block the learner
         # behind a stalled link to one actor (a reliable put waits for queue space). Only the
         # last one, which may say that the run finished, is sent reliably.
@@ -782,7 +818,9 @@ class LearnerNode:
                 return True
         now = time.monotonic()
         pause = self.collection_paused()
-        if pause != self.paused or now - self._control_time >= CONTROL_EVERY_S:
+        since = now - self._control_time
+        renew = self._decoded_since_control >= self._renew_after and since >= CREDIT_RENEW_MIN_S
+        if pause != self.paused or since >= CONTROL_EVERY_S or renew:
             self.paused = pause
             self.publish_control()
         t = self.cfg.transport
