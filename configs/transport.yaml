@@ -9,6 +9,7 @@ transport:
   wait_before_close_ms: 20000   # > Zenoh's 10 s lease; also how long a put can hold an actor after a partition
   learner_silent_s: 2.0         # actors wait while no control came from the learner for this long
   status_every_s: 1.0
+  linger_s: 60.0         # a finished learner stays this long at most, until every actor heard the end
   credit_chunks: 8       # chunks an actor may have in flight beyond what the learner decoded
   ingest_thread: false   # true: decode chunks on a thread of their own (slower under the GIL here)
   transitions_queue_bytes: 67108864   # received chunks waiting for the learner (64 MiB); full: actors wait
