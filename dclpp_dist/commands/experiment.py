@@ -101,6 +101,49 @@ def register(subparsers) -> None:
     parser.add_argument("--device", default=None, help="learner device passed to train")
     parser.add_argument("--dry-run", action="store_true", help="print the plan and stop")
     parser.add_argument("--json", action="store_true", help="print a JSON summary last on stdout")
+    parser.add_argument(
+        "--skip-training",
+        action="store_true",
+        help="only evaluate and report the runs as they are (the Slurm report job)",
+    )
+    slurm = parser.add_argument_group("Slurm (--launcher slurm; docs/cluster.md)")
+    slurm.add_argument(
+        "--launcher",
+        choices=("local", "slurm"),
+        default="local",
+        help="local: train here (default); slurm: submit one array job of trainings and a "
+        "report job after it, with sbatch",
+    )
+    slurm.add_argument("--partition", default=None, help="sbatch --partition")
+    slurm.add_argument("--time", default=None, help="time limit of each run, e.g. 1-00:00:00")
+    slurm.add_argument(
+        "--cpus-per-run",
+        type=positive_int,
+        default=None,
+        metavar="K",
+        help="CPUs of each array task (default: actors + 1)",
+    )
+    slurm.add_argument(
+        "--gpus-per-run",
+        type=int,
+        default=0,
+        metavar="G",
+        help="GPUs of each array task (--gres=gpu:G; the learner then runs on cuda)",
+    )
+    slurm.add_argument(
+        "--sbatch-arg",
+        action="append",
+        default=[],
+        metavar="OPT",
+        help="one more sbatch option for every job, e.g. --sbatch-arg=--account=proj (repeatable)",
+    )
+    slurm.add_argument(
+        "--signal-lead",
+        type=positive_int,
+        default=None,
+        metavar="S",
+        help="SIGTERM this many seconds before --time, for the last checkpoint (default 300)",
+    )
     add_config_flags(parser)
     parser.set_defaults(handler=run)
 
@@ -121,6 +164,8 @@ def run(args: argparse.Namespace) -> int:
         config_files=tuple(args.config),
         device=args.device,
     )
+    if args.launcher == "slurm":
+        return _submit(args, grid, args.actors or cfg.run.actors)
     if args.dry_run:
         actions = plan(grid, args.root)
         for a in actions:
@@ -153,7 +198,14 @@ def run(args: argparse.Namespace) -> int:
         sys.stderr.write(line + "\n")
         sys.stderr.flush()
 
-    summary = run_grid(grid, args.root, parallel=args.parallel, workers=args.workers, say=say)
+    summary = run_grid(
+        grid,
+        args.root,
+        parallel=args.parallel,
+        workers=args.workers,
+        say=say,
+        train=not args.skip_training,
+    )
     if args.json:
         print_json(summary)
     if summary["failed"]:
@@ -162,4 +214,27 @@ def run(args: argparse.Namespace) -> int:
             f"{', '.join(summary['failed'])} (see their train.log); run the "
             "experiment again to resume them"
         )
+    return 0
+
+
+def _submit(args: argparse.Namespace, grid, actors: int) -> int:
+    """`--launcher slurm`: write the scripts under ROOT/slurm, submit them (or print them)."""
+    from dclpp_dist.evaluation.slurm_scripts import DEFAULT_SIGNAL_LEAD_S, SlurmOptions
+    from dclpp_dist.evaluation.slurm_submit import submit_grid
+
+    if args.gpus_per_run < 0:
+        raise UserError(f"--gpus-per-run must be >= 0 (got {args.gpus_per_run})")
+    opts = SlurmOptions(
+        partition=args.partition,
+        time=args.time,
+        cpus_per_run=args.cpus_per_run,
+        gpus_per_run=args.gpus_per_run,
+        sbatch_args=tuple(args.sbatch_arg),
+        signal_lead_s=args.signal_lead or DEFAULT_SIGNAL_LEAD_S,
+        parallel=args.parallel if args.parallel > 1 else None,
+        eval_workers=args.workers,
+    )
+    summary = submit_grid(grid, args.root, opts, actors, dry_run=args.dry_run, say=print)
+    if args.json:
+        print_json(summary)
     return 0

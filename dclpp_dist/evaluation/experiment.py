@@ -105,8 +105,18 @@ def plan(grid: Grid, root: str | Path) -> list[Action]:
     return [*trainings, *evaluations, report]
 
 
-def train_command(action: Action, grid: Grid, port: int, python: str = sys.executable) -> list[str]:
-    """The `train` subprocess command line of a train or resume action."""
+def train_command(
+    action: Action,
+    grid: Grid,
+    port: int | None,
+    python: str = sys.executable,
+    auto_resume: bool = False,
+) -> list[str]:
+    """The `train` subprocess command line of a train or resume action.
+
+    `auto_resume` (a Slurm task, which may be requeued): `--auto-resume --run-dir` whatever the
+    run directory holds now. `port` None: no `--listen` (the caller appends it).
+    """
     if action.kind not in ("train", "resume"):
         raise ValueError(f"{action.kind} is not a training action")
     cmd = [python, "-m", "dclpp_dist", "train", "--variant", action.variant]
@@ -115,18 +125,15 @@ def train_command(action: Action, grid: Grid, port: int, python: str = sys.execu
     # The grid's own settings come last so that they win over a user's --set.
     for text in (*grid.overrides, f"run.seed={action.seed}"):
         cmd += ["--set", text]
-    if action.kind == "resume":
+    if auto_resume:
+        cmd += ["--auto-resume", "--run-dir", str(action.run_dir)]
+    elif action.kind == "resume":
         cmd += ["--resume", str(action.run_dir)]
     else:
         cmd += ["--run-dir", str(action.run_dir)]
-    cmd += [
-        "--run-id",
-        action.run_id,
-        "--env-steps",
-        str(grid.env_steps),
-        "--listen",
-        f"tcp/127.0.0.1:{port}",
-    ]
+    cmd += ["--run-id", action.run_id, "--env-steps", str(grid.env_steps)]
+    if port is not None:
+        cmd += ["--listen", f"tcp/127.0.0.1:{port}"]
     if grid.actors:
         cmd += ["--actors", str(grid.actors)]
     if grid.device:
@@ -215,8 +222,13 @@ def run_grid(
     workers: int | None = None,
     say: Callable[[str], None] = print,
     should_stop: Callable[[], bool] = lambda: False,
+    train: bool = True,
 ) -> dict:
-    """Train, evaluate and report the grid under `root`; returns a summary dict."""
+    """Train, evaluate and report the grid under `root`; returns a summary dict.
+
+    `train` False (`--skip-training`, the Slurm report job): evaluate and report the runs as
+    they are, unfinished ones included.
+    """
     from dclpp_dist.evaluation.evaluate import evaluate_run
     from dclpp_dist.evaluation.report import make_report
     from dclpp_dist.runtime.run_log import read_run_log
@@ -225,7 +237,9 @@ def run_grid(
     for a in actions:
         if a.kind == "skip":
             say(f"[experiment] skip {a.run_id}: {a.reason}")
-    codes = run_trainings(actions, grid, parallel, should_stop, say)
+        elif a.kind == "resume" and not train:
+            say(f"[experiment] {a.run_id} is not finished: {a.reason}")
+    codes = run_trainings(actions, grid, parallel, should_stop, say) if train else {}
     failed = sorted(str(d) for d, c in codes.items() if c != 0)
     evaluated: list[Path] = []
     stopped_early: list[Path] = []

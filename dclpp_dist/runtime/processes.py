@@ -210,6 +210,7 @@ def learner_main(
             updates=learner.updates,
             wall_time_s=round(node.wall_time_s, 1),
             reason=node.failed,
+            stopped_by=stop.signal_name or ("finished" if node.finished else "error"),
         )
     stop.ignore_from_now()
     print(progress_line(node, started), file=sys.stderr, flush=True)

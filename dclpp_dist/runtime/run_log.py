@@ -3,7 +3,9 @@
 One JSON object per line: a "start" event when a session begins, then "stop" when it ends, or
 "failed" when `run.stop_on_nonfinite` stopped it (its `reason` is the one line the user saw:
 `training stopped: non-finite ... after N updates; last good checkpoint: ...`). Each carries the
-env steps and updates at that moment, the commit, host and machine. A line that does not parse (a
+env steps and updates at that moment, the commit, host and machine; a "stop" its `stopped_by`
+(the signal's name, or "finished"); inside a Slurm job every event has a `slurm` object (job,
+array task, node, restart count: `runtime.slurm_env`). A line that does not parse (a
 session killed mid-write) is skipped, not fatal: the log is a record, not a control file.
 """
 

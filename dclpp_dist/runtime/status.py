@@ -12,6 +12,9 @@ a tag of the run's secret or the sender's Ed25519 key over the run id, the statu
 canonical JSON of every other field (`codec.sealed_message` under STATUS_DOMAIN), so a status
 is valid on its own key of its own run only. `status_seq` counts a process's statuses, so a
 receiver can refuse an older one sent again. Readers without credentials ignore both fields.
+
+Inside a Slurm job step a status carries `slurm_node` and `slurm_job` too (the node's name, which
+`host` does not give where several "nodes" share a host, and the job or `<array>_<task>` id).
 """
 
 from __future__ import annotations
@@ -83,6 +86,8 @@ class StatusPublisherState:
     pid: int = field(default_factory=os.getpid)
     sent: int = 0
     """Statuses made so far (the next one's `status_seq`)."""
+    slurm: dict[str, str] = field(default_factory=lambda: slurm_status_fields(os.environ))
+    """`slurm_node`, `slurm_job` inside a Slurm job step, else empty."""
 
     def message(self, **fields: Any) -> dict[str, Any]:
         """A complete status object: the common fields plus this role's `fields`."""
@@ -100,8 +105,17 @@ class StatusPublisherState:
             "pid": self.pid,
             "time": time.time(),
             "uptime_s": time.monotonic() - self.started_monotonic,
+            **self.slurm,
             **fields,
         }
+
+
+def slurm_status_fields(environ) -> dict[str, str]:
+    """`slurm_node` and `slurm_job` of this process inside a Slurm job, else {}."""
+    from dclpp_dist.runtime.slurm_env import slurm_ids
+
+    ids = slurm_ids(environ)
+    return {f"slurm_{k}": str(ids[k]) for k in ("node", "job") if ids.get(k)}
 
 
 STATUS_DOMAIN = b"dclpp-status-1\0"
@@ -226,6 +240,8 @@ COMMON_RULES: dict[str, Callable[[Any], bool]] = {
     "time": _number(),
     "uptime_s": _number(0.0),
     "status_seq": _COUNT,
+    "slurm_node": _text(255),
+    "slurm_job": _text(64),
 }
 FIELD_RULES: dict[str, dict[str, Callable[[Any], bool]]] = {
     "actor": {
@@ -324,7 +340,9 @@ def format_table(messages: dict[str, dict[str, Any]], now: float | None = None) 
     actors = sorted((m for m in messages.values() if m["role"] == "actor"), key=lambda m: m["id"])
     for m in learners:
         lines.append(
-            f"learner {m['host']}:{m['pid']}  updates {m['updates']} ({m['updates_per_s']:.1f}/s)  "
+            f"learner {m['host']}:{m['pid']}"
+            + (f" (node {m['slurm_node']})" if m.get("slurm_node") else "")
+            + f"  updates {m['updates']} ({m['updates_per_s']:.1f}/s)  "
             f"env_steps {m['env_steps']} ({m['transitions_per_s']:.1f}/s)  replay {m['replay_size']}"
             f"  version {m['policy_version']}  actors_alive {m['actors_alive']}  "
             f"utd {m['utd_ratio']:.2f}  lag {m['policy_lag_mean']:.1f}  "
@@ -333,7 +351,7 @@ def format_table(messages: dict[str, dict[str, Any]], now: float | None = None) 
         )
     if not learners:
         lines.append("learner: not seen")
-    header = (
+    header: tuple[str, ...] = (
         "actor",
         "host",
         "pid",
@@ -345,11 +363,15 @@ def format_table(messages: dict[str, dict[str, Any]], now: float | None = None) 
         "sent",
         "age_s",
     )
-    widths = (5, 14, 7, 6, 9, 8, 8, 7, 9, 5)
+    widths: tuple[int, ...] = (5, 14, 7, 6, 9, 8, 8, 7, 9, 5)
+    # Inside Slurm several "nodes" can share a host name: show the node where there is one.
+    nodes = any(m.get("slurm_node") for m in actors)
+    if nodes:
+        header, widths = (*header[:2], "node", *header[2:]), (*widths[:2], 10, *widths[2:])
     lines.append("  ".join(h.rjust(w) for h, w in zip(header, widths)))
     total_steps = total_rate = total_eps = 0.0
     for m in actors:
-        row = (
+        row: tuple[Any, ...] = (
             m["id"],
             m["host"],
             m["pid"],
@@ -361,6 +383,8 @@ def format_table(messages: dict[str, dict[str, Any]], now: float | None = None) 
             m["transitions_sent"],
             now - m["time"],
         )
+        if nodes:
+            row = (*row[:2], m.get("slurm_node", "-"), *row[2:])
         lines.append("  ".join(_fmt(v, w) for v, w in zip(row, widths)))
         total_steps += m["env_steps"]
         total_rate += m["env_steps_per_s"]

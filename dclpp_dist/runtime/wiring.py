@@ -107,11 +107,13 @@ RUN_LOG = "run_log.jsonl"
 
 
 def append_run_log(run_dir: Path, event: str, **fields) -> None:
-    """Append one session event (start, stop, failed) to `<run_dir>/run_log.jsonl`."""
+    """Append one session event (start, stop, failed) to `<run_dir>/run_log.jsonl`; inside a
+    Slurm job it carries the job, array task, node and restart count (`slurm_env.slurm_ids`)."""
     import datetime
     import platform
 
     from dclpp_dist import __version__
+    from dclpp_dist.runtime.slurm_env import slurm_ids
 
     record = {
         "event": event,
@@ -123,6 +125,9 @@ def append_run_log(run_dir: Path, event: str, **fields) -> None:
         "argv": sys.argv[1:],
         **fields,
     }
+    slurm = slurm_ids()
+    if slurm:
+        record["slurm"] = slurm
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     with open(run_dir / RUN_LOG, "a", encoding="utf-8") as f:
