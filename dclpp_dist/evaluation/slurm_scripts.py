@@ -169,13 +169,21 @@ step() {  # LOG CMD...: CMD in the background, so that the trap runs at once; it
 requeue() {  # this array task only: requeueing $SLURM_JOB_ID would requeue the whole array
     local state
     state=$(scontrol show job -o "$TASK" 2>/dev/null | grep -o 'JobState=[A-Z_]*' | head -n 1)
-    if [ "$state" = JobState=CANCELLED ]; then  # scancel: the user's stop, not a preemption
-        say "cancelled: stopped at a checkpoint, not requeued (run the experiment again to resume)"
-        exit 143
-    fi
+    # RUNNING: --signal's lead before the time limit (or a plain `kill`), so requeue it here.
+    # PENDING/REQUEUE*: a preemption or `scontrol requeue`, which Slurm requeues itself.
+    # COMPLETING/CANCELLED: `scancel`, the user's stop: not requeued.
+    case "$state" in
+        JobState=RUNNING) ;;
+        JobState=PENDING | JobState=REQUEUE*)
+            say "stopped at a checkpoint; Slurm requeued the task ($state): it resumes from there"
+            exit 0 ;;
+        *)
+            say "stopped at a checkpoint ($state, e.g. scancel): not requeued (run the experiment again to resume)"
+            exit 143 ;;
+    esac
     say "not finished: requeueing array task $TASK (it resumes from its checkpoint)"
     scontrol requeue "$TASK" && exit 0
-    say "scontrol requeue $TASK refused (Slurm requeues a preempted task itself; otherwise run the experiment again)"
+    say "scontrol requeue $TASK refused: run the experiment again to resume"
     exit 75
 }
 
@@ -184,6 +192,7 @@ say "started"
 if finished; then
     say "trained already ($ENV_STEPS env steps)"
 else
+    [ "$stopping" = 0 ] || requeue  # the signal came before the training started
     PORT=$("$PY" -c 'import socket; s = socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])')
     say "train --auto-resume, learner on tcp/127.0.0.1:$PORT (output in $RUN_DIR/train.log)"
     rc=0

@@ -20,7 +20,8 @@
 #
 # Preemption: SIGTERM (a preemption, or --signal's lead before --time) stops the learner at a
 # checkpoint with its replay, the actors stop, and an unfinished run requeues this job; the
-# requeued job resumes with `--auto-resume`. `scancel` stops it the same way without requeueing.
+# requeued job resumes with `--auto-resume` (a preemption is requeued by Slurm itself). `scancel`
+# stops it the same way without requeueing.
 #SBATCH --job-name=dclpp-multinode
 #SBATCH --nodes=2
 #SBATCH --ntasks-per-node=1
@@ -88,7 +89,9 @@ actors=
 say "actors exited $arc"
 if [ "$stopping" = 1 ]; then
     state=$(scontrol show job -o "$SLURM_JOB_ID" 2>/dev/null | grep -o 'JobState=[A-Z_]*' | head -n 1)
-    if [ "$state" != JobState=CANCELLED ] && ! "$PY" - "$RUN_DIR" <<'PYEOF'
+    # RUNNING: --signal's lead before the time limit; a preemption or `scontrol requeue` is
+    # requeued by Slurm itself (PENDING), and `scancel` (COMPLETING, CANCELLED) is not requeued.
+    if [ "$state" = JobState=RUNNING ] && ! "$PY" - "$RUN_DIR" <<'PYEOF'
 import json, sys
 from pathlib import Path
 events = [json.loads(l) for l in (Path(sys.argv[1]) / "run_log.jsonl").read_text().splitlines() if l.strip()]
