@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import os
 import re
 import shutil
@@ -14,6 +15,7 @@ import pytest
 REPO = Path(__file__).resolve().parent.parent
 
 
+@functools.cache
 def slurm_unreachable() -> str:
     """Why no Slurm cluster answers here ("" when one does)."""
     if shutil.which("sbatch") is None or shutil.which("scontrol") is None:
@@ -28,7 +30,8 @@ def slurm_unreachable() -> str:
     except subprocess.TimeoutExpired:
         return "sinfo did not answer in 15 s"
     if proc.returncode != 0:
-        return f"sinfo failed: {proc.stderr.strip()[:200]} (is SLURM_CONF set?)"
+        last = (proc.stderr.strip().splitlines() or ["no output"])[-1]
+        return f"sinfo failed ({last[:160]}); is SLURM_CONF set? (.ci/slurm_setup.sh start DIR)"
     nodes = set(proc.stdout.split())
     if len(nodes) < 2:
         return f"the slurm tests need 2 nodes up, sinfo shows {sorted(nodes) or 'none'}"

@@ -167,20 +167,21 @@ step() {  # LOG CMD...: CMD in the background, so that the trap runs at once; it
     return "$rc"
 }
 requeue() {  # this array task only: requeueing $SLURM_JOB_ID would requeue the whole array
-    local state
-    state=$(scontrol show job -o "$TASK" 2>/dev/null | grep -o 'JobState=[A-Z_]*' | head -n 1)
-    # RUNNING: --signal's lead before the time limit (or a plain `kill`), so requeue it here.
-    # PENDING/REQUEUE*: a preemption or `scontrol requeue`, which Slurm requeues itself.
-    # COMPLETING/CANCELLED: `scancel`, the user's stop: not requeued.
-    case "$state" in
-        JobState=RUNNING) ;;
-        JobState=PENDING | JobState=REQUEUE*)
-            say "stopped at a checkpoint; Slurm requeued the task ($state): it resumes from there"
-            exit 0 ;;
-        *)
-            say "stopped at a checkpoint ($state, e.g. scancel): not requeued (run the experiment again to resume)"
-            exit 143 ;;
-    esac
+    local info state restarts
+    info=$(scontrol show job -o "$TASK" 2>/dev/null)
+    state=$(grep -o 'JobState=[A-Z_]*' <<<"$info" | head -n 1)
+    restarts=$(grep -o 'Restarts=[0-9]*' <<<"$info" | head -n 1 | cut -d= -f2)
+    # Restarts already past this session's count: a preemption or `scontrol requeue`, which
+    # Slurm requeues itself. RUNNING: --signal's lead before the time limit, requeued here.
+    # Anything else (COMPLETING, CANCELLED): `scancel`, the user's stop, not requeued.
+    if [ "${restarts:-0}" -gt "${SLURM_RESTART_COUNT:-0}" ]; then
+        say "stopped at a checkpoint; Slurm requeued the task: it resumes from there"
+        exit 0
+    fi
+    if [ "$state" != JobState=RUNNING ]; then
+        say "stopped at a checkpoint (${state:-JobState=?}, e.g. scancel): not requeued (run the experiment again to resume)"
+        exit 143
+    fi
     say "not finished: requeueing array task $TASK (it resumes from its checkpoint)"
     scontrol requeue "$TASK" && exit 0
     say "scontrol requeue $TASK refused: run the experiment again to resume"

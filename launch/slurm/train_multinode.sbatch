@@ -88,9 +88,13 @@ wait_for "$actors" || arc=$?
 actors=
 say "actors exited $arc"
 if [ "$stopping" = 1 ]; then
-    state=$(scontrol show job -o "$SLURM_JOB_ID" 2>/dev/null | grep -o 'JobState=[A-Z_]*' | head -n 1)
-    # RUNNING: --signal's lead before the time limit; a preemption or `scontrol requeue` is
-    # requeued by Slurm itself (PENDING), and `scancel` (COMPLETING, CANCELLED) is not requeued.
+    info=$(scontrol show job -o "$SLURM_JOB_ID" 2>/dev/null)
+    state=$(grep -o 'JobState=[A-Z_]*' <<<"$info" | head -n 1)
+    restarts=$(grep -o 'Restarts=[0-9]*' <<<"$info" | head -n 1 | cut -d= -f2)
+    # RUNNING with Restarts unchanged: --signal's lead before the time limit, requeued here. A
+    # preemption or `scontrol requeue` (Restarts already counted) is requeued by Slurm itself;
+    # `scancel` (COMPLETING, Restarts unchanged) is not requeued.
+    [ "${restarts:-0}" -gt "${SLURM_RESTART_COUNT:-0}" ] && state=requeued-by-slurm
     if [ "$state" = JobState=RUNNING ] && ! "$PY" - "$RUN_DIR" <<'PYEOF'
 import json, sys
 from pathlib import Path

@@ -71,7 +71,7 @@ def test_array_script_one_task_per_run_with_requeue_and_signal(tmp_path):
     assert "--auto-resume" in text and "--device cuda" in text and "PY=/py" in text
     # Its own array task, never the whole array.
     assert 'TASK="${SLURM_ARRAY_JOB_ID}_${SLURM_ARRAY_TASK_ID}"' in text
-    assert 'scontrol requeue "$TASK"' in text and "JobState=RUNNING)" in text
+    assert 'scontrol requeue "$TASK"' in text and "JobState=RUNNING" in text
 
 
 def test_array_script_is_valid_bash(tmp_path):
