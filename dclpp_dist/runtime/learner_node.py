@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import collections
 import logging
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -26,8 +27,9 @@ import torch
 from tensordict import TensorDict
 
 from dclpp_dist.config import STATE_DIM, VARIANT_CHANNELS, Config
-from dclpp_dist.learning.checkpoint import save_checkpoint
 from dclpp_dist.learning.replay import drain_prefetch
+from dclpp_dist.learning.snapshot import save_snapshot
+from dclpp_dist.runtime.identity import AUTO_ID_LOW
 from dclpp_dist.runtime.ingest import Ingested, IngestThread, Inline
 from dclpp_dist.runtime.progress import Start, log_run_scalars
 from dclpp_dist.runtime.status import (
@@ -66,6 +68,8 @@ RUN_SCALARS_EVERY_S = 10.0
 """Period of the status figures in the scalar logger (`run/*`) [s]."""
 MAX_VOUCHED = 65_536
 """Actor ids remembered as spoken for by an authenticated status (oldest forgotten first)."""
+MAX_UNREPLACED = 4_096
+"""Departed drawn ids remembered until a new drawn id replaces one (oldest forgotten first)."""
 
 
 def next_epoch(previous: int) -> int:
@@ -132,6 +136,7 @@ class LearnerNode:
         scalar_logger=None,
         collect_only: bool = False,
         ingest_thread: bool = False,
+        epoch: int | None = None,
     ):
         self.cfg = cfg
         # Benchmarks only (`bench scaling`): insert but never update nor pause collection.
@@ -173,8 +178,9 @@ class LearnerNode:
         self._started = time.monotonic()
         self.start_counts = Start(env_steps=self.env_steps, updates=learner.updates)
         """Counters at this incarnation's start: its rates and ETAs count only its own work."""
-        self.epoch = next_epoch(int(c.get("learner_epoch", -1)))
-        """This incarnation's weights lineage (see `Weights.epoch`)."""
+        self.epoch = epoch if epoch is not None else next_epoch(int(c.get("learner_epoch", -1)))
+        """This incarnation's weights lineage (see `Weights.epoch`): `lineage.take_epoch`'s,
+        recorded in the run directory; else (benchmarks, tests) above the counters' one."""
         self.warm_start_done = bool(c.get("warm_start_done", False)) or (
             self.episodes >= cfg.run.warmup_episodes
         )
@@ -187,11 +193,19 @@ class LearnerNode:
             log.info("dedup state of %d streams restored from the checkpoint", restored)
         self._frames_sent = 0
         """Weights and control frames this incarnation sent (their `counter`)."""
+        self._counter_lock = threading.Lock()
+        """`run/finished` replies take counters on the transport's thread."""
+        self._known_actors: set[int] = set()
+        """Every actor id that was a member in this incarnation (who the linger waits for)."""
+        self._told_finished: set[int] = set()
+        """Actor ids whose status said they heard that the run finished."""
         self._vouched: collections.OrderedDict[int, None] = collections.OrderedDict()
         """Actor ids an authenticated status spoke for (membership needs one, with credentials)."""
         self._members: set[int] = set()
         self._members_generation: int | None = None
         self._departed: set[int] = set()
+        self._unreplaced: collections.OrderedDict[int, None] = collections.OrderedDict()
+        """Drawn ids that left the run and no new drawn id has replaced yet, oldest first."""
         self._other_learners: set[Any] = set()
         """Epochs of other learners heard publishing status in this run (warned once each)."""
         self.recent_outcomes: collections.deque = collections.deque(maxlen=RECENT_EPISODES)
@@ -222,9 +236,12 @@ class LearnerNode:
         self._backlog: Ingested | None = None
         """A received chunk held back by the rate limiter (inserted once the learner catches up)."""
         self._serving = bus.serve(self.keys.weights_latest(), lambda: self._latest_weights_frame)
+        self._serving_finished = bus.serve(self.keys.run_finished(), self._run_finished_frame)
         self._alive = bus.watch_alive(self.keys.alive_all())
         self._statuses = bus.subscribe(self.keys.status_all(), capacity=4096, newest_only=True)
-        self._token = bus.declare_alive(self.keys.alive("learner", 0))
+        # The epoch rides on the token: actors follow the live learner's lineage, whatever
+        # its number (`ActorNode.live_epochs`).
+        self._token = bus.declare_alive(self.keys.learner_alive(self.epoch))
         self.publish_weights()
 
     # ---- inputs ------------------------------------------------------------------------------
@@ -354,8 +371,29 @@ class LearnerNode:
         return None if self.credentials is None else self.credentials.seal(self.keys.run_id, key)
 
     def _next_counter(self) -> int:
-        self._frames_sent += 1
-        return self._frames_sent - 1
+        with self._counter_lock:
+            self._frames_sent += 1
+            return self._frames_sent - 1
+
+    def _control_frame(self, key: str, run_finished: bool) -> bytes:
+        return encode_control(
+            Control(
+                pause=self.paused,
+                learner_updates=self.learner.updates,
+                learner_inserts=self.env_steps,
+                run_finished=run_finished,
+                epoch=self.epoch,
+                counter=self._next_counter(),
+            ),
+            seal=self._seal(key),
+        )
+
+    def _run_finished_frame(self) -> bytes | None:
+        """The answer to `run/finished` (on the transport's thread): a control saying so, sealed
+        for that key with a fresh counter, once the run reached its target; else no answer."""
+        if not self.run_finished:
+            return None
+        return self._control_frame(self.keys.run_finished(), run_finished=True)
 
     def publish_weights(self) -> None:
         w = self.learner.policy_weights()
@@ -384,20 +422,7 @@ class LearnerNode:
         # behind a stalled link to one actor (a reliable put waits for queue space). Only the
         # last one, which may say that the run finished, is sent reliably.
         put = self.bus.put if reliable else self.bus.put_latest
-        put(
-            self.keys.control(),
-            encode_control(
-                Control(
-                    pause=self.paused,
-                    learner_updates=self.learner.updates,
-                    learner_inserts=self.env_steps,
-                    run_finished=self.run_finished,
-                    epoch=self.epoch,
-                    counter=self._next_counter(),
-                ),
-                seal=self._seal(self.keys.control()),
-            ),
-        )
+        put(self.keys.control(), self._control_frame(self.keys.control(), self.run_finished))
 
     @property
     def run_finished(self) -> bool:
@@ -411,7 +436,8 @@ class LearnerNode:
         return self.finished and self.failed is None
 
     def update_membership(self) -> set[int]:
-        """Ids of the actors alive now; an id that left and came back counts as a restart.
+        """Ids of the actors alive now; an id that left and came back counts as a restart, and
+        so does a new drawn id (>= `AUTO_ID_LOW`) while a drawn id that left is unreplaced.
 
         The set is kept from liveliness events: keys are re-read only after one.
         """
@@ -428,14 +454,27 @@ class LearnerNode:
             if role == "actor" and (self.credentials is None or ident in self._vouched):
                 members.add(ident)
         now = time.monotonic()
-        for ident in members - self._members:
+        self._known_actors |= members
+        for ident in sorted(members - self._members):
             self.ledger.on_return(ident)
             if ident in self._departed:
                 self.actor_restarts += 1
                 self._departed.discard(ident)
+                self._unreplaced.pop(ident, None)
                 log.info("actor %d is back (restart #%d)", ident, self.actor_restarts)
+            elif ident >= AUTO_ID_LOW and self._unreplaced:
+                # A restarted drawn-id process (compose's restart policy) draws a new id.
+                gone, _ = self._unreplaced.popitem(last=False)
+                self.actor_restarts += 1
+                log.info(
+                    "actor %d replaced actor %d (restart #%d)", ident, gone, self.actor_restarts
+                )
         for ident in self._members - members:
             self._departed.add(ident)
+            if ident >= AUTO_ID_LOW:
+                self._unreplaced[ident] = None
+                while len(self._unreplaced) > MAX_UNREPLACED:
+                    self._unreplaced.popitem(last=False)
             self.ledger.on_departure(ident, now)
             if self.finished or self.ending:
                 log.info("actor %d left the run (the run is ending)", ident)
@@ -528,6 +567,8 @@ class LearnerNode:
         if not taken:
             self._reject("replayed", key)
             return
+        if m.get("run_finished") is True and self.run_finished:
+            self._told_finished.add(ident)
         if self.credentials is not None and ident not in self._vouched:
             self._vouched[ident] = None
             while len(self._vouched) > MAX_VOUCHED:
@@ -676,7 +717,8 @@ class LearnerNode:
             return None  # never save the broken state: the last good checkpoint stays newest
         weights = self.learner.policy_weights()
         health = self.learner.health()
-        path = save_checkpoint(
+        # The replay's rows are made durable first; the checkpoint records their state.
+        path = save_snapshot(
             self.run_dir,
             self.nominal_step(final),
             {
@@ -690,13 +732,9 @@ class LearnerNode:
                 "learner": self.learner.state_dict(),
                 "health": health,
             },
+            self.replay,
         )
         write_health(path, health)
-        # The replay snapshot follows the checkpoint: a resume restores both to about this point.
-        from dclpp_dist.learning.replay import save_replay
-
-        if len(self.replay):
-            save_replay(self.replay, self.run_dir / "replay")
         log.info("checkpoint %s", path)
         return path
 
@@ -746,15 +784,77 @@ class LearnerNode:
 
     def close(self, final_checkpoint: bool = True) -> Path | None:
         """Final checkpoint (none after a non-finite stop) and status, then withdraw."""
+        try:
+            return self.finish(final_checkpoint)
+        finally:
+            self.withdraw()
+
+    def finish(self, final_checkpoint: bool = True) -> Path | None:
+        """Final checkpoint (none after a non-finite stop), then the final control and status,
+        sent reliably; the node stays on the bus (`linger`, then `withdraw`)."""
         if final_checkpoint and self.failed is None and self._check_finite():
             final_checkpoint = False
         path = self.checkpoint(final=True) if final_checkpoint and self.failed is None else None
         self.paused = True
-        try:
-            self.publish_control(reliable=True)
-            self.publish_status(reliable=True)
-        finally:
-            self._ingest.close()
-            for h in (self._chunks, self._statuses, self._serving, self._alive, self._token):
-                h.close()
+        self.publish_control(reliable=True)
+        self.publish_status(reliable=True)
         return path
+
+    def awaiting_finish(self) -> set[int]:
+        """Actors of this incarnation that have not yet said they heard the run finished."""
+        return self._known_actors - self._told_finished
+
+    def linger(self, linger_s: float, should_stop=lambda: False, sleep_s: float = 0.05) -> None:
+        """After a finished run, stay up to `linger_s` repeating the final control (and answering
+        `run/finished`) until every actor this incarnation knew said it heard it. An actor that
+        was partitioned, reconnecting or restarting at the end hears it on its return; one that
+        never returns costs the full `linger_s`, no more."""
+        if not self.run_finished or linger_s <= 0:
+            return
+        started = time.monotonic()
+        self.update_membership()
+        self.read_ledger()
+        waiting = self.awaiting_finish()
+        if waiting:
+            log.info(
+                "run finished; staying up to %.0f s until actor(s) %s say they heard it",
+                linger_s,
+                _ids(waiting),
+            )
+        while waiting and not should_stop() and time.monotonic() - started < linger_s:
+            now = time.monotonic()
+            if now - self._control_time >= CONTROL_EVERY_S:
+                self.publish_control()  # latest-value: never blocks on a partitioned actor
+            if now - self._status_time >= self.cfg.transport.status_every_s:
+                self.publish_status()
+            if now - self._ledger_time >= LEDGER_EVERY_S / 4:
+                self._ledger_time = now
+                self.update_membership()
+                self.read_ledger()
+            waiting = self.awaiting_finish()
+            time.sleep(sleep_s)
+        if waiting:
+            log.warning(
+                "stopped waiting after %.0f s: actor(s) %s never said they heard the run "
+                "finished (gone, or still cut off)",
+                time.monotonic() - started,
+                _ids(waiting),
+            )
+
+    def withdraw(self) -> None:
+        """Leave the bus: subscriptions, queryables, the liveliness token."""
+        self._ingest.close()
+        for h in (
+            self._chunks,
+            self._statuses,
+            self._serving,
+            self._serving_finished,
+            self._alive,
+            self._token,
+        ):
+            h.close()
+
+
+def _ids(idents: set[int], most: int = 8) -> str:
+    shown = ", ".join(str(i) for i in sorted(idents)[:most])
+    return shown + (f" and {len(idents) - most} more" if len(idents) > most else "")

@@ -140,13 +140,53 @@ def learner_main(
     `local_actors`: actor processes on this machine, each left a core by the default threads.
     """
     stop = StopFlag().install()  # first: a signal during the imports below must not kill us
-    from dclpp_dist.runtime.learner_node import LearnerNode
-    from dclpp_dist.runtime.resume import restore_learner
-    from dclpp_dist.runtime.serial import progress_line
+    from dclpp_dist.errors import UserError
+    from dclpp_dist.runtime.run_lock import lock_run_dir
 
     wiring.setup_logging(log_level)
     cfg = config_from_dict(cfg_dict)
     run_dir_p = Path(run_dir)
+    try:
+        # Before anything in the run directory is touched: one learner per run directory.
+        run_lock = lock_run_dir(run_dir_p)
+    except UserError as exc:
+        print(f"dclpp-dist: error: {exc}", file=sys.stderr, flush=True)
+        return 2
+    try:
+        return _learn(
+            cfg,
+            run_dir_p,
+            endpoints,
+            stop,
+            resume=resume,
+            secret=secret,
+            credentials=credentials,
+            progress_every_s=progress_every_s,
+            collect_only=collect_only,
+            local_actors=local_actors,
+        )
+    finally:
+        run_lock.release()
+
+
+def _learn(
+    cfg: Config,
+    run_dir_p: Path,
+    endpoints: Endpoints,
+    stop,
+    *,
+    resume: bool,
+    secret: bytes | None,
+    credentials,
+    progress_every_s: float,
+    collect_only: bool,
+    local_actors: int,
+) -> int:
+    from dclpp_dist.runtime.learner_node import LearnerNode
+    from dclpp_dist.runtime.lineage import take_epoch
+    from dclpp_dist.runtime.resume import restore_learner
+    from dclpp_dist.runtime.serial import progress_line
+
     wiring.write_run_config(cfg, run_dir_p)
     import torch
 
@@ -155,6 +195,8 @@ def learner_main(
     learner = wiring.make_learner(cfg)
     replay = wiring.make_replay(cfg, run_dir_p)
     counters = restore_learner(run_dir_p, cfg, learner, replay) if resume else None
+    # Recorded before anything is published: the next incarnation starts above it.
+    epoch = take_epoch(run_dir_p, (counters or {}).get("learner_epoch"))
     bus = open_bus("peer", endpoints, cfg)
     node = LearnerNode(
         cfg,
@@ -169,6 +211,7 @@ def learner_main(
         scalar_logger=wiring.make_scalar_logger(cfg, run_dir_p),
         collect_only=collect_only,
         ingest_thread=cfg.transport.ingest_thread,
+        epoch=epoch,
     )
     log.info(
         "learner listening on %s (run %s, variant %s, device %s, %d torch threads: %s)",
@@ -198,7 +241,12 @@ def learner_main(
     finally:
         node.ending = True  # actors leaving from here on are the run's end, not a loss
         node.drain()
-        path = node.close(final_checkpoint=True)
+        try:
+            path = node.finish(final_checkpoint=True)
+            # Actors cut off at the end hear it when they return (bounded by linger_s).
+            node.linger(cfg.transport.linger_s, stop)
+        finally:
+            node.withdraw()
         # The last control (run finished?) and status are reliable puts: let them leave.
         time.sleep(FLUSH_BEFORE_CLOSE_S)
         bus.close()
@@ -236,22 +284,25 @@ def actor_main(
     secret: bytes | None = None,
     credentials=None,
     log_level: str = "INFO",
+    holder: str | None = None,
+    predecessor: str | None = None,
 ) -> int:
     """Run one actor until a signal arrives or the learner says the run finished (exit 0).
 
     It waits for, and outlives, any learner that did not finish the run. `actor_id` None: an id
-    drawn collision-free once the run is reachable; an explicit id already alive in the run is
-    refused (one line on stderr, exit 2). Every process plays a task stream of its own.
+    drawn collision-free once the run is reachable; an explicit id held by another process of
+    the run is refused (one line on stderr, exit 2). `holder`: this process's liveliness holder
+    (None: a new one); `predecessor`: the holder of the process this one restarts, whose token
+    it waits out (`identity.claim_actor_id`). Every process plays a task stream of its own.
     """
     stop = StopFlag().install()
     wiring.set_actor_threads()
-    import random
-
     from dclpp_dist.runtime.actor_node import ActorNode
     from dclpp_dist.runtime.identity import (
         EXIT_ID_TAKEN,
-        alive_actor_ids,
-        draw_actor_id,
+        IdTaken,
+        claim_actor_id,
+        new_holder,
         new_task_stream,
     )
     from dclpp_dist.transport.keys import Keys
@@ -261,10 +312,16 @@ def actor_main(
     bus = open_client_until_reached(endpoints, cfg, stop, "actor")
     if bus is None:
         return 0
-    taken = alive_actor_ids(bus, Keys(cfg.run.run_id))
-    if actor_id is None:
-        actor_id = draw_actor_id(taken, random.SystemRandom())
-    elif actor_id in taken:
+    try:
+        claim = claim_actor_id(
+            bus,
+            Keys(cfg.run.run_id),
+            actor_id,
+            holder or new_holder(),
+            predecessor=predecessor,
+            stop=stop,
+        )
+    except IdTaken:
         print(
             f"dclpp-dist: actor id {actor_id} is already alive in run {cfg.run.run_id}; "
             f"give this machine another --actor-id-base, or leave it out",
@@ -273,6 +330,10 @@ def actor_main(
         )
         bus.close()
         return EXIT_ID_TAKEN
+    if claim is None:
+        bus.close()
+        return 0
+    actor_id = claim.actor_id
     actor = wiring.make_actor(cfg, actor_id, task_stream=new_task_stream())
     node = ActorNode(
         cfg.run.run_id,
@@ -283,6 +344,7 @@ def actor_main(
         credentials=credentials,
         learner_silent_s=cfg.transport.learner_silent_s,
         endpoint=",".join(endpoints.connect) or "the local network (scouting)",
+        alive_token=claim.token,
     )
     log.info("actor %d connected to %s", actor_id, ",".join(endpoints.connect))
     try:
