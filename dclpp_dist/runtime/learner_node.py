@@ -31,6 +31,7 @@ from dclpp_dist.learning.replay import drain_prefetch
 from dclpp_dist.learning.snapshot import save_snapshot
 from dclpp_dist.runtime.identity import AUTO_ID_LOW
 from dclpp_dist.runtime.ingest import Ingested, IngestThread, Inline
+from dclpp_dist.runtime.log_limit import WarnEvery
 from dclpp_dist.runtime.progress import Start, log_run_scalars
 from dclpp_dist.runtime.status import (
     RateMeter,
@@ -57,6 +58,10 @@ from dclpp_dist.transport.sent_ledger import SentLedger
 log = logging.getLogger("dclpp.learner")
 
 MAX_CHUNKS_PER_POLL = 64
+DRAIN_BYTES_PER_POLL = 16 * 2**20
+"""Frames one drain decodes at most [bytes]: 64 chunks of 50 b0 transitions are ~7 MB."""
+CHUNKS_CAPACITY = 256
+"""Received chunks that may wait; `transport.transitions_queue_bytes` bounds their bytes."""
 CONTROL_EVERY_S = 0.5
 RECENT_EPISODES = 100
 LOG_EVERY_UPDATES = 100
@@ -160,6 +165,8 @@ class LearnerNode:
             state_dim=STATE_DIM,
             max_transitions=max(cfg.transport.chunk_transitions, 1) * 4,
         )
+        self._max_frame_bytes = self.spec.max_frame_bytes()
+        self._warn_rejected = WarnEvery(log)
         c = counters or {}
         self.env_steps = int(c.get("env_steps", 0))
         self.episodes = int(c.get("episodes", 0))
@@ -228,7 +235,11 @@ class LearnerNode:
         self._insert_rate = RateMeter()
         self._status = StatusPublisherState(run_id=cfg.run.run_id, role="learner", id=0)
 
-        self._chunks = bus.subscribe(self.keys.transitions_all(), capacity=256)
+        self._chunks = bus.subscribe(
+            self.keys.transitions_all(),
+            capacity=CHUNKS_CAPACITY,
+            max_bytes=cfg.transport.transitions_queue_bytes,
+        )
         self._ingest = (IngestThread if ingest_thread else Inline)(self._chunks, self._decode)
         self._pending: list[TensorDict] = []
         self._pending_rows = 0
@@ -247,9 +258,10 @@ class LearnerNode:
     # ---- inputs ------------------------------------------------------------------------------
 
     def _reject(self, reason: str, key: str) -> None:
+        """Count every rejection; log one line per reason per WARN_EVERY_S at most."""
         self.messages_rejected += 1
         self.rejected_by_reason[reason] += 1
-        log.warning("rejected message on %s: %s", key[:200], reason)
+        self._warn_rejected(reason, "rejected message on %s: %s", key[:200], reason)
 
     def _decode(self, key: str, payload: bytes) -> Ingested:
         """Parse, authenticate, validate, copy into tensors: the ingest thread's work."""
@@ -257,17 +269,26 @@ class LearnerNode:
         try:
             actor_id = self.keys.parse_transitions(key)
             check = None if creds is None else creds.actor_check(self.keys.run_id, key)
-            chunk = decode_transitions(payload, self.spec, key_actor_id=actor_id, check=check)
+            # The size first: a frame no valid chunk can be is refused before its seal is hashed
+            # (a forged 64 MiB frame would cost the training thread ~0.1 s to verify).
+            chunk = decode_transitions(
+                payload,
+                self.spec,
+                key_actor_id=actor_id,
+                check=check,
+                max_bytes=self._max_frame_bytes,
+            )
         except KeyFormatError:
-            return Ingested(key, reason="bad_key")
+            return Ingested(key, reason="bad_key", nbytes=len(payload))
         except CodecError as exc:
-            return Ingested(key, reason=exc.reason)
+            return Ingested(key, reason=exc.reason, nbytes=len(payload))
         if creds is not None and chunk.learner_epoch != self.epoch:
             # Sealed for another incarnation: captured before a restart, or from a learner
             # that is not this one. (Unsealed chunks prove nothing either way.)
             stale = chunk.learner_epoch < self.epoch
-            return Ingested(key, reason="stale_epoch" if stale else "wrong_epoch")
-        return Ingested(key, chunk=chunk, td=chunk_to_tensordict(chunk))
+            reason = "stale_epoch" if stale else "wrong_epoch"
+            return Ingested(key, reason=reason, nbytes=len(payload))
+        return Ingested(key, chunk=chunk, td=chunk_to_tensordict(chunk), nbytes=len(payload))
 
     def _accept(self, item: Ingested) -> int:
         key, chunk = item.key, item.chunk
@@ -326,10 +347,12 @@ class LearnerNode:
         )
 
     def drain(self, max_chunks: int = MAX_CHUNKS_PER_POLL) -> int:
-        """Insert up to `max_chunks` waiting chunks, none while `inserts_held()`; returns the
-        transitions inserted. A frame that failed to decode inserts nothing, so it is counted
-        as rejected at once, held or not (a slow learner must not hide an attack)."""
+        """Insert up to `max_chunks` waiting chunks, or DRAIN_BYTES_PER_POLL of frames, none
+        while `inserts_held()`; returns the transitions inserted. A frame that failed to decode
+        inserts nothing, so it is counted as rejected at once, held or not (a slow learner must
+        not hide an attack)."""
         inserted = 0
+        spent = 0
         try:
             for _ in range(max_chunks):
                 if self._backlog is None:
@@ -338,6 +361,9 @@ class LearnerNode:
                     break
                 item, self._backlog = self._backlog, None
                 inserted += self._accept(item)
+                spent += item.nbytes
+                if spent >= DRAIN_BYTES_PER_POLL:
+                    break  # a flood of large (forged) frames costs one round this much at most
         finally:
             self._flush_pending()
         return inserted
@@ -783,7 +809,8 @@ class LearnerNode:
         return bool(inserted or trained)
 
     def close(self, final_checkpoint: bool = True) -> Path | None:
-        """Final checkpoint (none after a non-finite stop) and status, then withdraw."""
+        """Final checkpoint (none after a non-finite stop), control and status, then withdraw;
+        each step runs even when an earlier one raised (the first error is raised after)."""
         try:
             return self.finish(final_checkpoint)
         finally:
@@ -791,13 +818,20 @@ class LearnerNode:
 
     def finish(self, final_checkpoint: bool = True) -> Path | None:
         """Final checkpoint (none after a non-finite stop), then the final control and status,
-        sent reliably; the node stays on the bus (`linger`, then `withdraw`)."""
-        if final_checkpoint and self.failed is None and self._check_finite():
-            final_checkpoint = False
-        path = self.checkpoint(final=True) if final_checkpoint and self.failed is None else None
-        self.paused = True
-        self.publish_control(reliable=True)
-        self.publish_status(reliable=True)
+        sent reliably; the node stays on the bus (`linger`, then `withdraw`). Each step runs
+        even when an earlier one raised (the first error is raised after)."""
+        path = None
+        try:
+            if final_checkpoint and self.failed is None and self._check_finite():
+                final_checkpoint = False
+            if final_checkpoint and self.failed is None:
+                path = self.checkpoint(final=True)
+        finally:
+            self.paused = True
+            try:
+                self.publish_control(reliable=True)
+            finally:
+                self.publish_status(reliable=True)
         return path
 
     def awaiting_finish(self) -> set[int]:
@@ -842,17 +876,20 @@ class LearnerNode:
             )
 
     def withdraw(self) -> None:
-        """Leave the bus: subscriptions, queryables, the liveliness token."""
-        self._ingest.close()
-        for h in (
-            self._chunks,
-            self._statuses,
-            self._serving,
-            self._serving_finished,
-            self._alive,
-            self._token,
-        ):
-            h.close()
+        """Leave the bus: subscriptions, queryables, the liveliness token (even when the ingest
+        thread died)."""
+        try:
+            self._ingest.close()
+        finally:
+            for h in (
+                self._chunks,
+                self._statuses,
+                self._serving,
+                self._serving_finished,
+                self._alive,
+                self._token,
+            ):
+                h.close()
 
 
 def _ids(idents: set[int], most: int = 8) -> str:

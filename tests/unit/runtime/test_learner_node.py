@@ -571,3 +571,12 @@ def test_a_learner_that_did_not_finish_the_run_does_not_linger_and_answers_no_fi
         token.close()
         node.close(final_checkpoint=False)
         bus.close()
+
+
+def test_the_chunk_queue_is_bounded_by_transport_transitions_queue_bytes(tmp_path):
+    node, bus = _node_with_data(tmp_path, ["transport.transitions_queue_bytes=1048576"])
+    try:
+        assert node._chunks._queue.max_bytes == 2**20
+    finally:
+        node.close(final_checkpoint=False)
+        bus.close()
