@@ -244,7 +244,13 @@ def _learn(
         raise
     finally:
         path = finish_learner(
-            node, bus, run_dir_p, crash, linger_s=cfg.transport.linger_s, should_stop=stop
+            node,
+            bus,
+            run_dir_p,
+            crash,
+            linger_s=cfg.transport.linger_s,
+            should_stop=stop,
+            stop_signal=stop.signal_name,
         )
     stop.ignore_from_now()
     print(progress_line(node, started), file=sys.stderr, flush=True)
@@ -269,11 +275,13 @@ def finish_learner(
     flush_s=FLUSH_BEFORE_CLOSE_S,
     linger_s: float = 0.0,
     should_stop=lambda: False,
+    stop_signal: str = "",
 ) -> Path | None:
     """The learner's shutdown: the last drain, the final checkpoint, control and status, the
     linger of a finished run (`LearnerNode.linger`, up to `linger_s`), the bus closed, the
     run-log entry; each runs even when an earlier one or the loop (`crash`) failed, e.g. the
-    ingest thread died. Returns the final checkpoint's path (None if none)."""
+    ingest thread died. The entry's `stopped_by` is `stop_signal` (the signal that stopped the
+    loop), else "finished" or "error". Returns the final checkpoint's path (None if none)."""
     problems = [] if crash is None else [f"the learner crashed: {_describe(crash)}"]
     node.ending = True  # actors leaving from here on are the run's end, not a loss
     path = None
@@ -315,6 +323,7 @@ def finish_learner(
             updates=node.learner.updates,
             wall_time_s=round(node.wall_time_s, 1),
             reason=reason,
+            stopped_by=stop_signal or ("finished" if getattr(node, "finished", False) else "error"),
         )
     return path
 
