@@ -915,9 +915,12 @@ class LearnerNode:
 
     def withdraw(self) -> None:
         """Leave the bus: subscriptions, queryables, the liveliness token (even when the ingest
-        thread died)."""
+        thread died); no replay prefetch thread outlives the node (one still sampling would draw
+        from torch's global generator after the learner is gone)."""
         try:
             self._ingest.close()
+            if hasattr(self.replay, "_futures_lock"):  # a TorchRL buffer (fakes in tests: not)
+                drain_prefetch(self.replay)
         finally:
             for h in (
                 self._chunks,
