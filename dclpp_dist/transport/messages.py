@@ -504,6 +504,21 @@ def _credits(meta: Mapping[str, Any]) -> tuple[Credit, ...] | None:
     value = meta["credits"]
     if not isinstance(value, list) or len(value) > MAX_CREDITS:
         raise _fail("bad_meta", f"credits must be a list of at most {MAX_CREDITS} entries")
+    # One pass of plain type and range tests: a fleet host decodes every control once per actor
+    # session, and the checked loop below took a fifth of a 64-actor bench process's CPU at 256
+    # actors. Anything it does not accept goes through that loop, which names the problem.
+    if all(
+        type(e) is list
+        and len(e) == 3
+        and type(e[0]) is int
+        and type(e[1]) is int
+        and type(e[2]) is int
+        and 0 <= e[0] <= MAX_INCARNATION
+        and 0 <= e[1] <= MAX_INCARNATION
+        and 0 <= e[2] <= MAX_SEQ
+        for e in value
+    ):
+        return tuple(map(Credit._make, value))
     out = []
     for entry in value:
         if not isinstance(entry, list) or len(entry) != 3:

@@ -395,6 +395,8 @@ class ZenohBus:
             shared_memory,
             connect_timeout_ms,
         )
+        # Zenoh's own log (links closing, scouting) only when the user asks with RUST_LOG.
+        zenoh.try_init_log_from_env()
         try:
             session = zenoh.open(config)
         except zenoh.ZError as exc:

@@ -396,6 +396,8 @@ def test_control_credits_round_trip_and_an_old_frame_without_them_still_decodes(
     none = Control(False, 1, 2, epoch=3, counter=4, credits=())
     assert decode_control(encode_control(none)).credits == ()
     assert decode_control(encode_control(Control(False, 1, 2, epoch=3))).credits is None
+    fleet = tuple(m.Credit(i, 2**64 - 1 - i, 2**63 - 1 - i) for i in range(300))
+    assert decode_control(encode_control(Control(False, 1, 2, credits=fleet))).credits == fleet
     old = {
         "pause": False,
         "learner_updates": 0,
@@ -424,6 +426,7 @@ def test_control_credits_round_trip_and_an_old_frame_without_them_still_decodes(
         [[7, 1, 2**63]],
         [[7, 2**64, 2]],
         [7, 1, 2],
+        [[1, 2, 3]] * 300 + [[7, 1, True]],  # the one bad entry after many good ones
         [[7, 1, 2]] * (m.MAX_CREDITS + 1),
     ],
 )
