@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from dclpp_dist.runtime.credit import IngestCredit
+from dclpp_dist.runtime.credit import FIRST_WINDOW_CHUNKS, IngestCredit
 from dclpp_dist.runtime.status import RateMeter, StatusPublisherState, encode_status
 from dclpp_dist.transport.auth import credentials_of
 from dclpp_dist.transport.codec import CodecError
@@ -47,8 +47,8 @@ log = logging.getLogger("dclpp.fleet")
 WEIGHTS_QUERY_TIMEOUT_S = 2.0
 MAX_OWED_CHUNKS = 4
 """Unsent steps are capped at this many chunks: a stalled actor does not burst afterwards."""
-CREDIT_CHUNKS = 8
-"""Default ingest credit window [chunks] (`transport.credit_chunks`)."""
+CREDIT_CHUNKS = FIRST_WINDOW_CHUNKS
+"""Chunks sent before the learner grants any (`runtime/credit.py` says why it is 1)."""
 EPISODE_STEPS = 200
 """Length of a replayed episode [transitions]; its last transition is truncated."""
 POOL_TRANSITIONS = 400
@@ -354,7 +354,7 @@ def fleet_process_main(
                     secret=secret,
                     host=host,
                     status_every_s=cfg.transport.status_every_s,
-                    credit_chunks=cfg.transport.credit_chunks,
+                    credit_chunks=FIRST_WINDOW_CHUNKS,
                 )
             )
         while not stopped:

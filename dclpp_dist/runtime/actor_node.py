@@ -19,7 +19,8 @@ once it heard the live learner's epoch, which every chunk names (`learner_epoch`
 none of this is checked: anyone could forge a fresh message anyway.
 
 Flow control (`runtime/credit.py`): a chunk goes out only within the ingest credit the learner
-grants its stream in control messages (`credit_chunks` beyond what it decoded). Without
+grants its stream in control messages (`transport.credit_chunks` beyond what it decoded;
+`credit_chunks` here is only what it may send before the first grant). Without
 credit the actor holds the chunk, does not step, and its status says `mode` "waiting_credit";
 the held chunk goes out as soon as a control grants it. A chunk cut at a lineage change is
 held the same way (at most two are held: while one is, the actor does not step, so the next
@@ -39,7 +40,7 @@ from typing import Any
 import numpy as np
 
 from dclpp_dist.runtime.actor import Actor, Chunk
-from dclpp_dist.runtime.credit import IngestCredit
+from dclpp_dist.runtime.credit import FIRST_WINDOW_CHUNKS, IngestCredit
 from dclpp_dist.runtime.status import RateMeter, StatusPublisherState, encode_status
 from dclpp_dist.transport.auth import Credentials, credentials_of
 from dclpp_dist.transport.codec import CodecError
@@ -58,8 +59,8 @@ IDLE_SLEEP_S = 0.005
 WEIGHTS_QUERY_TIMEOUT_S = 2.0
 LEARNER_SILENT_S = 2.0
 """No control message for this long [s] (4 of the learner's 0.5 s periods): collection waits."""
-CREDIT_CHUNKS = 8
-"""Default ingest credit window [chunks] (`transport.credit_chunks`)."""
+CREDIT_CHUNKS = FIRST_WINDOW_CHUNKS
+"""Chunks sent before the learner grants any (`runtime/credit.py` says why it is 1)."""
 WAITING_CREDIT = "waiting_credit"
 """Status `mode` while a chunk waits for ingest credit (otherwise the actor's own mode)."""
 WAITING_NOTICE_EVERY_S = 30.0

@@ -6,7 +6,12 @@ of chunks in flight beyond what the learner decoded. An actor without credit hol
 and stops stepping: overload slows actors down, instead of filling Zenoh's queues until a
 blocked put closes the link and loses what was queued.
 
-The rules, all bounded by `window` chunks beyond the actor's own next seq:
+The rules, all bounded by `window` chunks beyond the actor's own next seq. That window is
+what an actor may send before the learner knows its stream (`FIRST_WINDOW_CHUNKS`, 1): a whole
+fleet starting at once, or reconnecting to a restarted learner, then puts one chunk per actor
+into the learner's queue, not a full grant each (256 actors with 8 each, 2,048 chunks against a
+256-chunk queue, stalled the links at the start of `bench fleet --actors 256` until one closed
+and 7 chunks were lost). The learner's grants are as large as its own window:
 - before any control, and for a stream a control does not list, the last limit stands
   (initially seq < window): a new stream sends its first window before the learner knows it;
 - a control of another learner epoch (a restarted learner, which knows the stream only once a
@@ -16,7 +21,7 @@ The rules, all bounded by `window` chunks beyond the actor's own next seq:
 - a control without the field (a learner that grants nothing) lifts the limit until one with
   it arrives.
 
-    credit = IngestCredit(window=8)
+    credit = IngestCredit()                 # window FIRST_WINDOW_CHUNKS
     credit.on_control(control.epoch, control.credits, actor_id, incarnation, seq)
     if credit.allows(seq):
         send(chunk)
@@ -27,10 +32,14 @@ from __future__ import annotations
 from collections.abc import Iterable
 
 
+FIRST_WINDOW_CHUNKS = 1
+"""Chunks a stream may send beyond its next seq while no grant of the learner covers it."""
+
+
 class IngestCredit:
     """The send limit of one stream (seq < `limit`), from the learner's grants."""
 
-    def __init__(self, window: int, seq: int = 0):
+    def __init__(self, window: int = FIRST_WINDOW_CHUNKS, seq: int = 0):
         if window < 1:
             raise ValueError(f"window must be >= 1, got {window}")
         self.window = window

@@ -357,6 +357,7 @@ def actor_main(
     stop = StopFlag().install()
     wiring.set_actor_threads()
     from dclpp_dist.runtime.actor_node import ActorNode
+    from dclpp_dist.runtime.credit import FIRST_WINDOW_CHUNKS
     from dclpp_dist.runtime.identity import (
         EXIT_ID_TAKEN,
         IdTaken,
@@ -402,7 +403,7 @@ def actor_main(
         secret=secret,
         credentials=credentials,
         learner_silent_s=cfg.transport.learner_silent_s,
-        credit_chunks=cfg.transport.credit_chunks,
+        credit_chunks=FIRST_WINDOW_CHUNKS,  # the learner's grants are transport.credit_chunks
         endpoint=",".join(endpoints.connect) or "the local network (scouting)",
         alive_token=claim.token,
     )

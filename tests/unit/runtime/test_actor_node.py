@@ -16,6 +16,7 @@ from dclpp_dist.transport.keys import Keys
 from dclpp_dist.transport.local_bus import LocalBus
 from dclpp_dist.transport.messages import (
     Control,
+    Credit,
     TransitionSpec,
     Weights,
     decode_transitions,
@@ -37,10 +38,10 @@ def weights(version, epoch):
     return encode_weights(Weights(version, 0.0, True, {"w": np.zeros(2, np.float32)}, epoch=epoch))
 
 
-def make():
+def make(**node_kw):
     bus = LocalBus()
     actor = Actor(FakeEnv(), ShapedPolicy(), FakeExpert(), actor_id=4, chunk_transitions=5, seed=0)
-    node = ActorNode("node", bus, actor)
+    node = ActorNode("node", bus, actor, **node_kw)
     chunks = bus.subscribe(KEYS.transitions_all(), capacity=100)
     return bus, node, chunks
 
@@ -60,6 +61,14 @@ def test_waits_for_a_learner_then_steps_and_sends_in_sequence():
         for _ in range(12):
             node.poll()
         got = received(chunks)
+        # One chunk before the learner grants any (credit.FIRST_WINDOW_CHUNKS), then it waits.
+        assert [(c.seq, c.first_transition_index) for c in got] == [(0, 0)]
+        assert node.status_fields()["mode"] == "waiting_credit"
+        grant = (Credit(4, node.incarnation, 2),)
+        bus.put_latest(KEYS.control(), encode_control(Control(False, 0, 0, credits=grant)))
+        for _ in range(12):
+            node.poll()
+        got += received(chunks)
         assert [(c.seq, c.first_transition_index) for c in got] == [(0, 0), (1, 5)]
         assert len({c.incarnation for c in got}) == 1
         bus.put_latest(KEYS.control(), encode_control(Control(True, 0, 0)))
@@ -79,7 +88,7 @@ def test_waits_for_a_learner_then_steps_and_sends_in_sequence():
 
 
 def test_a_new_lineage_is_adopted_at_once_and_the_cut_chunk_is_sent():
-    bus, node, chunks = make()
+    bus, node, chunks = make(credit_chunks=None)  # no credits: lineage alone decides
     try:
         bus.declare_alive(KEYS.alive("learner", 0))
         bus.put_latest(KEYS.weights(), weights(900, epoch=1))

@@ -2,7 +2,7 @@
 
 import pytest
 
-from dclpp_dist.runtime.credit import IngestCredit
+from dclpp_dist.runtime.credit import FIRST_WINDOW_CHUNKS, IngestCredit
 
 A, INC = 4, 77
 
@@ -69,3 +69,12 @@ def test_a_learner_that_grants_nothing_holds_nothing_back_until_one_does():
 def test_the_window_is_at_least_one():
     with pytest.raises(ValueError):
         IngestCredit(window=0)
+
+
+def test_before_any_grant_a_stream_may_send_one_chunk():
+    # A fleet starting at once puts one chunk per actor into the learner's queue, not a grant each.
+    credit = IngestCredit()
+    assert credit.window == FIRST_WINDOW_CHUNKS == 1
+    assert credit.allows(0) and not credit.allows(1)
+    credit.on_control(1, [(7, 9, 6)], actor_id=7, incarnation=9, seq=1)
+    assert credit.allows(5) and not credit.allows(6)
