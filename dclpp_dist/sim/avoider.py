@@ -10,8 +10,13 @@ forward-Euler diff drive), so the rollout respects the episode's acceleration wi
     x_{k+1} = x_k + v_{k+1} cos θ_k dt,  y_{k+1} = y_k + v_{k+1} sin θ_k dt,  θ_{k+1} = θ_k + ω_{k+1} dt
 
 Obstacles move on at their current velocity, each as its circumscribed disc (centre c_j, radius
-r_j, conservative for polygons). The clearance of the footprint B = [-a, a] x [-b, b] to a disc
-whose centre lies at body position p is dist(p, B) - r_j (eqs. 3-4). A rollout *hits* at its
+r_j, conservative for polygons), grown with the time ahead and the obstacle's speed because RVO
+obstacles turn (toward a new wander goal, or away from each other and the robot):
+
+    r_j(t_k) = r_j + min(g |u_j| t_k, cap)      (g = speed_margin_gain, cap = speed_margin_cap_m)
+
+The clearance of the footprint B = [-a, a] x [-b, b] to a disc whose centre lies at body
+position p is dist(p, B) - r_j(t_k) (eqs. 3-4). A rollout *hits* at its
 first step k >= 1 where min_j (dist(p_j, B) - r_j) < margin_m, or where the robot centre comes
 within margin_m of the world border, unless it reached the goal (d_g < goal_threshold) earlier.
 The score of a candidate is
@@ -41,7 +46,14 @@ from dclpp_dist.sim.geometry import Rectangle, clearance_xy
 
 @dataclass(frozen=True)
 class AvoiderParams:
-    """Candidate grid, horizon and score weights of the planner."""
+    """Candidate grid, horizon and score weights of the planner.
+
+    Margin, clearance weight and cap were chosen on development seeds (5,100,001-5,100,024, 40
+    obstacles; neither validation nor calibration seeds) among four settings, by success:
+    margin 0.1 m, w_clear 0.3, cap 0.5 m (the first planner) 14/24; these 16/24; these with a
+    2 s horizon 15/24; margin 0.15 m with speed_margin_gain 0.15 15/24. All within noise of one
+    another: the planner collides mostly when every candidate hits (boxed in by obstacles
+    that do not see the robot, up to 3 m/s against its 1 m/s)."""
 
     n_speeds: int = 6
     """Linear speed targets, evenly spaced over [0, v_max]."""
@@ -51,16 +63,20 @@ class AvoiderParams:
     """k of the extra goal-seeking candidates ω = clip(k φ_g, ±ω_max) [1/s]."""
     horizon_s: float = 3.0
     """Rollout length [s]."""
-    margin_m: float = 0.1
+    margin_m: float = 0.25
     """Clearance below which a rollout counts as a hit [m]."""
     w_heading: float = 0.2
     """Weight of cos(goal bearing) at the rollout's end."""
-    w_clear: float = 0.3
+    w_clear: float = 1.0
     """Weight of the capped least clearance."""
-    clear_cap_m: float = 0.5
+    clear_cap_m: float = 1.0
     """Clearance beyond which more is worth nothing [m]."""
     collision_penalty: float = 100.0
     """Penalty of a hit at the first rollout step (falls linearly to 0 at the horizon)."""
+    speed_margin_gain: float = 0.0
+    """g: an obstacle's disc grows by g x (the distance it travels in t_k) [m/m]."""
+    speed_margin_cap_m: float = 1.0
+    """Most an obstacle's disc grows by its speed [m]."""
 
 
 @dataclass(frozen=True)
@@ -146,11 +162,18 @@ def rollout(
 
 
 def rollout_clearance(
-    robot: RobotView, obstacles: ObstacleView, x: np.ndarray, y: np.ndarray, yaw: np.ndarray
+    robot: RobotView,
+    obstacles: ObstacleView,
+    x: np.ndarray,
+    y: np.ndarray,
+    yaw: np.ndarray,
+    speed_margin_gain: float = 0.0,
+    speed_margin_cap_m: float = 1.0,
 ) -> np.ndarray:
     """Least clearance [m] of the footprint at the (K, C) rollout poses to the obstacle discs,
-    each moved on at its velocity for k steps: min_j dist(R(θ)^T (c_j(k) - p), B) - r_j, (K, C);
-    +inf with no obstacle. Negative when a disc overlaps the footprint."""
+    each moved on at its velocity for k steps and grown by min(g |u_j| t_k, cap):
+    min_j dist(R(θ)^T (c_j(k) - p), B) - r_j(t_k), (K, C); +inf with no obstacle. Negative when
+    a disc overlaps the footprint."""
     centres = np.asarray(obstacles.centres, dtype=np.float64).reshape(-1, 2)
     vel = np.asarray(obstacles.velocities, dtype=np.float64).reshape(-1, 2)
     radii = np.asarray(obstacles.radii, dtype=np.float64).reshape(-1)
@@ -163,7 +186,10 @@ def rollout_clearance(
     c, s = np.cos(yaw)[..., None], np.sin(yaw)[..., None]
     bx, by = c * rx + s * ry, -s * rx + c * ry
     footprint = Rectangle(robot.half_length_m, robot.half_width_m)
-    return (clearance_xy(bx, by, footprint) - radii).min(axis=-1)
+    grown = radii + np.minimum(
+        speed_margin_gain * np.hypot(vel[:, 0], vel[:, 1]) * t[:, None], speed_margin_cap_m
+    )  # (K, N)
+    return (clearance_xy(bx, by, footprint) - grown[:, None, :]).min(axis=-1)
 
 
 def score_candidates(
@@ -178,7 +204,9 @@ def score_candidates(
     n_steps = max(1, int(round(p.horizon_s / robot.step_time_s)))
     traj = rollout(robot, v_target, w_target, n_steps)
     x, y, yaw = traj["x"], traj["y"], traj["yaw"]
-    clear = rollout_clearance(robot, obstacles, x, y, yaw)
+    clear = rollout_clearance(
+        robot, obstacles, x, y, yaw, p.speed_margin_gain, p.speed_margin_cap_m
+    )
     lo, hi = p.margin_m, robot.world_size_m - p.margin_m
     outside = (x < lo) | (x > hi) | (y < lo) | (y > hi)
     gx, gy = robot.goal

@@ -20,7 +20,7 @@ from dclpp_dist.sim.avoider import (
 )
 from dclpp_dist.sim.env import accel_bounded
 
-PARAMS = AvoiderParams()
+PARAMS = AvoiderParams(margin_m=0.1)  # the hand cases below are computed with a 0.1 m margin
 K = int(round(PARAMS.horizon_s / 0.1))
 
 
@@ -227,3 +227,20 @@ def test_candidates_hold_the_grid_and_one_goal_turn_per_speed():
     assert np.all(w[n:] == pytest.approx(math.pi))  # clip(2.5 * pi/2, ±pi)
     assert v.min() == 0.0 and v.max() == 1.0
     assert w[:n].min() == pytest.approx(-math.pi) and w[:n].max() == pytest.approx(math.pi)
+
+
+def test_a_moving_disc_grows_with_its_speed_and_the_time_ahead_up_to_the_cap():
+    robot = robot_view(pose=(0.0, 0.0, 0.0))
+    still = np.zeros((4, 1))
+    # A disc passing sideways at 2 m/s: its centre stays 1 m ahead of the robot's x axis.
+    passing = discs((1.0, 0.0, 0.0, 2.0, 0.2))
+    plain = rollout_clearance(robot, passing, still, still, still)
+    grown = rollout_clearance(robot, passing, still, still, still, 0.5, 0.15)
+    t = 0.1 * np.arange(1, 5)
+    assert grown[:, 0] == pytest.approx(plain[:, 0] - np.minimum(0.5 * 2.0 * t, 0.15))
+    # A disc that stands still does not grow; gain 0 is the plain planner.
+    parked = discs((1.0, 0.0, 0.0, 0.0, 0.2))
+    assert rollout_clearance(robot, parked, still, still, still, 0.5, 0.15) == pytest.approx(
+        rollout_clearance(robot, parked, still, still, still)
+    )
+    assert rollout_clearance(robot, passing, still, still, still, 0.0, 0.15) == pytest.approx(plain)
