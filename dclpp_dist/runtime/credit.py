@@ -31,7 +31,6 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 
-
 FIRST_WINDOW_CHUNKS = 1
 """Chunks a stream may send beyond its next seq while no grant of the learner covers it."""
 
