@@ -79,6 +79,38 @@ def spawn_cli(args: list[str], log_path: Path, prefix: list[str] = ()) -> subpro
         log.close()
 
 
+def learner_args(endpoint: str, run_dir: Path, *rest: str, env_steps: int = 1_000_000) -> list[str]:
+    """`dclpp-dist learner` arguments: listening on `endpoint`, its run in `run_dir`, training
+    to `env_steps` (by default more than any test runs), then `rest`."""
+    return [
+        "learner",
+        "--listen",
+        endpoint,
+        "--run-dir",
+        str(run_dir),
+        "--env-steps",
+        str(env_steps),
+        *rest,
+    ]
+
+
+def make_learner_node(cfg, bus, run_dir: Path, learner=None, **node_kw):
+    """A `LearnerNode` of `cfg` on `bus` with its run in `run_dir`: the wiring's replay, limiter
+    and (unless given) learner; `node_kw` go to the node."""
+    from dclpp_dist.runtime import wiring
+    from dclpp_dist.runtime.learner_node import LearnerNode
+
+    return LearnerNode(
+        cfg,
+        bus,
+        learner if learner is not None else wiring.make_learner(cfg),
+        wiring.make_replay(cfg, run_dir),
+        wiring.make_limiter(cfg),
+        run_dir,
+        **node_kw,
+    )
+
+
 def kill_group(proc: subprocess.Popen) -> None:
     if proc.poll() is None:
         try:

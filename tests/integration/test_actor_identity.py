@@ -12,6 +12,7 @@ from tests.runtime_helpers import (
     TINY,
     StatusWatcher,
     kill_group,
+    learner_args,
     spawn_cli,
     wait_until,
 )
@@ -23,16 +24,7 @@ def test_two_actor_commands_without_ids_get_distinct_ids_and_tasks(tmp_path, fre
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     common = ["--run-id", "ident", *TINY, *SMALL_MODEL]
     learner = spawn_cli(
-        [
-            "learner",
-            "--listen",
-            endpoint,
-            "--run-dir",
-            str(tmp_path / "run"),
-            "--env-steps",
-            "1000000",
-            *common,
-        ],
+        learner_args(endpoint, tmp_path / "run", *common),
         tmp_path / "learner.log",
     )
     # The same command twice, as on two machines.
@@ -66,16 +58,7 @@ def test_an_explicit_id_already_alive_is_refused(tmp_path, free_port):
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     common = ["--run-id", "dup", *TINY]
     learner = spawn_cli(
-        [
-            "learner",
-            "--listen",
-            endpoint,
-            "--run-dir",
-            str(tmp_path / "run"),
-            "--env-steps",
-            "1000000",
-            *common,
-        ],
+        learner_args(endpoint, tmp_path / "run", *common),
         tmp_path / "learner.log",
     )
     first = spawn_cli(
@@ -128,16 +111,7 @@ def test_two_actors_started_at_one_instant_with_one_id_leave_one(tmp_path, free_
     w = None
     try:
         learner = spawn_cli(
-            [
-                "learner",
-                "--listen",
-                endpoint,
-                "--run-dir",
-                str(tmp_path / "run"),
-                "--env-steps",
-                "1000000",
-                *common,
-            ],
+            learner_args(endpoint, tmp_path / "run", *common),
             tmp_path / "learner.log",
         )
         assert wait_until(lambda: any(a.poll() is not None for a in actors), 120, 0.2), (
@@ -182,18 +156,7 @@ def test_a_restart_waits_out_its_predecessors_token(tmp_path, free_port):
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     learner = spawn_cli(
-        [
-            "learner",
-            "--listen",
-            endpoint,
-            "--run-dir",
-            str(tmp_path / "run"),
-            "--env-steps",
-            "1000000",
-            "--run-id",
-            "restart",
-            *TINY,
-        ],
+        learner_args(endpoint, tmp_path / "run", "--run-id", "restart", *TINY),
         tmp_path / "learner.log",
     )
     cfg = load_config([], ["run.run_id=restart", *TINY[1::2]])

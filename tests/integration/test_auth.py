@@ -36,7 +36,14 @@ from tests.integration.test_forged_weights import (
     rejections,
 )
 from tests.integration.test_hostile import REJECTED_LINE, make_chunk
-from tests.runtime_helpers import SMALL_MODEL, TINY, StatusWatcher, kill_group, spawn_cli
+from tests.runtime_helpers import (
+    SMALL_MODEL,
+    TINY,
+    StatusWatcher,
+    kill_group,
+    learner_args,
+    spawn_cli,
+)
 
 pytestmark = pytest.mark.slow
 
@@ -81,16 +88,7 @@ def run(tmp_path_factory):
         "sac.utd_ratio=0.1",
     ]
     learner = spawn_cli(
-        [
-            "learner",
-            "--listen",
-            endpoint,
-            "--run-dir",
-            str(tmp / "run"),
-            "--env-steps",
-            "1000000",
-            *common,
-        ],
+        learner_args(endpoint, tmp / "run", *common),
         tmp / "learner.log",
         ["env", f"DCLPP_SECRET={SECRET.decode()}"],
     )

@@ -10,7 +10,7 @@ import time
 import pytest
 
 from dclpp_dist.learning.checkpoint import latest_checkpoint, load_checkpoint
-from tests.runtime_helpers import TINY, StatusWatcher, kill_group, spawn_cli
+from tests.runtime_helpers import TINY, StatusWatcher, kill_group, learner_args, spawn_cli
 
 pytestmark = pytest.mark.slow
 
@@ -89,16 +89,7 @@ def test_killed_learner_resumes_and_remote_actor_reconnects(tmp_path, free_port)
     run_dir = tmp_path / "run"
     common = ["--run-id", "resume", *TINY, "--set", "run.checkpoint_every_env_steps=150"]
     learner = spawn_cli(
-        [
-            "learner",
-            "--listen",
-            endpoint,
-            "--run-dir",
-            str(run_dir),
-            "--env-steps",
-            "1000000",
-            *common,
-        ],
+        learner_args(endpoint, run_dir, *common),
         tmp_path / "learner1.log",
     )
     actor = spawn_cli(

@@ -20,7 +20,14 @@ from dclpp_dist.transport.messages import (
 )
 from tests.conftest import _free_port
 from tests.integration.test_hostile import make_chunk
-from tests.runtime_helpers import SMALL_MODEL, TINY, StatusWatcher, kill_group, spawn_cli
+from tests.runtime_helpers import (
+    SMALL_MODEL,
+    TINY,
+    StatusWatcher,
+    kill_group,
+    learner_args,
+    spawn_cli,
+)
 
 pytestmark = pytest.mark.slow
 
@@ -137,17 +144,7 @@ def start_run(tmp: Path, run_id: str, prefix: list[str]):
     quiet = ["--set", "transport.weights_every_updates=1000000000"]
     quiet += ["--set", "transport.weights_every_s=1000000"]
     learner = spawn_cli(
-        [
-            "learner",
-            "--listen",
-            endpoint,
-            "--run-dir",
-            str(tmp / "run"),
-            "--env-steps",
-            "1000000",
-            *common,
-            *quiet,
-        ],
+        learner_args(endpoint, tmp / "run", *common, *quiet),
         tmp / "learner.log",
         prefix,
     )

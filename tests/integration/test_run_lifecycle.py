@@ -9,7 +9,14 @@ import time
 
 import pytest
 
-from tests.runtime_helpers import SMALL_MODEL, TINY, StatusWatcher, kill_group, spawn_cli
+from tests.runtime_helpers import (
+    SMALL_MODEL,
+    TINY,
+    StatusWatcher,
+    kill_group,
+    learner_args,
+    spawn_cli,
+)
 
 pytestmark = pytest.mark.slow
 
@@ -18,16 +25,7 @@ def test_remote_actors_exit_0_when_the_run_finishes(tmp_path, free_port):
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     common = ["--run-id", "ends", *TINY, *SMALL_MODEL]
     learner = spawn_cli(
-        [
-            "learner",
-            "--listen",
-            endpoint,
-            "--run-dir",
-            str(tmp_path / "run"),
-            "--env-steps",
-            "300",
-            *common,
-        ],
+        learner_args(endpoint, tmp_path / "run", *common, env_steps=300),
         tmp_path / "learner.log",
     )
     actors = spawn_cli(

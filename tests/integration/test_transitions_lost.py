@@ -7,7 +7,7 @@ import pytest
 
 from dclpp_dist.transport.messages import encode_transitions
 from tests.integration.test_hostile import T, make_chunk
-from tests.runtime_helpers import TINY, StatusWatcher, kill_group, spawn_cli
+from tests.runtime_helpers import TINY, StatusWatcher, kill_group, learner_args, spawn_cli
 
 pytestmark = pytest.mark.slow
 
@@ -15,18 +15,7 @@ pytestmark = pytest.mark.slow
 def test_a_sequence_gap_is_counted_as_lost_transitions(tmp_path, free_port):
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     learner = spawn_cli(
-        [
-            "learner",
-            "--listen",
-            endpoint,
-            "--run-dir",
-            str(tmp_path / "run"),
-            "--env-steps",
-            "1000000",
-            "--run-id",
-            "hostile",
-            *TINY,
-        ],
+        learner_args(endpoint, tmp_path / "run", "--run-id", "hostile", *TINY),
         tmp_path / "learner.log",
     )
     w = StatusWatcher(endpoint, "hostile")

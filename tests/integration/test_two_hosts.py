@@ -17,7 +17,7 @@ import time
 import pytest
 
 from tests import netns
-from tests.runtime_helpers import TINY, child_env
+from tests.runtime_helpers import TINY, child_env, learner_args
 
 pytestmark = pytest.mark.slow
 
@@ -102,16 +102,7 @@ def test_learner_and_actor_on_two_hosts_survive_a_10s_partition(tmp_path):
         learner = spawn_in(
             hosts,
             hosts.learner_ns,
-            [
-                "learner",
-                "--listen",
-                endpoint,
-                "--run-dir",
-                str(tmp_path / "run"),
-                "--env-steps",
-                "1000000",
-                *common,
-            ],
+            learner_args(endpoint, tmp_path / "run", *common),
             tmp_path / "learner.log",
         )
         actor = spawn_in(

@@ -6,12 +6,12 @@ from __future__ import annotations
 import time
 
 from dclpp_dist.config import load_config
-from dclpp_dist.runtime import wiring
 from dclpp_dist.runtime.actor import Actor
 from dclpp_dist.runtime.actor_node import WAITING_CREDIT, ActorNode
-from dclpp_dist.runtime.learner_node import TRANSITIONS_CAPACITY, LearnerNode
+from dclpp_dist.runtime.learner_node import TRANSITIONS_CAPACITY
 from dclpp_dist.transport.local_bus import LocalBus
 from dclpp_dist.transport.messages import TransitionSpec, decode_control
+from tests.runtime_helpers import make_learner_node
 from tests.unit.runtime.test_actor import FakeEnv, FakeExpert
 from tests.unit.runtime.test_actor_node import ShapedPolicy
 from tests.unit.runtime.test_learner_node import TINY
@@ -23,15 +23,7 @@ def make(tmp_path):
     overrides = [*TINY, "run.run_id=node", f"transport.credit_chunks={WINDOW}"]
     cfg = load_config([], [*overrides, "transport.chunk_transitions=5"]).checked()
     bus = LocalBus(block_timeout_s=10)
-    node = LearnerNode(
-        cfg,
-        bus,
-        wiring.make_learner(cfg),
-        wiring.make_replay(cfg, tmp_path),
-        wiring.make_limiter(cfg),
-        tmp_path,
-        collect_only=True,
-    )
+    node = make_learner_node(cfg, bus, tmp_path, collect_only=True)
     node.spec = TransitionSpec(n_bins=3, channels=2, state_dim=8, max_transitions=20)  # FakeEnv
     actor = Actor(FakeEnv(), ShapedPolicy(), FakeExpert(), actor_id=4, chunk_transitions=5, seed=0)
     actor_node = ActorNode("node", bus.connect(), actor, credit_chunks=WINDOW)

@@ -8,9 +8,9 @@ import torch
 from dclpp_dist.benchmarks.learner import synthetic_transitions
 from dclpp_dist.config import load_config
 from dclpp_dist.learning.learner import Learner
-from dclpp_dist.runtime import wiring
-from dclpp_dist.runtime.learner_node import LOG_EVERY_UPDATES, LearnerNode
+from dclpp_dist.runtime.learner_node import LOG_EVERY_UPDATES
 from dclpp_dist.transport.local_bus import LocalBus
+from tests.runtime_helpers import make_learner_node
 
 TINY = [
     "model.encoder_channels=[8]",
@@ -50,15 +50,7 @@ def test_poll_updates_without_reading_metrics_between_logs(tmp_path):
     learner = CountingLearner(cfg.model, cfg.sac, cfg.observation.variant)
     bus = LocalBus()
     recorder = ScalarRecorder()
-    node = LearnerNode(
-        cfg,
-        bus,
-        learner,
-        wiring.make_replay(cfg, tmp_path),
-        wiring.make_limiter(cfg),
-        tmp_path,
-        scalar_logger=recorder,
-    )
+    node = make_learner_node(cfg, bus, tmp_path, learner=learner, scalar_logger=recorder)
     try:
         node.replay.extend(synthetic_transitions(250, cfg.observation.variant))
         node.env_steps = 250  # as if the transitions had arrived from actors
@@ -84,15 +76,7 @@ def _node_with_data(tmp_path, overrides=()):
     torch.manual_seed(0)
     learner = Learner(cfg.model, cfg.sac, cfg.observation.variant)
     bus = LocalBus()
-    node = LearnerNode(
-        cfg,
-        bus,
-        learner,
-        wiring.make_replay(cfg, tmp_path),
-        wiring.make_limiter(cfg),
-        tmp_path,
-        scalar_logger=ScalarRecorder(),
-    )
+    node = make_learner_node(cfg, bus, tmp_path, learner=learner, scalar_logger=ScalarRecorder())
     node.replay.extend(synthetic_transitions(250, cfg.observation.variant))
     node.env_steps = 250
     return node, bus
@@ -206,15 +190,7 @@ def test_status_figures_go_to_the_scalar_logger(tmp_path):
     cfg = load_config([], TINY).checked()
     bus = LocalBus()
     recorder = ScalarRecorder()
-    node = LearnerNode(
-        cfg,
-        bus,
-        wiring.make_learner(cfg),
-        wiring.make_replay(cfg, tmp_path),
-        wiring.make_limiter(cfg),
-        tmp_path,
-        scalar_logger=recorder,
-    )
+    node = make_learner_node(cfg, bus, tmp_path, scalar_logger=recorder)
     try:
         node.env_steps = 120
         node.publish_status()
@@ -238,14 +214,7 @@ def test_status_figures_go_to_the_scalar_logger(tmp_path):
 def test_membership_is_kept_from_liveliness_events(tmp_path):
     cfg = load_config([], TINY).checked()
     bus = LocalBus()
-    node = LearnerNode(
-        cfg,
-        bus,
-        wiring.make_learner(cfg),
-        wiring.make_replay(cfg, tmp_path),
-        wiring.make_limiter(cfg),
-        tmp_path,
-    )
+    node = make_learner_node(cfg, bus, tmp_path)
     reads = []
     real_alive = node._alive.alive
     node._alive.alive = lambda: reads.append(1) or real_alive()
@@ -291,15 +260,7 @@ def _node_for_fake_actors(tmp_path, ingest_thread=False):
     """A node of run `utd` on a LocalBus, for `FakeActors` (chunks of 10 transitions)."""
     cfg = load_config([], [*TINY, "run.run_id=utd", "transport.chunk_transitions=10"]).checked()
     bus = LocalBus(block_timeout_s=10)
-    node = LearnerNode(
-        cfg,
-        bus,
-        wiring.make_learner(cfg),
-        wiring.make_replay(cfg, tmp_path),
-        wiring.make_limiter(cfg),
-        tmp_path,
-        ingest_thread=ingest_thread,
-    )
+    node = make_learner_node(cfg, bus, tmp_path, ingest_thread=ingest_thread)
     return node, bus
 
 

@@ -18,7 +18,6 @@ from dclpp_dist.config import load_config
 from dclpp_dist.runtime import wiring
 from dclpp_dist.runtime.actor import Actor
 from dclpp_dist.runtime.actor_node import ActorNode
-from dclpp_dist.runtime.learner_node import LearnerNode
 from dclpp_dist.runtime.status import StatusPublisherState, encode_status
 from dclpp_dist.transport.auth import Credentials
 from dclpp_dist.transport.key_files import init_key_dir, load_credentials
@@ -33,6 +32,7 @@ from dclpp_dist.transport.messages import (
     encode_transitions,
     encode_weights,
 )
+from tests.runtime_helpers import make_learner_node
 from tests.unit.runtime.test_actor import FakeEnv, FakeExpert
 from tests.unit.runtime.test_actor_node import ShapedPolicy
 from tests.unit.runtime.test_learner_node import TINY
@@ -59,16 +59,7 @@ def learner_node(run_dir, credentials, counters=None, bus=None):
     cfg = cfg.checked()
     torch.manual_seed(0)
     bus = bus or LocalBus(block_timeout_s=10)
-    node = LearnerNode(
-        cfg,
-        bus,
-        wiring.make_learner(cfg),
-        wiring.make_replay(cfg, run_dir),
-        wiring.make_limiter(cfg),
-        run_dir,
-        credentials=credentials,
-        counters=counters,
-    )
+    node = make_learner_node(cfg, bus, run_dir, credentials=credentials, counters=counters)
     return node, bus
 
 

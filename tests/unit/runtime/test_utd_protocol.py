@@ -10,7 +10,6 @@ import pytest
 from dclpp_dist.config import load_config
 from dclpp_dist.learning.checkpoint import list_checkpoints, load_checkpoint
 from dclpp_dist.runtime import wiring
-from dclpp_dist.runtime.learner_node import LearnerNode
 from dclpp_dist.transport.keys import Keys
 from dclpp_dist.transport.local_bus import LocalBus
 from dclpp_dist.transport.messages import (
@@ -19,6 +18,7 @@ from dclpp_dist.transport.messages import (
     encode_transitions,
     new_incarnation,
 )
+from tests.runtime_helpers import make_learner_node
 
 BUFFER = 20
 CHUNK = 10
@@ -99,15 +99,7 @@ class FakeActors:
 
 def make_node(cfg, bus, run_dir, counters=None, learner=None):
     learner = learner or wiring.make_learner(cfg)
-    return LearnerNode(
-        cfg,
-        bus,
-        learner,
-        wiring.make_replay(cfg, run_dir),
-        wiring.make_limiter(cfg),
-        run_dir,
-        counters=counters,
-    )
+    return make_learner_node(cfg, bus, run_dir, learner=learner, counters=counters)
 
 
 def run_until(
