@@ -1,9 +1,12 @@
 """launch/science/: the evaluation loop plays only the protocol's 10k checkpoints, and stop.sh
-stops a named run with SIGTERM (so that it writes its final checkpoint) and waits for it."""
+stops a named run with SIGTERM (so that it writes its final checkpoint) and waits for it; the
+stability table and the scenario statistics read what they are given."""
 
+import json
 import os
 import signal
 import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -161,3 +164,26 @@ def test_stability_table_fails_a_stop_a_non_finite_health_file_and_a_short_run(t
         timeout=60,
     )
     assert only_good.returncode == 0 and "| yes |" in only_good.stdout
+
+
+def test_scenario_stats_reads_the_validation_layouts_of_the_given_scenario():
+    def stats(*overrides):
+        sets = [a for o in overrides for a in ("--set", o)]
+        out = subprocess.run(
+            [sys.executable, str(ROOT / "launch/science/scenario_stats.py"), *sets],
+            capture_output=True,
+            text=True,
+            check=True,
+            timeout=120,
+        )
+        return json.loads(out.stdout)
+
+    base = stats("scenario.n_obstacles=4", "scenario.n_obstacles_consider_robot=2")
+    far = stats(
+        "scenario.n_obstacles=4",
+        "scenario.n_obstacles_consider_robot=2",
+        "scenario.min_start_goal_distance_m=8",
+    )
+    assert base["density"]["n_tasks"] == 100 and base["density"]["n_obstacles"] == 4
+    assert base["trip_length"]["share_under_5m"] > 0
+    assert far["trip_length"]["q25_m"] >= 8.0 and far["trip_length"]["share_under_5m"] == 0
