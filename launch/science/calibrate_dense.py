@@ -2,6 +2,7 @@
 
 python launch/science/calibrate_dense.py [--counts 20,30,40,50,60] [--tasks 100]
     [--min-start-goal-m 8] [--workers N] [--config FILE] [--set KEY=VALUE] [--json OUT]
+python launch/science/calibrate_dense.py --from-json A.json B.json [--json OUT]
 
 For each obstacle count (robot-aware share 60 %, `--min-start-goal-m` values as a second axis),
 blind PID and the privileged avoider play `--tasks` calibration tasks (seeds from
@@ -9,7 +10,8 @@ blind PID and the privileged avoider play `--tasks` calibration tasks (seeds fro
 prints the sweep table and the choice of `dclpp_dist.evaluation.calibration.pick_setting`:
 among the points with PID success <= --pid-max (30 %), the highest avoider success, ties to the
 fewest obstacles. --json writes the rows, the choice and the command line. The base scenario is
-the built-in one (the paper's) unless --config/--set change it.
+the built-in one (the paper's) unless --config/--set change it. --from-json plays nothing: it
+applies the rule to the rows of earlier sweeps together (same calibration seeds and task count).
 """
 
 from __future__ import annotations
@@ -42,6 +44,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--config", action="append", default=[], metavar="FILE")
     parser.add_argument("--set", action="append", default=[], dest="overrides", metavar="K=V")
     parser.add_argument("--json", metavar="OUT", help="write the rows and the choice here")
+    parser.add_argument(
+        "--from-json", nargs="+", metavar="SWEEP", help="rule over these sweeps' rows; no play"
+    )
     args = parser.parse_args(argv)
 
     from dclpp_dist.config import load_config
@@ -54,6 +59,9 @@ def main(argv: list[str] | None = None) -> int:
     from dclpp_dist.evaluation.evaluate import BASELINES, play_tasks
     from dclpp_dist.sim.env import CALIBRATION_FIRST_SEED, sample_task, seeded_tasks
 
+    if args.from_json:
+        rows, tasks_per_point = _merged_rows(args.from_json)
+        return _report(args, argv, rows, tasks_per_point, pick_setting, format_table)
     distances: list[float | None] = list(_floats(args.min_start_goal_m)) or [None]
     points = [
         SweepPoint(int(n), min_start_goal_distance_m=d)
@@ -75,6 +83,33 @@ def main(argv: list[str] | None = None) -> int:
         rows.append(row)
         print(format_table([row]).splitlines()[-1], file=sys.stderr, flush=True)
 
+    return _report(args, argv, rows, args.tasks, pick_setting, format_table)
+
+
+def _merged_rows(paths: list[str]) -> tuple[list[dict], int]:
+    """The rows of several sweep files, which must share their seeds and task count."""
+    from dclpp_dist.errors import UserError
+    from dclpp_dist.sim.env import CALIBRATION_FIRST_SEED
+
+    rows, sizes = [], set()
+    for path in paths:
+        try:
+            doc = json.loads(Path(path).read_text())
+            sizes.add(int(doc["tasks_per_point"]))
+            first, found = int(doc["first_seed"]), doc["rows"]
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            raise UserError(f"{path}: not a sweep file of this script ({exc})") from None
+        if first != CALIBRATION_FIRST_SEED:
+            raise UserError(f"{path}: first seed {first}, not {CALIBRATION_FIRST_SEED}")
+        rows.extend(found)
+    if len(sizes) != 1:
+        raise UserError(f"the sweeps played different task counts per point: {sorted(sizes)}")
+    return rows, sizes.pop()
+
+
+def _report(args, argv, rows, tasks_per_point, pick_setting, format_table) -> int:
+    from dclpp_dist.sim.env import CALIBRATION_FIRST_SEED
+
     choice = pick_setting(rows, args.pid_max, args.avoider_min)
     print(format_table(rows))
     if choice is None:
@@ -91,7 +126,7 @@ def main(argv: list[str] | None = None) -> int:
         doc = {
             "command": " ".join(["launch/science/calibrate_dense.py", *(argv or sys.argv[1:])]),
             "first_seed": CALIBRATION_FIRST_SEED,
-            "tasks_per_point": args.tasks,
+            "tasks_per_point": tasks_per_point,
             "rule": {"pid_max": args.pid_max, "avoider_min": args.avoider_min},
             "rows": rows,
             "choice": choice,
@@ -102,4 +137,10 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from dclpp_dist.errors import UserError
+
+    try:
+        sys.exit(main())
+    except UserError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        sys.exit(2)

@@ -119,3 +119,35 @@ def test_calibration_script_plays_calibration_seeds_and_writes_the_choice(tmp_pa
     assert all(r["agents"][a]["n_tasks"] == 2 for r in doc["rows"] for a in ("pid", "avoider"))
     assert doc["first_seed"] == 5_000_001 and doc["choice"]["n_obstacles"] in (2, 4)
     assert "chosen:" in proc.stdout and len(proc.stdout.strip().splitlines()) == 4
+
+
+def test_the_rule_over_several_sweep_files_plays_nothing_and_refuses_a_mismatch(tmp_path):
+    script = str(ROOT / "launch" / "science" / "calibrate_dense.py")
+
+    def sweep(name, rows, tasks=50):
+        path = tmp_path / name
+        doc = {"first_seed": 5_000_001, "tasks_per_point": tasks, "rows": rows}
+        path.write_text(json.dumps(doc))
+        return str(path)
+
+    near = sweep("a.json", [row(30, 0.42, 0.62), row(40, 0.24, 0.40)])
+    far = sweep("b.json", [row(20, 0.28, 0.72, d=8.0)])
+    out = tmp_path / "merged.json"
+    proc = subprocess.run(
+        [sys.executable, script, "--from-json", near, far, "--json", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    doc = json.loads(out.read_text())
+    assert len(doc["rows"]) == 3 and doc["tasks_per_point"] == 50
+    assert doc["choice"]["n_obstacles"] == 20 and doc["choice"]["min_start_goal_distance_m"] == 8
+    assert "chosen: 20 obstacles" in proc.stdout
+
+    other = sweep("c.json", [row(50, 0.2, 0.3)], tasks=20)
+    bad = subprocess.run(
+        [sys.executable, script, "--from-json", near, other], capture_output=True, text=True
+    )
+    assert bad.returncode == 2 and "different task counts" in bad.stderr
+    assert "Traceback" not in bad.stderr
