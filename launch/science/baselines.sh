@@ -9,6 +9,8 @@ SCIENCE_DIR=${SCIENCE_DIR:-/root/dclpp-science}
 cd "$SCIENCE_DIR" || exit 1
 code=$SCIENCE_DIR/code-$(cat CODE_SHA)
 export PYTHONPATH=$code MPLBACKEND=Agg OMP_NUM_THREADS=1
+# The snapshot has no .git: the evaluation files record this commit instead of "unknown".
+export DCLPP_GIT_COMMIT=$(cat "$code/.commit" 2>/dev/null || cat CODE_SHA)
 out=${1:-baselines}; shift || true
 args=(); for a in "$@"; do [[ $a == configs/* ]] && a=$code/$a; args+=("$a"); done
 mkdir -p "$out" logs
