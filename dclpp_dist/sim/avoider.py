@@ -17,7 +17,7 @@ obstacles turn (toward a new wander goal, or away from each other and the robot)
 
 The clearance of the footprint B = [-a, a] x [-b, b] to a disc whose centre lies at body
 position p is dist(p, B) - r_j(t_k) (eqs. 3-4). A rollout *hits* at its
-first step k >= 1 where min_j (dist(p_j, B) - r_j) < margin_m, or where the robot centre comes
+first step k >= 1 where min_j (dist(p_j, B) - r_j(t_k)) < margin_m, or where the robot centre comes
 within margin_m of the world border, unless it reached the goal (d_g < goal_threshold) earlier.
 The score of a candidate is
 
