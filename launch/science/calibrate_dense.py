@@ -50,18 +50,13 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
 
     from dclpp_dist.config import load_config
-    from dclpp_dist.evaluation.calibration import (
-        SweepPoint,
-        format_table,
-        pick_setting,
-        sweep_row,
-    )
+    from dclpp_dist.evaluation.calibration import SweepPoint, format_table, sweep_row
     from dclpp_dist.evaluation.evaluate import BASELINES, play_tasks
     from dclpp_dist.sim.env import CALIBRATION_FIRST_SEED, sample_task, seeded_tasks
 
     if args.from_json:
         rows, tasks_per_point = _merged_rows(args.from_json)
-        return _report(args, argv, rows, tasks_per_point, pick_setting, format_table)
+        return _report(args, argv, rows, tasks_per_point)
     distances: list[float | None] = list(_floats(args.min_start_goal_m)) or [None]
     points = [
         SweepPoint(int(n), min_start_goal_distance_m=d)
@@ -83,7 +78,7 @@ def main(argv: list[str] | None = None) -> int:
         rows.append(row)
         print(format_table([row]).splitlines()[-1], file=sys.stderr, flush=True)
 
-    return _report(args, argv, rows, args.tasks, pick_setting, format_table)
+    return _report(args, argv, rows, args.tasks)
 
 
 def _merged_rows(paths: list[str]) -> tuple[list[dict], int]:
@@ -107,7 +102,9 @@ def _merged_rows(paths: list[str]) -> tuple[list[dict], int]:
     return rows, sizes.pop()
 
 
-def _report(args, argv, rows, tasks_per_point, pick_setting, format_table) -> int:
+def _report(args, argv, rows, tasks_per_point: int) -> int:
+    """The table and the rule's choice over `rows`; --json writes them with the command line."""
+    from dclpp_dist.evaluation.calibration import format_table, pick_setting
     from dclpp_dist.sim.env import CALIBRATION_FIRST_SEED
 
     choice = pick_setting(rows, args.pid_max, args.avoider_min)

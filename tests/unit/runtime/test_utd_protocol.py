@@ -97,11 +97,6 @@ class FakeActors:
         self.control.close()
 
 
-def make_node(cfg, bus, run_dir, counters=None, learner=None):
-    learner = learner or wiring.make_learner(cfg)
-    return make_learner_node(cfg, bus, run_dir, learner=learner, counters=counters)
-
-
 def run_until(
     node,
     actors,
@@ -141,7 +136,7 @@ pytestmark = pytest.mark.usefixtures("one_torch_thread")
 def test_every_checkpoint_is_within_the_buffer(tmp_path, chunks_per_round, rounds_per_send):
     cfg = config()
     bus = LocalBus(block_timeout_s=10)
-    node = make_node(cfg, bus, tmp_path)
+    node = make_learner_node(cfg, bus, tmp_path)
     actors = FakeActors(bus, [0, 1])
     worst = []
 
@@ -181,7 +176,7 @@ def test_resume_without_replay_snapshot_does_not_deadlock(tmp_path):
     bus = LocalBus(block_timeout_s=10)
     learner = wiring.make_learner(cfg)
     learner.updates = 390  # as restored from a checkpoint at 400 env steps
-    node = make_node(
+    node = make_learner_node(
         cfg, bus, tmp_path, counters={"env_steps": 400, "warm_start_done": True}, learner=learner
     )
     actors = FakeActors(bus, [0, 1])
@@ -198,7 +193,7 @@ def test_resume_without_replay_snapshot_does_not_deadlock(tmp_path):
 def test_actors_leaving_and_joining_mid_run(tmp_path):
     cfg = config("run.env_steps=800")
     bus = LocalBus(block_timeout_s=10)
-    node = make_node(cfg, bus, tmp_path)
+    node = make_learner_node(cfg, bus, tmp_path)
     actors = FakeActors(bus, [0, 1])
     try:
         for _ in range(300):
