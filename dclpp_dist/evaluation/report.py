@@ -11,8 +11,9 @@ checkpoints beside the final one. Arms are compared task by task with E3 on the 
 (`learning/collapse.py`); what happened inside the optimiser is listed apart, as diagnostics.
 
 Outputs in `out_dir`: `success_curves.png` (the first scenario's; further scenarios get
-`success_curves_scenario<k>.png`), `results.md` and `results.csv` (one row per run and
-evaluated checkpoint, `RESULTS_COLUMNS`, the final ones flagged).
+`success_curves_<name>.png` for a shipped scenario, else `success_curves_scenario<k>.png`),
+`results.md` and `results.csv` (one row per run and evaluated checkpoint, `RESULTS_COLUMNS`,
+the final ones flagged).
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ from dclpp_dist.evaluation.runs import (
     by_arm,
     by_scenario,
     load_runs,
+    scenario_file_tag,
     scenario_key,
     scenario_label,
 )
@@ -566,7 +568,7 @@ def make_report(
     scenarios = by_scenario(runs)
     png_names, pngs, densities = {}, [], {}
     for i, (key, group) in enumerate(scenarios.items()):
-        png_names[key] = "success_curves.png" if i == 0 else f"success_curves_scenario{i + 1}.png"
+        png_names[key] = f"success_curves{scenario_file_tag(key, i)}.png"
         curves: dict[str, dict[int, list[tuple[int, float]]]] = {}
         labels = dict(VARIANT_LABELS)
         for run in group:

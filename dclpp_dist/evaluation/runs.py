@@ -98,8 +98,28 @@ def scenario_key(scenario: dict[str, Any] | None) -> str:
     return ", ".join(diffs) or PAPER_SCENARIO
 
 
+NAMED_SCENARIOS = {"min_start_goal_distance_m=8": ("dense", "configs/scenario_dense.yaml")}
+"""Scenario keys of the scenarios shipped in configs/: key -> (name, file). A test loads each file
+and checks that it still gives its key, so an edited file cannot leave a stale name here."""
+
+
 def scenario_label(key: str) -> str:
-    return "the paper's scenario" if key == PAPER_SCENARIO else f"scenario with {key}"
+    """'the paper's scenario', 'the dense scenario (configs/scenario_dense.yaml: ...)' for a
+    shipped one, else 'scenario with <key>'."""
+    if key == PAPER_SCENARIO:
+        return "the paper's scenario"
+    if key in NAMED_SCENARIOS:
+        name, path = NAMED_SCENARIOS[key]
+        return f"the {name} scenario ({path}: {key})"
+    return f"scenario with {key}"
+
+
+def scenario_file_tag(key: str, index: int) -> str:
+    """Suffix of a scenario's output files: '' for the first, the shipped scenario's name, else
+    'scenario<index + 1>' (keys hold characters no file name should)."""
+    if index == 0:
+        return ""
+    return f"_{NAMED_SCENARIOS[key][0]}" if key in NAMED_SCENARIOS else f"_scenario{index + 1}"
 
 
 def read_health(run_dir: Path) -> dict[int, dict[str, float]]:

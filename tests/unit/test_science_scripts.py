@@ -18,9 +18,13 @@ def _fake_science_dir(tmp_path):
     (science / "venv" / "bin").mkdir(parents=True)
     (science / "logs").mkdir()
     (science / "CODE_SHA").write_text("abc\n")
+    (science / "code-abc").mkdir()
+    (science / "code-abc" / ".commit").write_text("abc0123456789\n")
     python = science / "venv" / "bin" / "python"
     # Records what it was asked to evaluate instead of evaluating it.
-    python.write_text('#!/usr/bin/env bash\necho "$@" >> "$CALLS"\n')
+    python.write_text(
+        '#!/usr/bin/env bash\necho "$@" >> "$CALLS"\necho "$DCLPP_GIT_COMMIT" >> "$CALLS.commit"\n'
+    )
     python.chmod(0o755)
     return science
 
@@ -63,6 +67,29 @@ def test_eval_loop_plays_unevaluated_grid_checkpoints_only(tmp_path):
         f"runs/e3_s1/checkpoints/step_{s:09d}.pt" for s in (20_000, 30_000, 200_000)
     ]
     assert all("--tasks 100 --workers 1" in line for line in calls.read_text().splitlines())
+    # Each evaluation records the snapshot's commit, not "unknown".
+    assert set((tmp_path / "calls.commit").read_text().split()) == {"abc0123456789"}
+
+
+def test_reevaluate_plays_a_copy_of_each_committed_checkpoint_in_the_science_dir(tmp_path):
+    science = _fake_science_dir(tmp_path)
+    committed = tmp_path / "results" / "e3_s1" / "checkpoints" / "step_000200000.pt"
+    committed.parent.mkdir(parents=True)
+    committed.write_bytes(b"weights")
+    calls = tmp_path / "calls"
+    env = {**os.environ, "SCIENCE_DIR": str(science), "CALLS": str(calls)}
+    script = str(ROOT / "launch/science/reevaluate.sh")
+    done = subprocess.run(["bash", script, str(committed)], env=env, timeout=30)
+    assert done.returncode == 0
+    copy = science / "reeval" / "e3_s1" / "step_000200000.pt"
+    assert copy.read_bytes() == b"weights"
+    assert calls.read_text().split()[:4] == ["-m", "dclpp_dist", "evaluate", str(copy)]
+    assert (tmp_path / "calls.commit").read_text().split() == ["abc0123456789"]
+    assert sorted(p.name for p in committed.parent.iterdir()) == ["step_000200000.pt"]
+    missing = subprocess.run(
+        ["bash", script, str(tmp_path / "nope.pt")], env=env, capture_output=True, text=True
+    )
+    assert missing.returncode == 2 and "no such checkpoint" in missing.stderr
 
 
 def test_stop_sh_sends_sigterm_to_the_named_run_only_and_waits(tmp_path):

@@ -461,3 +461,27 @@ def test_a_folder_of_runs_is_not_a_run_and_the_error_names_the_runs_inside(tmp_p
     (tmp_path / "empty").mkdir()
     with pytest.raises(UserError, match="is it a run directory"):
         load_runs([tmp_path / "empty"])
+
+
+def test_a_shipped_scenario_keeps_its_name_and_its_baselines(tmp_path, runs):
+    from pathlib import Path
+
+    from dclpp_dist.config import load_config
+    from dclpp_dist.evaluation.runs import NAMED_SCENARIOS, scenario_key
+
+    repo = Path(__file__).resolve().parents[3]
+    for key, (_name, path) in NAMED_SCENARIOS.items():
+        assert scenario_key(load_config([repo / path]).to_dict()["scenario"]) == key
+    dense = load_config([repo / "configs/scenario_dense.yaml"]).to_dict()
+    run = write_run(tmp_path / "dense_run", "e3", 1, (0, 10, 20))
+    (run / "config.json").write_text(json.dumps(dense))
+    pid = {"agent": "pid_expert", "n_tasks": 100, "metrics": summarize_episodes(episodes(42))}
+    pid["scenario"] = dense["scenario"]
+    (tmp_path / "pid_dense.json").write_text(json.dumps(pid))
+    out = make_report([*runs, run], tmp_path / "out", [tmp_path / "pid_dense.json"])
+    md = out["markdown"].read_text()
+    assert (tmp_path / "out" / "success_curves_dense.png").is_file()
+    dense_part = md.split("## On the dense scenario (configs/scenario_dense.yaml: ")[1]
+    assert "PID expert (no obstacle avoidance) | 42.0 |" in dense_part
+    assert "PID expert" not in md.split("## On the dense scenario")[0]
+    assert "`success_curves_dense.png`" in dense_part
