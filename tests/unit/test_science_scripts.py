@@ -76,13 +76,15 @@ def test_reevaluate_plays_a_copy_of_each_committed_checkpoint_in_the_science_dir
     committed = tmp_path / "results" / "e3_s1" / "checkpoints" / "step_000200000.pt"
     committed.parent.mkdir(parents=True)
     committed.write_bytes(b"weights")
+    (committed.parent.parent / "config.json").write_text("{}")
     calls = tmp_path / "calls"
     env = {**os.environ, "SCIENCE_DIR": str(science), "CALLS": str(calls)}
     script = str(ROOT / "launch/science/reevaluate.sh")
     done = subprocess.run(["bash", script, str(committed)], env=env, timeout=30)
     assert done.returncode == 0
-    copy = science / "reeval" / "e3_s1" / "step_000200000.pt"
+    copy = science / "reeval" / "e3_s1" / "checkpoints" / "step_000200000.pt"
     assert copy.read_bytes() == b"weights"
+    assert (science / "reeval" / "e3_s1" / "config.json").read_text() == "{}"
     assert calls.read_text().split()[:4] == ["-m", "dclpp_dist", "evaluate", str(copy)]
     assert (tmp_path / "calls.commit").read_text().split() == ["abc0123456789"]
     assert sorted(p.name for p in committed.parent.iterdir()) == ["step_000200000.pt"]
