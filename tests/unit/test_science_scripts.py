@@ -1,6 +1,7 @@
 """launch/science/: the evaluation loop plays only the protocol's 10k checkpoints, and stop.sh
-stops a named run with SIGTERM (so that it writes its final checkpoint) and waits for it; the
-stability table and the scenario statistics read what they are given."""
+stops a named run with SIGTERM (so that it writes its final checkpoint) and waits for it;
+reevaluate.sh plays copies of committed checkpoints; the stability table, the scenario
+statistics and compare_evals read what they are given."""
 
 import json
 import os
@@ -216,3 +217,48 @@ def test_scenario_stats_reads_the_validation_layouts_of_the_given_scenario():
     assert base["density"]["n_tasks"] == 100 and base["density"]["n_obstacles"] == 4
     assert base["trip_length"]["share_under_5m"] > 0
     assert far["trip_length"]["q25_m"] >= 8.0 and far["trip_length"]["share_under_5m"] == 0
+
+
+def test_compare_evals_counts_changed_outcomes_task_by_task(tmp_path):
+    from dclpp_dist.evaluation.eval_results import write_eval_results
+
+    def episode(seed, result, steps):
+        return {
+            "task_seed": seed,
+            "speed_limit_mps": 1.0,
+            "steps": steps,
+            "time_s": steps / 10,
+            "path_length_m": 5.0,
+            "arrived": result == "success",
+            "collided": result == "collision",
+            "left_world": False,
+            "truncated": result == "timeout",
+        }
+
+    plays = {
+        "orig": ["success", "collision", "success", "timeout"],
+        "new": ["success", "success", "collision", "timeout"],
+    }
+    paths = []
+    for name, outcomes in plays.items():
+        ckpt = tmp_path / name / "e3_s1" / "checkpoints" / "step_000200000.pt"
+        ckpt.parent.mkdir(parents=True)
+        steps = [100, 120, 130, 400] if name == "orig" else [100, 150, 130, 400]
+        meta = {"env_steps": 200_000, "variant": "e3", "run_seed": 1}
+        if name == "new":
+            meta |= {"code_commit": "0d84e64fb7", "host": "vm", "cpu_model": "AMD EPYC"}
+        eps = [episode(4_000_001 + i, o, s) for i, (o, s) in enumerate(zip(outcomes, steps))]
+        paths.append(write_eval_results(ckpt, meta, eps)[0])
+    script = str(ROOT / "launch/science/compare_evals.py")
+    out = subprocess.run(
+        [sys.executable, script, *map(str, paths)], capture_output=True, text=True, timeout=60
+    )
+    assert out.returncode == 0, out.stderr
+    row = out.stdout.splitlines()[-1]
+    assert row.startswith("| e3_s1 | 50 % (not recorded) | 50 % (0d84e64 on vm (AMD EPYC)) |")
+    assert "2: collision→success 1, success→collision 1" in row
+    assert "1 / 1 (p = 1.00)" in row and "| 3 of 4 |" in row
+    odd = subprocess.run(
+        [sys.executable, script, str(paths[0])], capture_output=True, text=True, timeout=60
+    )
+    assert odd.returncode == 2 and "in pairs" in odd.stderr
