@@ -262,3 +262,72 @@ def test_compare_evals_counts_changed_outcomes_task_by_task(tmp_path):
         [sys.executable, script, str(paths[0])], capture_output=True, text=True, timeout=60
     )
     assert odd.returncode == 2 and "in pairs" in odd.stderr
+
+
+def test_queue_skips_finished_runs_and_stops_at_one_that_returns_unfinished(tmp_path):
+    science = _fake_science_dir(tmp_path)
+    # The fake `python -m dclpp_dist train` writes the run's config; runs named in $FINISH
+    # also reach their target (a checkpoint at env step 100), the others stop short.
+    (science / "venv" / "bin" / "python").write_text(
+        "#!/usr/bin/env bash\n"
+        'echo "$@" >> "$CALLS"\n'
+        'prev=""; for a in "$@"; do case $prev in --run-dir|--resume) dir=$a;; esac; prev=$a; done\n'
+        'mkdir -p "$dir/checkpoints"\n'
+        'echo \'{"run": {"env_steps": 100}}\' > "$dir/config.json"\n'
+        'touch "$dir/checkpoints/step_000000050.pt"\n'
+        'if [[ " $FINISH " == *" $(basename "$dir") "* ]]; then\n'
+        '  touch "$dir/checkpoints/step_000000100.pt"; fi\n'
+    )
+    done_before = science / "runs" / "a" / "checkpoints"
+    done_before.mkdir(parents=True)
+    (done_before.parent / "config.json").write_text('{"run": {"env_steps": 100}}')
+    (done_before / "step_000000100.pt").write_bytes(b"")
+    queue = tmp_path / "queue.txt"
+    queue.write_text(
+        "# comment\n\na --variant e3\nb --variant b0 --set run.seed=2\nc --variant e3\nd --x\n"
+    )
+    calls = tmp_path / "calls"
+    env = {**os.environ, "SCIENCE_DIR": str(science), "CALLS": str(calls), "FINISH": "b"}
+    script = str(ROOT / "launch/science/queue.sh")
+    out = subprocess.run(
+        ["bash", script, "0", str(queue)], env=env, capture_output=True, text=True, timeout=60
+    )
+    assert out.returncode == 1
+    started = [line.split() for line in calls.read_text().splitlines()]
+    assert [s[s.index("--run-id") + 1] for s in started] == ["b", "c"]
+    assert started[0][-4:] == ["--variant", "b0", "--set", "run.seed=2"]
+    assert "a: finished, skipped" in out.stdout and "c: returned unfinished" in out.stdout
+    assert not (science / "runs" / "d").exists()
+    # Run again: b is skipped now, and c (which has a checkpoint) is resumed, not restarted.
+    calls.unlink()
+    again = subprocess.run(
+        ["bash", script, "0", str(queue)],
+        env={**env, "FINISH": "c d"},
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert again.returncode == 0, again.stdout + again.stderr
+    lines = calls.read_text().splitlines()
+    assert "--resume runs/c" in lines[0] and "--run-id d" in lines[1] and len(lines) == 2
+    assert "every run finished" in again.stdout
+    missing = subprocess.run(["bash", script, "0", str(tmp_path / "nope")], env=env, timeout=30)
+    assert missing.returncode == 2
+
+
+def test_the_shipped_queues_are_train_command_lines_with_distinct_names(monkeypatch):
+    from dclpp_dist.cli import make_parser
+    from dclpp_dist.commands.runflags import config_from_run_flags
+
+    monkeypatch.chdir(ROOT)  # config paths in the queues are relative to the repo, as in run.sh
+    names = []
+    for queue in sorted((ROOT / "launch/science/queues").glob("*.txt")):
+        for line in queue.read_text().splitlines():
+            if not line.strip() or line.startswith("#"):
+                continue
+            name, *flags = line.split()
+            names.append(name)
+            args = make_parser().parse_args(["train", "--serial", "--run-id", name, *flags])
+            cfg = config_from_run_flags(args).checked()
+            assert cfg.run.env_steps == 200_000 and f"run.seed={cfg.run.seed}" in line
+    assert len(names) == len(set(names)) >= 8
