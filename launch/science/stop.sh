@@ -1,15 +1,16 @@
 #!/usr/bin/env bash
 # Stop the science runs so that they resume where they stopped: SIGTERM makes `train --serial`
 # finish its step, write a final checkpoint (at the env steps reached, off the 10k grid) and its
-# replay snapshot, then exit; `run.sh NAME CORE` resumes from it. Waits up to WAIT_S (120) s.
+# replay snapshot, then exit; `run.sh NAME CORE` resumes from it. A distributed run (run_dist.sh)
+# is stopped the same way: its learner writes the final checkpoint. Waits up to WAIT_S (120) s.
 #   launch/science/stop.sh [NAME...]       (no name: every run of SCIENCE_DIR that is training)
 SCIENCE_DIR=${SCIENCE_DIR:-/root/dclpp-science}
 pids=()
 if [ $# -eq 0 ]; then
-  mapfile -t pids < <(pgrep -f "dclpp_dist train --serial .*runs/")
+  mapfile -t pids < <(pgrep -f "dclpp_dist train .*runs/")
 else
   for name in "$@"; do
-    mapfile -t -O "${#pids[@]}" pids < <(pgrep -f "dclpp_dist train --serial .*runs/$name( |$)")
+    mapfile -t -O "${#pids[@]}" pids < <(pgrep -f "dclpp_dist train .*runs/$name( |$)")
   done
 fi
 [ ${#pids[@]} -gt 0 ] || { echo "no science run is training"; exit 0; }

@@ -11,6 +11,8 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[2]
 
 
@@ -95,17 +97,20 @@ def test_reevaluate_plays_a_copy_of_each_committed_checkpoint_in_the_science_dir
     assert missing.returncode == 2 and "no such checkpoint" in missing.stderr
 
 
-def test_stop_sh_sends_sigterm_to_the_named_run_only_and_waits(tmp_path):
+@pytest.mark.parametrize(
+    "command",
+    [
+        "dclpp_dist train --serial --resume runs/{name}",  # run.sh
+        "dclpp_dist train --auto-resume --run-dir runs/{name} --run-id {name}",  # run_dist.sh
+    ],
+)
+def test_stop_sh_sends_sigterm_to_the_named_run_only_and_waits(tmp_path, command):
     name = f"fake_run_{os.getpid()}"
     marker = tmp_path / "got_term"
-    # A stand-in for `python -m dclpp_dist train --serial --resume runs/NAME` that records SIGTERM.
+    # A stand-in for the run's train process that records SIGTERM.
     script = f"trap 'touch {marker}; exit 0' TERM; while true; do sleep 0.1; done"
-    target = subprocess.Popen(
-        ["bash", "-c", script, f"dclpp_dist train --serial --resume runs/{name}"]
-    )
-    other = subprocess.Popen(
-        ["bash", "-c", script, f"dclpp_dist train --serial --resume runs/{name}x"]
-    )
+    target = subprocess.Popen(["bash", "-c", script, command.format(name=name)])
+    other = subprocess.Popen(["bash", "-c", script, command.format(name=name + "x")])
     try:
         time.sleep(0.5)
         r = subprocess.run(
@@ -331,3 +336,23 @@ def test_the_shipped_queues_are_train_command_lines_with_distinct_names(monkeypa
             cfg = config_from_run_flags(args).checked()
             assert cfg.run.env_steps == 200_000 and f"run.seed={cfg.run.seed}" in line
     assert len(names) == len(set(names)) >= 8
+
+
+def test_run_dist_starts_a_resumable_distributed_run_at_the_snapshot(tmp_path):
+    science = _fake_science_dir(tmp_path)
+    calls = tmp_path / "calls"
+    env = {**os.environ, "SCIENCE_DIR": str(science), "CALLS": str(calls), "PORT": "7999"}
+    flags = ["--variant", "e3", "--config", "configs/scenario_dense.yaml", "--set", "run.seed=1"]
+    done = subprocess.run(
+        ["bash", str(ROOT / "launch/science/run_dist.sh"), "dist_e3", "0", *flags],
+        env=env,
+        timeout=30,
+    )
+    assert done.returncode == 0
+    args = calls.read_text().split()
+    assert args[:4] == ["-m", "dclpp_dist", "train", "--auto-resume"]
+    joined = " ".join(args)
+    assert "--run-dir runs/dist_e3 --run-id dist_e3 --actors 1 --threads 1" in joined
+    assert "--listen tcp/127.0.0.1:7999" in joined
+    assert f"--config {science}/code-abc/configs/scenario_dense.yaml" in joined
+    assert (tmp_path / "calls.commit").read_text().split() == ["abc0123456789"]
