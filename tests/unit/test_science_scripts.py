@@ -356,3 +356,37 @@ def test_run_dist_starts_a_resumable_distributed_run_at_the_snapshot(tmp_path):
     assert "--listen tcp/127.0.0.1:7999" in joined
     assert f"--config {science}/code-abc/configs/scenario_dense.yaml" in joined
     assert (tmp_path / "calls.commit").read_text().split() == ["abc0123456789"]
+
+
+def test_snapshot_copies_the_committed_scripts_without_rewriting_a_running_one(tmp_path):
+    science = _fake_science_dir(tmp_path)
+    running = science / "eval_loop.sh"
+    running.write_text("old\n")
+    old_inode = running.stat().st_ino
+    with open(running) as held:  # as a running bash holds it
+        done = subprocess.run(
+            ["bash", str(ROOT / "launch/science/snapshot.sh")],
+            env={**os.environ, "SCIENCE_DIR": str(science)},
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+        assert done.returncode == 0, done.stderr
+        assert held.read() == "old\n"  # the open file was not rewritten
+    head = subprocess.run(
+        ["git", "-C", str(ROOT), "rev-parse", "HEAD"], capture_output=True, text=True
+    ).stdout.strip()
+    short = head[:7]
+    assert (science / "CODE_SHA").read_text().strip() == short
+    assert running.stat().st_ino != old_inode
+    committed = subprocess.run(
+        ["git", "-C", str(ROOT), "show", "HEAD:launch/science/eval_loop.sh"],
+        capture_output=True,
+        text=True,
+    ).stdout
+    assert running.read_text() == committed
+    assert (science / "queue.sh").is_file() and (science / "run.sh").is_file()
+    assert sorted(p.name for p in (science / "queues").iterdir()) == [
+        "issue24_core0.txt",
+        "issue24_core1.txt",
+    ]
