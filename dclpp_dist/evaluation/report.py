@@ -7,6 +7,8 @@ it is not the protocol's 100), the value across seeds (a t interval from 3 seeds
 seeds the values and their range only), and the mean of each run's last five evaluated
 checkpoints beside the final one. Arms are compared task by task with E3 on the same seeds
 (`paired.py`: exact McNemar per seed, bootstrap over tasks and seeds of the mean difference).
+Runs of one arm trained both ways (`train --serial` and the distributed trainer) are two arms,
+the distributed one named so, and so compared task by task (`runs.split_by_trainer`).
 † marks only an outcome: success that fell more than 30 points below its best and stayed there
 (`learning/collapse.py`); what happened inside the optimiser is listed apart, as diagnostics.
 

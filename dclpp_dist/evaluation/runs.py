@@ -154,6 +154,9 @@ class RunResults:
     """(env steps, reason) when `run.stop_on_nonfinite` ended the run (its run log says so)."""
     logged_env_steps: int | None = None
     """The most env steps its run log records (what a run without checkpoints reached)."""
+    trainer: str = "serial"
+    """'distributed' when a session of it ran the learner process (`train`, `learner`), else
+    'serial' (`train --serial`, or no run log)."""
 
     @property
     def verdict(self) -> CollapseVerdict:
@@ -250,7 +253,28 @@ def _results(d, variant, seed, evals, log, stored) -> RunResults:
         health=read_health(d),
         non_finite_stop=non_finite_stop(log),
         logged_env_steps=logged_env_steps(log),
+        trainer=trainer_of_log(log),
     )
+
+
+def trainer_of_log(log: list[dict[str, Any]]) -> str:
+    """'distributed' if any session started the learner process, else 'serial'."""
+    modes = {e.get("mode") for e in log if e.get("event") == "start"}
+    return "distributed" if "learner" in modes else "serial"
+
+
+def split_by_trainer(runs: list[RunResults]) -> None:
+    """Where one scenario's arm has runs of both trainers, its distributed runs become an arm of
+    their own ('+distributed'), so that the serial and the distributed trainer of one seed are
+    set side by side (curves, paired tests) instead of refused as the same run twice. An arm
+    trained one way only keeps its name."""
+    trainers: dict[tuple[str, str], set[str]] = {}
+    for run in runs:
+        trainers.setdefault((run.scenario, run.arm), set()).add(run.trainer)
+    for run in runs:
+        if len(trainers[(run.scenario, run.arm)]) > 1 and run.trainer == "distributed":
+            run.arm += "+distributed"
+            run.label += ", distributed trainer"
 
 
 def _load_unevaluated(d: Path, log: list[dict[str, Any]], stored: dict[str, Any]) -> RunResults:
@@ -303,6 +327,7 @@ def load_runs(run_dirs: list[str | Path]) -> list[RunResults]:
     """All runs, in scenario, variant, arm, then seed order; a UserError if two are the same
     scenario, arm and seed, or if no run has an evaluation at all."""
     runs = [load_run(d) for d in run_dirs]
+    split_by_trainer(runs)
     seen: dict[tuple[str, str, int], Path] = {}
     for run in runs:
         key = (run.scenario, run.arm, run.run_seed)

@@ -485,3 +485,26 @@ def test_a_shipped_scenario_keeps_its_name_and_its_baselines(tmp_path, runs):
     assert "PID expert (no obstacle avoidance) | 42.0 |" in dense_part
     assert "PID expert" not in md.split("## On the dense scenario")[0]
     assert "`success_curves_dense.png`" in dense_part
+
+
+def test_the_distributed_and_the_serial_trainer_of_one_seed_are_set_side_by_side(tmp_path):
+    serial = write_run(tmp_path / "serial", "e3", 1, (10, 40, 60))
+    dist = write_run(tmp_path / "dist", "e3", 1, (12, 35, 58))
+    b0 = write_run(tmp_path / "b0", "b0", 1, (20, 50, 64))
+    for run, mode in ((serial, "serial"), (dist, "learner"), (b0, "learner")):
+        (run / "run_log.jsonl").write_text(json.dumps({"event": "start", "mode": mode}) + "\n")
+    runs = load_runs([serial, dist, b0])
+    assert sorted(r.arm for r in runs) == ["b0", "e3", "e3+distributed"]
+    assert {r.label for r in runs if r.arm == "e3+distributed"} == {
+        "Range (E3), distributed trainer"
+    }
+    md = make_report([serial, dist, b0], tmp_path / "out")["markdown"].read_text()
+    # The distributed E3 is compared with the serial E3 of its seed, task by task.
+    row = next(
+        line
+        for line in md.splitlines()
+        if line.startswith("| Range (E3), distributed trainer | Range (E3) | 1 |")
+    )
+    assert "| 58.0 | 60.0 |" in row
+    # Alone, a distributed run keeps its arm's plain name.
+    assert [r.arm for r in load_runs([dist])] == ["e3"]
