@@ -33,6 +33,20 @@ def progress_line(node: LearnerNode, started: float) -> str:
     )
 
 
+def set_serial_threads(cfg: Config) -> int:
+    """Give the learner `sac.threads`, or the CPUs minus one for the actor that shares this
+    process, as the distributed learner gets (`wiring.learner_threads`); returns the count.
+
+    torch's own default, one thread per CPU, oversubscribes a busy box: beside two other
+    CPU-bound processes on 2 cores the smoke run made 0.3 updates/s with it and 6.2 with one.
+    """
+    import torch
+
+    threads = wiring.learner_threads(cfg, local_actors=1)
+    torch.set_num_threads(threads)
+    return threads
+
+
 def run_serial(
     cfg: Config,
     run_dir: str | Path,
@@ -62,6 +76,12 @@ def _run_serial(
     from dclpp_dist.runtime.resume import restore_learner
 
     wiring.write_run_config(cfg, run_dir)
+    threads = set_serial_threads(cfg)
+    log.info(
+        "serial learner: %d torch thread(s) (%s)",
+        threads,
+        "sac.threads" if cfg.sac.threads else wiring.describe_learner_threads(1),
+    )
     bus = LocalBus()
     learner = wiring.make_learner(cfg)
     replay = wiring.make_replay(cfg, run_dir)
