@@ -9,16 +9,8 @@
 # /root/dclpp-science) holds venv/, runs/, logs/ and code-<commit>/ snapshots of the package, so
 # that editing the work tree never changes a running run. `snapshot.sh` makes the snapshot.
 set -euo pipefail
-SCIENCE_DIR=${SCIENCE_DIR:-/root/dclpp-science}
-cd "$SCIENCE_DIR"
 name=$1; core=$2; shift 2
-short=$(cat CODE_SHA)
-code=$SCIENCE_DIR/code-$short
-export OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 MKL_NUM_THREADS=1 MPLBACKEND=Agg
-export PYTHONPATH=$code DCLPP_GIT_COMMIT=$(cat "$code/.commit" 2>/dev/null || echo "$short")
-mkdir -p runs logs
-# Config paths in the flags are read from the snapshot, as the run will see them.
-args=(); for a in "$@"; do [[ $a == configs/* ]] && a=$code/$a; args+=("$a"); done
+source "$(dirname "$0")/env.sh" "$@"
 if ls "runs/$name"/checkpoints/step_*.pt >/dev/null 2>&1; then
   exec taskset -c "$core" venv/bin/python -m dclpp_dist train --serial --resume "runs/$name" \
     >> "logs/$name.log" 2>&1

@@ -10,15 +10,8 @@
 # checkpoint; stop.sh stops it like a serial run (SIGTERM: the learner writes its final
 # checkpoint). The learner and its actor are separate processes, so on two CPUs each has one.
 set -euo pipefail
-SCIENCE_DIR=${SCIENCE_DIR:-/root/dclpp-science}
-cd "$SCIENCE_DIR"
 name=$1; cpus=$2; shift 2
-short=$(cat CODE_SHA)
-code=$SCIENCE_DIR/code-$short
-export OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 MKL_NUM_THREADS=1 MPLBACKEND=Agg
-export PYTHONPATH=$code DCLPP_GIT_COMMIT=$(cat "$code/.commit" 2>/dev/null || echo "$short")
-mkdir -p runs logs
-args=(); for a in "$@"; do [[ $a == configs/* ]] && a=$code/$a; args+=("$a"); done
+source "$(dirname "$0")/env.sh" "$@"
 exec taskset -c "$cpus" venv/bin/python -m dclpp_dist train --auto-resume --run-dir "runs/$name" \
   --run-id "$name" --actors "${ACTORS:-1}" --threads 1 --listen "tcp/127.0.0.1:${PORT:-7447}" \
   "${args[@]}" >> "logs/$name.log" 2>&1
