@@ -34,6 +34,7 @@ def compare(original: dict, reeval: dict, name: str) -> str:
     """One Markdown row comparing two evaluation documents of the same checkpoint."""
     from dclpp_dist.errors import UserError
     from dclpp_dist.evaluation.metrics import outcome
+    from dclpp_dist.evaluation.paired import task_successes
     from dclpp_dist.evaluation.statistics import mcnemar_exact
 
     a = {int(e["task_seed"]): e for e in original["episodes"]}
@@ -43,8 +44,8 @@ def compare(original: dict, reeval: dict, name: str) -> str:
     changes = Counter(
         f"{outcome(a[s])}→{outcome(b[s])}" for s in a if outcome(a[s]) != outcome(b[s])
     )
-    solved_a = {s for s in a if outcome(a[s]) == "success"}
-    solved_b = {s for s in b if outcome(b[s]) == "success"}
+    solved_a = {s for s, ok in task_successes(original).items() if ok}
+    solved_b = {s for s, ok in task_successes(reeval).items() if ok}
     only_a, only_b = len(solved_a - solved_b), len(solved_b - solved_a)
     same_length = sum(int(a[s]["steps"]) == int(b[s]["steps"]) for s in a)
     n = len(a)
