@@ -48,12 +48,20 @@ def task_successes(evaluation: dict[str, Any]) -> dict[int, bool]:
 
 def pair_runs(a: RunResults, b: RunResults) -> PairedSeed | None:
     """A's and B's run of one seed at the latest checkpoint both evaluated (None if none is)."""
-    shared = sorted({e["env_steps"] for e in a.evals} & {e["env_steps"] for e in b.evals})
-    if not shared:
-        return None
-    steps = shared[-1]
+    shared = shared_checkpoints(a, b)
+    return pair_at(a, b, shared[-1]) if shared else None
+
+
+def shared_checkpoints(a: RunResults, b: RunResults) -> list[int]:
+    """The env-step counts both runs evaluated, oldest first."""
+    return sorted({e["env_steps"] for e in a.evals} & {e["env_steps"] for e in b.evals})
+
+
+def pair_at(a: RunResults, b: RunResults, steps: int) -> PairedSeed | None:
+    """A's and B's run at checkpoint `steps`, on the tasks both played (None if either lacks it,
+    or they share no task)."""
     ea, eb = a.evaluation_at(steps), b.evaluation_at(steps)
-    if ea is None or eb is None:  # cannot happen for a shared step; keeps the types honest
+    if ea is None or eb is None:
         return None
     sa, sb = task_successes(ea), task_successes(eb)
     tasks = sorted(set(sa) & set(sb))

@@ -8,7 +8,8 @@ seeds the values and their range only), and the mean of each run's last five eva
 checkpoints beside the final one. Arms are compared task by task with E3 on the same seeds
 (`paired.py`: exact McNemar per seed, bootstrap over tasks and seeds of the mean difference).
 Runs of one arm trained both ways (`train --serial` and the distributed trainer) are two arms,
-the distributed one named so, and so compared task by task (`runs.split_by_trainer`).
+the distributed one named so, and so compared task by task (`runs.split_by_trainer`), and at
+every checkpoint against the serial arm's seed-to-seed difference (`trainer_check.py`).
 † marks only an outcome: success that fell more than 30 points below its best and stayed there
 (`learning/collapse.py`); what happened inside the optimiser is listed apart, as diagnostics.
 
@@ -28,6 +29,7 @@ from pathlib import Path
 from typing import Any
 
 from dclpp_dist.errors import UserError
+from dclpp_dist.evaluation.markdown import table as _table
 from dclpp_dist.evaluation.metrics import OUTCOMES
 from dclpp_dist.evaluation.paired import compare_arms
 from dclpp_dist.evaluation.runs import (
@@ -41,6 +43,7 @@ from dclpp_dist.evaluation.runs import (
     scenario_label,
 )
 from dclpp_dist.evaluation.statistics import last_k_mean, seed_summary, wilson_interval
+from dclpp_dist.evaluation.trainer_check import trainer_check_markdown, trainer_checks
 
 RESULTS_COLUMNS = (
     "variant",
@@ -129,17 +132,6 @@ def _seed_cell(row: dict[str, Any], seed: int) -> str:
         tasks = "" if n == PROTOCOL_TASKS else f", {n} tasks"
         return f"{row['seeds'][seed]:.1f} [{low:.1f}, {high:.1f}{tasks}]{mark}"
     return "no checkpoint" + mark if seed in set(row.get("unevaluated_seeds", ())) else "—"
-
-
-def _table(head: list[str], lines: list[list[str]], align: str = "") -> str:
-    align = align or ":---" + "|---:" * (len(head) - 1)
-    return (
-        "\n".join(
-            ["| " + " | ".join(head) + " |", "|" + align + "|"]
-            + ["| " + " | ".join(cells) + " |" for cells in lines]
-        )
-        + "\n"
-    )
 
 
 def _last5_cell(row: dict[str, Any]) -> str:
@@ -466,6 +458,15 @@ def scenario_section(
                 "on 100 tasks); the mean over shared checkpoints is steadier.\n\n",
                 f"{paired}\n",
             ]
+    for check in trainer_checks(runs):
+        parts += [
+            f"### The distributed trainer against the serial one: {check.serial_label}, "
+            f"seed {check.seed}\n\n"
+            "Task by task at every checkpoint both evaluated. The yardstick is the serial arm's "
+            "own seed-to-seed difference at the same checkpoints (`trainer_check.py` states the "
+            "rule).\n\n",
+            f"{trainer_check_markdown(check)}\n",
+        ]
     parts.append(_health_section(runs))
     return "".join(parts)
 

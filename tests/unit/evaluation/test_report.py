@@ -506,5 +506,17 @@ def test_the_distributed_and_the_serial_trainer_of_one_seed_are_set_side_by_side
         if line.startswith("| Range (E3), distributed trainer | Range (E3) | 1 |")
     )
     assert "| 58.0 | 60.0 |" in row
+    # And at every checkpoint; with one serial seed there is no yardstick to judge by.
+    section = md.split("### The distributed trainer against the serial one: Range (E3), seed 1")
+    assert len(section) == 2
+    assert "| 20,000 | 40.0 | 35.0 | -5.0 |" in section[1]
+    assert "**Verdict: no yardstick yet" in section[1]
+    serial2 = write_run(tmp_path / "serial2", "e3", 2, (20, 50, 70))
+    (serial2 / "run_log.jsonl").write_text(json.dumps({"event": "start", "mode": "serial"}) + "\n")
+    md = make_report([serial, dist, b0, serial2], tmp_path / "out2")["markdown"].read_text()
+    # |58 - 60| etc. average 3 points; seeds 1 and 2 differ by 10 at each checkpoint.
+    assert "mean |difference| 3.0 points" in md
+    assert "mean |difference| 10.0 points" in md
+    assert "**Verdict: agree within seed-to-seed noise.**" in md
     # Alone, a distributed run keeps its arm's plain name.
     assert [r.arm for r in load_runs([dist])] == ["e3"]
