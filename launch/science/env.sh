@@ -1,4 +1,5 @@
-# Sourced by run.sh and run_dist.sh after their own arguments are shifted off, as
+# Sourced by run.sh, run_dist.sh, eval_loop.sh, baselines.sh and reevaluate.sh after their own
+# arguments are shifted off, as
 #   source "$(dirname "$0")/env.sh" "$@"
 # Enters SCIENCE_DIR, points Python at the current snapshot (code-$(cat CODE_SHA)) with one thread
 # per math library, records the snapshot's commit for the run log, and sets `args` to the flags

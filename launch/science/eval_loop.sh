@@ -8,11 +8,8 @@
 # is its niceness beside the training runs.
 SCIENCE_DIR=${SCIENCE_DIR:-/root/dclpp-science}
 EVAL_EVERY=${EVAL_EVERY:-10000}
-cd "$SCIENCE_DIR" || exit 1
-code=$SCIENCE_DIR/code-$(cat CODE_SHA)
-# The evaluation records the commit that played it (without this it says "unknown").
-export PYTHONPATH=$code MPLBACKEND=Agg OMP_NUM_THREADS=1
-export DCLPP_GIT_COMMIT=$(cat "$code/.commit" 2>/dev/null || cat CODE_SHA)
+# The snapshot, its commit (recorded in each evaluation file) and one thread per math library.
+source "$(dirname "$0")/env.sh"
 for _ in $(seq 1 "${ITERATIONS:-2000}"); do
   for r in runs/*/; do
     if [ -n "${RUNS:-}" ] && [[ " $RUNS " != *" $(basename "$r") "* ]]; then continue; fi

@@ -8,12 +8,14 @@
 # directory that `report` reads; commit its config.json and checkpoints/*.eval.* (not the
 # checkpoint: it is committed already) under results/reeval/<run>/.
 set -euo pipefail
-SCIENCE_DIR=${SCIENCE_DIR:-/root/dclpp-science}
-code=$SCIENCE_DIR/code-$(cat "$SCIENCE_DIR/CODE_SHA")
-export PYTHONPATH=$code MPLBACKEND=Agg OMP_NUM_THREADS=1
-export DCLPP_GIT_COMMIT=$(cat "$code/.commit" 2>/dev/null || cat "$SCIENCE_DIR/CODE_SHA")
+# The checkpoints are named relative to the caller; env.sh enters SCIENCE_DIR.
+ckpts=()
 for ckpt in "$@"; do
   [ -f "$ckpt" ] || { echo "no such checkpoint: $ckpt" >&2; exit 2; }
+  ckpts+=("$(cd "$(dirname "$ckpt")" && pwd)/$(basename "$ckpt")")
+done
+source "$(dirname "$0")/env.sh"
+for ckpt in "${ckpts[@]}"; do
   run_dir=$(dirname "$(dirname "$ckpt")")
   run=$(basename "$run_dir")
   dest=$SCIENCE_DIR/reeval/$run/checkpoints

@@ -83,7 +83,13 @@ def test_reevaluate_plays_a_copy_of_each_committed_checkpoint_in_the_science_dir
     calls = tmp_path / "calls"
     env = {**os.environ, "SCIENCE_DIR": str(science), "CALLS": str(calls)}
     script = str(ROOT / "launch/science/reevaluate.sh")
-    done = subprocess.run(["bash", script, str(committed)], env=env, timeout=30)
+    # Named relative to the caller's directory, as a user types it from the work tree.
+    done = subprocess.run(
+        ["bash", script, "results/e3_s1/checkpoints/step_000200000.pt"],
+        env=env,
+        cwd=tmp_path,
+        timeout=30,
+    )
     assert done.returncode == 0
     copy = science / "reeval" / "e3_s1" / "checkpoints" / "step_000200000.pt"
     assert copy.read_bytes() == b"weights"
@@ -95,6 +101,32 @@ def test_reevaluate_plays_a_copy_of_each_committed_checkpoint_in_the_science_dir
         ["bash", script, str(tmp_path / "nope.pt")], env=env, capture_output=True, text=True
     )
     assert missing.returncode == 2 and "no such checkpoint" in missing.stderr
+
+
+def test_baselines_play_the_four_controllers_with_config_paths_read_from_the_snapshot(tmp_path):
+    science = _fake_science_dir(tmp_path)
+    (science / "dense").mkdir()
+    (science / "dense" / "pid.json").write_text('{"done": 1}')  # already played: skipped
+    calls = tmp_path / "calls"
+    env = {**os.environ, "SCIENCE_DIR": str(science), "CALLS": str(calls), "CORES": "0"}
+    done = subprocess.run(
+        [
+            "bash",
+            str(ROOT / "launch/science/baselines.sh"),
+            "dense",
+            "--config",
+            "configs/scenario_dense.yaml",
+        ],
+        env=env,
+        cwd=tmp_path,
+        timeout=30,
+    )
+    assert done.returncode == 0
+    lines = calls.read_text().splitlines()
+    assert [line.split()[4] for line in lines] == ["avoider", "random", "still"]
+    config = str(science / "code-abc" / "configs" / "scenario_dense.yaml")
+    assert all(f"--config {config} --out dense/" in line for line in lines)
+    assert set((tmp_path / "calls.commit").read_text().split()) == {"abc0123456789"}
 
 
 @pytest.mark.parametrize(
