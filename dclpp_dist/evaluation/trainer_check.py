@@ -91,7 +91,7 @@ class TrainerCheck:
     @property
     def noise_abs_diff_points(self) -> float | None:
         """The yardstick: the serial arm's mean |seed_i - seed_j| (mean over seed pairs)."""
-        per_pair = [_mean([abs(diff_points(p)) for p in n.pairs]) for n in self.noise]
+        per_pair = [_mean(list(n.abs_diff_by_step.values())) for n in self.noise]
         return _mean([v for v in per_pair if v is not None])
 
     @property
@@ -179,7 +179,7 @@ def trainer_check_markdown(check: TrainerCheck) -> str:
         "McNemar p",
         "Serial seed-to-seed |difference| (points)",
     ]
-    seeds = ", ".join(f"{a} and {b}" for n in check.noise for a, b in [n.seeds]) or "none"
+    seeds = ", ".join(f"{n.seeds[0]} and {n.seeds[1]}" for n in check.noise) or "none"
     summary = (
         f"Over {len(check.pairs)} shared checkpoints: distributed − serial "
         f"{_cell(check.mean_diff_points, '{:+.1f}')} points on average, mean |difference| "

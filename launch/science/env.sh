@@ -5,7 +5,8 @@
 # per math library, records the snapshot's commit for the run log, and sets `args` to the flags
 # with their config paths read from the snapshot, as the run will see them.
 SCIENCE_DIR=${SCIENCE_DIR:-/root/dclpp-science}
-cd "$SCIENCE_DIR"
+# eval_loop.sh and baselines.sh run without `set -e`: a missing SCIENCE_DIR must stop them here.
+cd "$SCIENCE_DIR" || exit 1
 short=$(cat CODE_SHA)
 code=$SCIENCE_DIR/code-$short
 export OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 MKL_NUM_THREADS=1 MPLBACKEND=Agg

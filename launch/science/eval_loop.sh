@@ -6,9 +6,9 @@
 # and that one is not a point of the success curve. RUNS="e3_s1 b0_s1" restricts it to those
 # runs (default: every run), so that two loops can share the runs without racing; EVAL_NICE (3)
 # is its niceness beside the training runs.
-SCIENCE_DIR=${SCIENCE_DIR:-/root/dclpp-science}
 EVAL_EVERY=${EVAL_EVERY:-10000}
-# The snapshot, its commit (recorded in each evaluation file) and one thread per math library.
+# SCIENCE_DIR (default /root/dclpp-science), the snapshot, its commit (recorded in each
+# evaluation file) and one thread per math library.
 source "$(dirname "$0")/env.sh"
 for _ in $(seq 1 "${ITERATIONS:-2000}"); do
   for r in runs/*/; do

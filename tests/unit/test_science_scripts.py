@@ -74,6 +74,20 @@ def test_eval_loop_plays_unevaluated_grid_checkpoints_only(tmp_path):
     assert set((tmp_path / "calls.commit").read_text().split()) == {"abc0123456789"}
 
 
+def test_eval_loop_stops_when_the_science_dir_is_missing(tmp_path):
+    env = {**os.environ, "SCIENCE_DIR": str(tmp_path / "gone"), "ITERATIONS": "1"}
+    done = subprocess.run(
+        ["bash", str(ROOT / "launch/science/eval_loop.sh")],
+        env=env,
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=30,
+    )
+    assert done.returncode == 1
+    assert not (tmp_path / "runs").exists() and not (tmp_path / "logs").exists()
+
+
 def test_reevaluate_plays_a_copy_of_each_committed_checkpoint_in_the_science_dir(tmp_path):
     science = _fake_science_dir(tmp_path)
     committed = tmp_path / "results" / "e3_s1" / "checkpoints" / "step_000200000.pt"
