@@ -170,8 +170,10 @@ class RunResults:
 
     @property
     def status(self) -> str:
-        """'finished', 'stopped at N of M env steps' when short of the target, 'stopped
-        non-finite at N of M env steps' after a non-finite stop."""
+        """'finished', 'stopped at N of M env steps' when short of the target (', evaluated to
+        K' when its run log went further than its evaluations), 'trained to N of M env steps,
+        evaluated to K' when only the evaluations are short, 'stopped non-finite at N of M env
+        steps' after a non-finite stop."""
         target = f" of {self.target_env_steps:,}" if self.target_env_steps is not None else ""
         if self.non_finite_stop is not None:
             where = (
@@ -188,6 +190,13 @@ class RunResults:
         final = self.evals[-1]["env_steps"]
         if self.target_env_steps is None or final >= self.target_env_steps:
             return "finished"
+        # The run log knows how far training went; the evaluations may lag behind it (a run
+        # trained to the end whose last checkpoints wait for the evaluator is not "stopped").
+        trained = max(final, self.logged_env_steps or 0)
+        if trained >= self.target_env_steps:
+            return f"trained to {trained:,}{target} env steps, evaluated to {final:,}"
+        if trained > final:
+            return f"stopped at {trained:,}{target} env steps, evaluated to {final:,}"
         return f"stopped at {final:,}{target} env steps"
 
     @property

@@ -397,7 +397,18 @@ def test_a_non_finite_stop_after_evaluated_checkpoints_is_flagged(tmp_path):
     assert a.status == (
         "stopped non-finite at 25,100 of 200,000 env steps (newest evaluated checkpoint 20,000)"
     )
-    assert not b.verdict.diagnostics() and b.status == "stopped at 20,000 of 200,000 env steps"
+    assert not b.verdict.diagnostics()
+    assert b.status == "stopped at 30,000 of 200,000 env steps, evaluated to 20,000"
+
+
+def test_a_run_trained_to_its_target_but_not_fully_evaluated_is_not_called_stopped(tmp_path):
+    run_dir = _log(
+        _with_config(write_run(tmp_path / "a", "e3", 1, [40, 45])),
+        {"event": "start", "env_steps": 0},
+        {"event": "stop", "env_steps": 200_000},
+    )
+    (run,) = load_runs([run_dir])
+    assert run.status == "trained to 200,000 of 200,000 env steps, evaluated to 20,000"
 
 
 def test_each_arm_is_compared_with_e3_on_the_same_seed_over_shared_checkpoints(tmp_path, runs):
