@@ -4,7 +4,9 @@
 (the replay buffer, full checkpoints with optimiser state):
 
     out_dir/config.json, run_log.jsonl        as the run wrote them
-    out_dir/run_info.json                     status, env steps, wall time, commits, machine
+    out_dir/run_info.json                     status (finished, stopped, failed, or running
+                                              while a learner holds the run directory), env
+                                              steps, wall time, commits, machine
     out_dir/checkpoints/step_N.eval.json/.csv every evaluation (`dclpp-dist evaluate`)
     out_dir/checkpoints/step_N.health.json    optimiser health at every checkpoint
     out_dir/checkpoints/step_F.pt             the final checkpoint's policy only (a few hundred
@@ -31,6 +33,7 @@ from dclpp_dist.learning.checkpoint import (
     load_checkpoint,
     save_checkpoint,
 )
+from dclpp_dist.runtime.run_lock import lock_holder
 from dclpp_dist.runtime.run_log import logged_env_steps, non_finite_stop, read_run_log
 
 POLICY_KEYS = (
@@ -56,11 +59,16 @@ def run_info(run_dir: Path, final: dict[str, Any]) -> dict[str, Any]:
     steps = int(final["env_steps"])
     log = read_run_log(run_dir)
     stop = non_finite_stop(log)
+    # A run collected while its learner trains is not "stopped": say who still trains it, so
+    # that a committed run_info.json never reads as a run that ended short of its target.
+    holder = lock_holder(run_dir) if steps < target else None
     status = (
         "finished"
         if steps >= target
         else f"failed: {stop[1]}"
         if stop is not None
+        else f"running ({holder}): at {steps} of {target} env steps"
+        if holder is not None
         else f"stopped at {steps} of {target} env steps"
     )
     return {

@@ -84,6 +84,26 @@ def lock_run_dir(run_dir: str | Path) -> RunLock:
     return RunLock(path, fd)
 
 
+def lock_holder(run_dir: str | Path) -> str | None:
+    """Who holds `run_dir`'s learner lock ("pid N on host H (since T)"), or None when no live
+    learner does. Only looks: a shared lock is tried and let go at once, so a learner starting
+    at that moment is never refused because of it."""
+    path = Path(run_dir) / LOCK_NAME
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return None  # no lock file: no learner ever ran here
+    try:
+        fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+    except BlockingIOError:
+        return _holder(path)
+    except OSError:
+        return None  # a filesystem without flock: the lock cannot be read, as at start-up
+    finally:
+        os.close(fd)  # closing drops the shared lock if it was taken
+    return None
+
+
 def check_run_dir_free(run_dir: str | Path) -> None:
     """RunDirLocked if a live learner holds `run_dir` (the lock is taken and let go at once):
     for commands that start the learner in a child process and want to refuse up front."""

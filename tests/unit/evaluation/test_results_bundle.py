@@ -13,6 +13,7 @@ from dclpp_dist.evaluation.results_bundle import collect_run
 from dclpp_dist.learning.checkpoint import save_checkpoint
 from dclpp_dist.learning.learner import Learner
 from dclpp_dist.runtime import wiring
+from dclpp_dist.runtime.run_lock import lock_run_dir
 
 TINY = [
     "model.encoder_channels=[8]",
@@ -78,6 +79,19 @@ def test_collect_copies_small_outputs_and_a_loadable_policy(tmp_path):
     collect_run(tmp_path / "b0_s1b", out)
     assert sorted(p.name for p in (out / "checkpoints").glob("*.pt")) == ["step_000003000.pt"]
     assert json.loads((out / "run_info.json").read_text())["status"] == "finished"
+
+
+def test_a_run_collected_while_its_learner_trains_reads_running_not_stopped(tmp_path):
+    run_dir = tmp_path / "b0_s1"
+    _fake_run(run_dir)
+    with lock_run_dir(run_dir):  # what `train` holds for its whole life
+        info = collect_run(run_dir, tmp_path / "results" / "b0_s1")
+    assert info["status"].startswith("running (pid ")
+    assert info["status"].endswith("): at 2000 of 3000 env steps")
+    # Once the learner is gone, the same directory reads as stopped again.
+    assert collect_run(run_dir, tmp_path / "results" / "b0_s1")["status"] == (
+        "stopped at 2000 of 3000 env steps"
+    )
 
 
 def test_collect_mistakes_are_one_line(tmp_path, capsys):

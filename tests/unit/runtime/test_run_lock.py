@@ -10,7 +10,12 @@ import time
 
 import pytest
 
-from dclpp_dist.runtime.run_lock import RunDirLocked, check_run_dir_free, lock_run_dir
+from dclpp_dist.runtime.run_lock import (
+    RunDirLocked,
+    check_run_dir_free,
+    lock_holder,
+    lock_run_dir,
+)
 
 HOLD = """
 import sys, time
@@ -37,6 +42,20 @@ def test_a_second_lock_names_the_holder_and_a_released_one_is_free(tmp_path):
             check_run_dir_free(tmp_path / "run")
     check_run_dir_free(tmp_path / "run")
     lock_run_dir(tmp_path / "run").release()
+
+
+def test_lock_holder_names_a_live_learner_and_only_looks(tmp_path):
+    assert lock_holder(tmp_path / "never") is None  # no lock file at all
+    proc = hold_in_child(tmp_path)
+    try:
+        assert lock_holder(tmp_path).startswith(f"pid {proc.pid} on host ")
+        assert lock_holder(tmp_path).startswith(f"pid {proc.pid} ")  # looking took nothing
+    finally:
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(10)
+    assert lock_holder(tmp_path) is None  # the lock file stays; no one holds it
+    with lock_run_dir(tmp_path):  # and looking left nothing behind that blocks a learner
+        assert lock_holder(tmp_path).startswith(f"pid {os.getpid()} ")
 
 
 def test_a_killed_holder_leaves_no_stale_lock(tmp_path):
