@@ -86,8 +86,9 @@ def lock_run_dir(run_dir: str | Path) -> RunLock:
 
 def lock_holder(run_dir: str | Path) -> str | None:
     """Who holds `run_dir`'s learner lock ("pid N on host H (since T)"), or None when no live
-    learner does. Only looks: a shared lock is tried and let go at once, so a learner starting
-    at that moment is never refused because of it."""
+    learner does. It only looks: a shared lock is tried and let go at once (as
+    `check_run_dir_free` does with the exclusive one), so only a learner started in that same
+    instant could be refused, with the usual one-line "in use" message."""
     path = Path(run_dir) / LOCK_NAME
     try:
         fd = os.open(path, os.O_RDONLY)
