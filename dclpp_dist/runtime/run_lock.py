@@ -99,7 +99,7 @@ def lock_holder(run_dir: str | Path) -> str | None:
     except BlockingIOError:
         return _holder(path)
     except OSError:
-        return None  # a filesystem without flock: the lock cannot be read, as at start-up
+        return None  # a filesystem without flock: lock_run_dir refuses it, so no learner runs
     finally:
         os.close(fd)  # closing drops the shared lock if it was taken
     return None
