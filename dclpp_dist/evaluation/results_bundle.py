@@ -51,6 +51,14 @@ POLICY_KEYS = (
 SMALL_FILE = re.compile(r"^step_\d+\.(eval(\.\d+tasks)?\.(json|csv)|health\.json)$")
 
 
+def policy_only(checkpoint: dict[str, Any]) -> dict[str, Any]:
+    """The payload of a policy-only copy of a loaded checkpoint (`save_checkpoint` adds the
+    format fields): what `evaluate` and `render` need, without networks' optimiser state."""
+    kept = {k: checkpoint[k] for k in POLICY_KEYS if k in checkpoint}
+    kept["learner"] = {"policy_only": True, "updates": checkpoint["learner"].get("updates", 0)}
+    return kept
+
+
 def run_info(run_dir: Path, final: dict[str, Any]) -> dict[str, Any]:
     """Status and provenance of a run from its final checkpoint and `run_log.jsonl`."""
     cfg = final["config"]
@@ -116,9 +124,7 @@ def collect_run(run_dir: str | Path, out_dir: str | Path) -> dict[str, Any]:
             shutil.copy2(p, out_ckpt / p.name)
     for old in out_ckpt.glob("step_*.pt"):
         old.unlink()  # only the newest policy is kept
-    policy_only = {k: final[k] for k in POLICY_KEYS if k in final}
-    policy_only["learner"] = {"policy_only": True, "updates": final["learner"].get("updates", 0)}
-    save_checkpoint(out_dir, int(final["env_steps"]), policy_only)
+    save_checkpoint(out_dir, int(final["env_steps"]), policy_only(final))
     _copy_logs(run_dir, out_dir)
     info = run_info(run_dir, final)
     (out_dir / "run_info.json").write_text(json.dumps(info, indent=1, sort_keys=True) + "\n")

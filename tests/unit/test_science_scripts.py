@@ -1,7 +1,8 @@
 """launch/science/: the evaluation loop plays only the protocol's 10k checkpoints, and stop.sh
 stops a named run with SIGTERM (so that it writes its final checkpoint) and waits for it;
 reevaluate.sh plays copies of committed checkpoints; the stability table, the scenario
-statistics and compare_evals read what they are given."""
+statistics and compare_evals read what they are given; keep_pending keeps the policies of
+unevaluated checkpoints until their evaluations are committed."""
 
 import json
 import os
@@ -436,3 +437,86 @@ def test_snapshot_copies_the_committed_scripts_without_rewriting_a_running_one(t
         "issue24_core0.txt",
         "issue24_core1.txt",
     ]
+
+
+def test_keep_pending_keeps_unevaluated_policies_until_their_evaluation_is_committed(tmp_path):
+    import torch
+
+    from dclpp_dist.config import load_config
+    from dclpp_dist.evaluation.evaluate import load_for_evaluation
+    from dclpp_dist.learning.checkpoint import save_checkpoint
+    from dclpp_dist.learning.learner import Learner
+
+    tiny = [
+        "model.encoder_channels=[8]",
+        "model.hidden_width=16",
+        "model.n_hidden_layers=1",
+        "observation.variant=e3",
+    ]
+    cfg = load_config([], tiny).checked()
+    learner = Learner(cfg.model, cfg.sac, "e3")
+    run, out = tmp_path / "runs" / "e3_s1", tmp_path / "results" / "e3_s1"
+    for n in (10_000, 20_000, 30_000, 34_561, 40_000):
+        w = learner.policy_weights()
+        payload = {
+            "policy": {k: torch.from_numpy(a) for k, a in w.arrays.items()},
+            "policy_version": w.version,
+            "motion_lambda": w.motion_lambda,
+            "variant": "e3",
+            "config": cfg.to_dict(),
+            "episodes": 3,
+            "learner": learner.state_dict(),
+        }
+        save_checkpoint(run, n, payload)
+    (run / "checkpoints" / "step_000010000.eval.json").write_text("{}")  # evaluated, not collected
+    (out / "checkpoints").mkdir(parents=True)
+    (out / "checkpoints" / "step_000020000.eval.json").write_text("{}")  # evaluated and collected
+    script = str(ROOT / "launch/science/keep_pending.py")
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+
+    def keep(*args):
+        return subprocess.run(
+            [sys.executable, script, *map(str, args)],
+            capture_output=True,
+            text=True,
+            timeout=120,
+            env=env,
+        )
+
+    first = keep(run, out)
+    assert first.returncode == 0, first.stderr
+    assert "kept [30000, 40000]" in first.stdout and "pending now [30000, 40000]" in first.stdout
+    pending = out / "pending" / "checkpoints"
+    assert sorted(p.name for p in pending.iterdir()) == [
+        "step_000030000.pt",
+        "step_000040000.pt",
+    ]
+    copy = torch.load(pending / "step_000030000.pt", weights_only=True)
+    assert copy["learner"] == {"policy_only": True, "updates": learner.updates}
+    assert torch.equal(
+        copy["policy"][next(iter(w.arrays))], payload["policy"][next(iter(w.arrays))]
+    )
+    load_for_evaluation(pending / "step_000030000.pt")  # what `evaluate` plays loads
+    assert "kept none" in keep(run, out).stdout  # a second call copies nothing again
+
+    # The machine is lost; the 30k copy is played elsewhere, beside itself.
+    import shutil
+
+    shutil.rmtree(tmp_path / "runs")
+    for suffix in ("json", "csv"):
+        (pending / f"step_000030000.eval.{suffix}").write_text("{}")
+    later = keep(run, out)
+    assert later.returncode == 0, later.stderr
+    assert "adopted [30000]" in later.stdout and "removed [30000]" in later.stdout
+    assert (out / "checkpoints" / "step_000030000.eval.csv").is_file()
+    assert [p.name for p in pending.iterdir()] == ["step_000040000.pt"]
+    (out / "checkpoints" / "step_000040000.eval.json").write_text("{}")
+    assert "removed [40000]" in keep(run, out).stdout
+    assert not (out / "pending").exists()  # nothing left to keep
+
+    bad = keep(tmp_path / "nowhere", tmp_path / "results" / "b0_s1")
+    assert (
+        bad.returncode == 2 and bad.stderr.startswith("error: ") and "Traceback" not in bad.stderr
+    )
+    zero = keep(run, out, "--every", "0")
+    assert zero.returncode == 2 and "--every must be positive" in zero.stderr
