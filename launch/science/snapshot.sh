@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Snapshot the committed package (HEAD) for the science runs and make it the current one, with
-# launch/science's scripts and queues copied into SCIENCE_DIR; create SCIENCE_DIR/venv with the
+# launch/science's scripts and queues copied into SCIENCE_DIR and the repository's results/
+# recorded for queue.sh (SCIENCE_DIR/RESULTS_DIR); create SCIENCE_DIR/venv with the
 # package's dependencies the first time.
 set -euo pipefail
 SCIENCE_DIR=${SCIENCE_DIR:-/root/dclpp-science}
@@ -10,6 +11,8 @@ mkdir -p "$SCIENCE_DIR/code-$short" "$SCIENCE_DIR/runs" "$SCIENCE_DIR/logs"
 git -C "$repo" archive HEAD | tar -x -C "$SCIENCE_DIR/code-$short"
 echo "$sha" > "$SCIENCE_DIR/code-$short/.commit"
 echo "$short" > "$SCIENCE_DIR/CODE_SHA"
+# queue.sh reads the committed copies of the runs here (a lost run is never restarted silently).
+echo "$repo/results" > "$SCIENCE_DIR/RESULTS_DIR"
 # The scripts and queues run from SCIENCE_DIR at the snapshot's version, so that editing the work
 # tree never changes a running loop. Each file is replaced by a rename, never rewritten in place:
 # a running bash keeps reading the file it opened.

@@ -367,6 +367,52 @@ def test_queue_skips_finished_runs_and_stops_at_one_that_returns_unfinished(tmp_
     assert missing.returncode == 2
 
 
+def test_queue_on_a_new_machine_skips_committed_finished_runs_and_never_restarts_a_lost_one(
+    tmp_path,
+):
+    science = _fake_science_dir(tmp_path)
+    # The fake train resumes or starts a run and leaves it unfinished.
+    (science / "venv" / "bin" / "python").write_text('#!/usr/bin/env bash\necho "$@" >> "$CALLS"\n')
+    results = tmp_path / "results"
+    for name, status in (("a", "finished"), ("b", "stopped at 11291 of 200000 env steps")):
+        (results / name).mkdir(parents=True)
+        (results / name / "run_info.json").write_text(json.dumps({"status": status}))
+    (results / "c").mkdir()
+    (results / "c" / "run_info.json").write_text('{"status": "stopped at 50 of 100 env steps"}')
+    kept = science / "runs" / "c" / "checkpoints"  # c's directory survived: it resumes
+    kept.mkdir(parents=True)
+    (kept / "step_000000050.pt").write_bytes(b"")
+    queue = tmp_path / "queue.txt"
+    queue.write_text("a --variant e3\nb --variant e3\nd --variant e3\n")
+    calls = tmp_path / "calls"
+    env = {**os.environ, "SCIENCE_DIR": str(science), "CALLS": str(calls)}
+    (science / "RESULTS_DIR").write_text(f"{results}\n")  # as snapshot.sh records it
+    script = str(ROOT / "launch/science/queue.sh")
+    out = subprocess.run(
+        ["bash", script, "0", str(queue)], env=env, capture_output=True, text=True, timeout=60
+    )
+    assert out.returncode == 1
+    assert f"a: finished (committed in {results}/a), skipped" in out.stdout
+    assert "b: " in out.stdout and "not started again under the same name" in out.stdout
+    assert (
+        "(stopped at 11291 of 200000 env steps)" in out.stdout and "(for example br)" in out.stdout
+    )
+    assert not calls.exists() and not (science / "runs" / "b").exists()  # nor d, after it
+    queue.write_text("c --variant e3\n")
+    resumed = subprocess.run(
+        ["bash", script, "0", str(queue)], env=env, capture_output=True, text=True, timeout=60
+    )
+    assert resumed.returncode == 1 and "--resume runs/c" in calls.read_text()
+    # Without a record of the results (an older snapshot) the queue starts runs as before.
+    (science / "RESULTS_DIR").unlink()
+    queue.write_text("b --variant e3\n")
+    calls.unlink()
+    fresh = subprocess.run(
+        ["bash", script, "0", str(queue)], env=env, capture_output=True, text=True, timeout=60
+    )
+    assert fresh.returncode == 1 and "--run-id b" in calls.read_text()
+
+
 def test_the_shipped_queues_are_train_command_lines_with_distinct_names(monkeypatch):
     from dclpp_dist.cli import make_parser
     from dclpp_dist.commands.runflags import config_from_run_flags
@@ -433,6 +479,7 @@ def test_snapshot_copies_the_committed_scripts_without_rewriting_a_running_one(t
     ).stdout
     assert running.read_text() == committed
     assert (science / "queue.sh").is_file() and (science / "run.sh").is_file()
+    assert (science / "RESULTS_DIR").read_text().strip() == str(ROOT / "results")
     assert sorted(p.name for p in (science / "queues").iterdir()) == [
         "issue24_core0.txt",
         "issue24_core1.txt",
