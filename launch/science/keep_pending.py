@@ -23,9 +23,14 @@ import sys
 from pathlib import Path
 
 from dclpp_dist.evaluation.results_bundle import policy_only
-from dclpp_dist.learning.checkpoint import CHECKPOINT_DIR, load_checkpoint, save_checkpoint
+from dclpp_dist.learning.checkpoint import (
+    CHECKPOINT_DIR,
+    checkpoint_steps,
+    list_checkpoints,
+    load_checkpoint,
+    save_checkpoint,
+)
 
-STEP = re.compile(r"^step_(\d+)\.pt$")
 EVAL = re.compile(r"^(step_\d+)\.eval(\.\d+tasks)?\.(json|csv)$")
 PENDING_DIR = "pending"
 
@@ -33,38 +38,35 @@ PENDING_DIR = "pending"
 def keep_pending(run_dir: Path, out_dir: Path, every: int) -> dict[str, list[int]]:
     """Write, adopt and remove pending copies as the module says; returns the env steps of
     each: {"kept": [...], "adopted": [...], "removed": [...], "pending": [...]}."""
-    done = {"kept": [], "adopted": [], "removed": []}
+    done: dict[str, list[int]] = {"kept": [], "adopted": [], "removed": []}
     out_ckpt = out_dir / CHECKPOINT_DIR
-    pending = out_dir / PENDING_DIR / CHECKPOINT_DIR
-    if pending.is_dir():
-        for p in sorted(pending.iterdir()):
-            m = EVAL.match(p.name)
-            if m:  # an evaluation played on the pending copy: it belongs with the others
-                out_ckpt.mkdir(parents=True, exist_ok=True)
-                shutil.move(str(p), out_ckpt / p.name)
-                if p.suffix == ".json":
-                    done["adopted"].append(int(m.group(1)[len("step_") :]))
-    run_ckpt = run_dir / CHECKPOINT_DIR
-    for p in sorted(run_ckpt.iterdir()) if run_ckpt.is_dir() else []:
-        m = STEP.match(p.name)
-        if not m or int(m.group(1)) % every:
+    pending_run = out_dir / PENDING_DIR  # a run directory of its own: checkpoints/step_N.pt
+    pending = pending_run / CHECKPOINT_DIR
+    for p in sorted(pending.iterdir()) if pending.is_dir() else []:
+        m = EVAL.match(p.name)
+        if m:  # an evaluation played on the pending copy: it belongs with the others
+            out_ckpt.mkdir(parents=True, exist_ok=True)
+            shutil.move(str(p), out_ckpt / p.name)
+            if p.suffix == ".json":
+                done["adopted"].append(int(m.group(1)[len("step_") :]))
+
+    def evaluated(ckpt: Path) -> bool:
+        return (out_ckpt / ckpt.with_suffix(".eval.json").name).exists()
+
+    for p in list_checkpoints(run_dir):
+        steps = checkpoint_steps(p)
+        if steps % every or p.with_suffix(".eval.json").exists() or evaluated(p):
             continue
-        stem = p.name[: -len(".pt")]
-        copy = pending / p.name
-        if (run_ckpt / f"{stem}.eval.json").exists() or (out_ckpt / f"{stem}.eval.json").exists():
-            continue
-        if not copy.exists():
-            data = load_checkpoint(p)
-            save_checkpoint(out_dir / PENDING_DIR, int(data["env_steps"]), policy_only(data))
-            done["kept"].append(int(m.group(1)))
-    for p in sorted(pending.glob("step_*.pt")) if pending.is_dir() else []:
-        if (out_ckpt / f"{p.name[: -len('.pt')]}.eval.json").exists():
+        if not (pending / p.name).exists():
+            save_checkpoint(pending_run, steps, policy_only(load_checkpoint(p)))
+            done["kept"].append(steps)
+    for p in list_checkpoints(pending_run):
+        if evaluated(p):
             p.unlink()
-            done["removed"].append(int(STEP.match(p.name).group(1)))
+            done["removed"].append(checkpoint_steps(p))
     if pending.is_dir() and not any(pending.iterdir()):
-        shutil.rmtree(out_dir / PENDING_DIR)
-    left = sorted(pending.glob("step_*.pt")) if pending.is_dir() else []
-    done["pending"] = [int(STEP.match(p.name).group(1)) for p in left]
+        shutil.rmtree(pending_run)
+    done["pending"] = [checkpoint_steps(p) for p in list_checkpoints(pending_run)]
     return done
 
 
