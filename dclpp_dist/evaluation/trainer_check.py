@@ -8,10 +8,14 @@ different actions from the first update on (actor and learner interleave differe
 are in effect two draws as well. The rule, stated before any result:
 
     agreement within seed-to-seed noise  <=>  mean |success_dist - success_serial| over the
-    shared checkpoints  <=  mean |success_seed_i - success_seed_j| of the serial arm over its
-    shared checkpoints (averaged over its seed pairs)
+    shared checkpoints  <=  mean |success_seed_i - success_seed_j| of the serial arm over those
+    same checkpoints (averaged over its seed pairs)
 
-Without a second serial seed there is no yardstick, and the check says so instead of judging.
+Same checkpoints, because the seeds' difference depends on the stage of learning: a
+distributed run that is still going (say at 50k of 200k) is judged against the serial seeds'
+difference up to 50k, not over their whole curves. Once it has every checkpoint the two sets
+are one. Without a second serial seed there is no yardstick, and the check says so instead of
+judging.
 
     checks = trainer_checks(runs)          # one TrainerCheck per (scenario, arm, seed)
     checks[0].mean_abs_diff_points, checks[0].noise_abs_diff_points, checks[0].verdict
@@ -126,12 +130,17 @@ def trainer_checks(runs: list[RunResults]) -> list[TrainerCheck]:
         partner = serial.get((dist.scenario, arm, dist.run_seed))
         if partner is None:
             continue
+        pairs = tuple(checkpoint_pairs(dist, partner))
+        judged_steps = {p.env_steps for p in pairs}
         seeds = sorted(
             (r for r in evaluated if r.scenario == dist.scenario and r.arm == arm),
             key=lambda r: r.run_seed,
         )
         noise = tuple(
-            SeedNoise((a.run_seed, b.run_seed), tuple(checkpoint_pairs(a, b)))
+            SeedNoise(
+                (a.run_seed, b.run_seed),
+                tuple(p for p in checkpoint_pairs(a, b) if p.env_steps in judged_steps),
+            )
             for a, b in combinations(seeds, 2)
         )
         checks.append(
@@ -139,7 +148,7 @@ def trainer_checks(runs: list[RunResults]) -> list[TrainerCheck]:
                 scenario=dist.scenario,
                 serial_label=partner.label,
                 seed=dist.run_seed,
-                pairs=tuple(checkpoint_pairs(dist, partner)),
+                pairs=pairs,
                 noise=tuple(n for n in noise if n.pairs),
             )
         )
@@ -186,7 +195,8 @@ def trainer_check_markdown(check: TrainerCheck) -> str:
         f"{_cell(check.mean_abs_diff_points)} points, {_cell(check.mean_discordant_pct)} % of "
         f"tasks solved by one only, McNemar p < {SIGNIFICANCE:g} at "
         f"{check.differing_checkpoints} of {len(check.pairs)}. The serial arm's seeds "
-        f"({seeds}): mean |difference| {_cell(check.noise_abs_diff_points)} points, "
+        f"({seeds}) at those checkpoints: mean |difference| "
+        f"{_cell(check.noise_abs_diff_points)} points, "
         f"{_cell(check.noise_discordant_pct)} % of tasks solved by one only. "
         f"**Verdict: {check.verdict}.**\n"
     )

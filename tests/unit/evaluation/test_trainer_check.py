@@ -76,6 +76,17 @@ def test_the_check_is_judged_against_the_serial_seed_to_seed_difference():
     assert check.verdict == "agree within seed-to-seed noise"
 
 
+def test_the_yardstick_takes_only_the_checkpoints_the_distributed_run_is_judged_at():
+    # The serial seeds go on to 40k, where they differ by 100 points; the distributed run has
+    # not reached it, so its verdict must not lean on that difference.
+    seed_1 = run("e3", 1, [(10_000, range(5)), (20_000, range(6)), (40_000, [])])
+    seed_2 = run("e3", 2, [(10_000, range(7)), (20_000, range(4)), (40_000, range(10))])
+    (check,) = trainer_checks([seed_1, seed_2, DIST_1])
+    assert [p.env_steps for p in check.pairs] == [10_000, 20_000]
+    assert check.noise_abs_diff_points == 20.0  # not (20 + 20 + 100) / 3
+    assert check.noise_discordant_pct == 20.0  # 2 of 10 tasks at 10k and at 20k
+
+
 def test_a_difference_larger_than_the_seeds_one_is_called_so():
     far = run("e3+distributed", 1, [(10_000, []), (20_000, range(10))])
     (check,) = trainer_checks([SERIAL_1, SERIAL_2, far])
