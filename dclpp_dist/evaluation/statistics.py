@@ -13,6 +13,8 @@
   its 95 % percentile interval, resampling seeds with replacement and, within each drawn seed,
   its tasks with replacement (the two arms' outcomes on a task stay paired).
 - `last_k_mean(curve, k)`: the mean success of a curve's last k checkpoints.
+- `abs_diff_excess_bootstrap(ours, noise)`: how much further apart two runs are, checkpoint by
+  checkpoint, than reference pairs of runs are, with a 95 % interval from resampling the tasks.
 """
 
 from __future__ import annotations
@@ -143,3 +145,52 @@ def last_k_mean(curve: Sequence[tuple[int, float]], k: int = 5) -> tuple[float, 
         raise ValueError("need a non-empty curve and k >= 1")
     tail = sorted(curve)[-k:]
     return sum(s for _, s in tail) / len(tail), len(tail)
+
+
+@dataclass(frozen=True)
+class ExcessInterval:
+    """`abs_diff_excess_bootstrap`'s answer [points]."""
+
+    excess_points: float
+    low_points: float
+    high_points: float
+    n_checkpoints: int
+    n_tasks: int
+
+
+def abs_diff_excess_bootstrap(
+    ours: tuple[np.ndarray, np.ndarray],
+    noise: Sequence[tuple[np.ndarray, np.ndarray]],
+    n_resamples: int = 10_000,
+    seed: int = 0,
+) -> ExcessInterval:
+    """Each array is a success matrix [checkpoint, task] (1 solved, 0 not); all of them on the
+    same checkpoints and the same tasks in the same order. `ours` is (A, B), `noise` the
+    reference pairs (X_p, Y_p):
+
+        E = mean_c |mean_t (A_ct - B_ct)|  -  mean_p mean_c |mean_t (X_pct - Y_pct)|   [points]
+
+    E <= 0 when A and B are no further apart than the reference pairs. The interval resamples
+    the tasks with replacement, one draw shared by every checkpoint and every run (a task is
+    as hard for one run as for another, so the pairing is kept); 95 % percentile. It covers the
+    sampling of the tasks, not the spread of training seeds, of which the reference pairs are
+    the only measure. Deterministic for a given `seed` (numpy's PCG64 generator)."""
+    diffs = [np.asarray(a, dtype=float) - np.asarray(b, dtype=float) for a, b in [ours, *noise]]
+    shape = diffs[0].shape
+    if not noise or len(shape) != 2 or 0 in shape or any(d.shape != shape for d in diffs):
+        raise ValueError("need reference pairs and equal, non-empty [checkpoint, task] matrices")
+    n_tasks = shape[1]
+
+    def excess(weights: np.ndarray) -> np.ndarray:
+        # weights [resample, task]: how often each task was drawn; the drawn mean over tasks
+        # of every checkpoint's difference is then one matrix product.
+        means = [np.abs(d @ weights.T / n_tasks).mean(axis=0) for d in diffs]
+        return means[0] - np.mean(means[1:], axis=0)
+
+    point = float(excess(np.ones((1, n_tasks)))[0])
+    rng = np.random.default_rng(seed)
+    draws = rng.integers(0, n_tasks, size=(n_resamples, n_tasks))
+    weights = np.zeros((n_resamples, n_tasks))
+    np.add.at(weights, (np.arange(n_resamples)[:, None], draws), 1.0)
+    low, high = np.percentile(excess(weights), [2.5, 97.5])
+    return ExcessInterval(100.0 * point, 100.0 * float(low), 100.0 * float(high), shape[0], n_tasks)

@@ -17,6 +17,11 @@ difference up to 50k, not over their whole curves. Once it has every checkpoint 
 are one. Without a second serial seed there is no yardstick, and the check says so instead of
 judging.
 
+Beside the rule, not part of it: the excess (mean |difference| minus the yardstick) with a 95 %
+interval from resampling the tasks (`statistics.abs_diff_excess_bootstrap`), since two means
+over one seed pair can fall either side of each other by chance; and the distributed run
+against each other serial seed, which a run that is just another draw lies as far from.
+
     checks = trainer_checks(runs)          # one TrainerCheck per (scenario, arm, seed)
     checks[0].mean_abs_diff_points, checks[0].noise_abs_diff_points, checks[0].verdict
 """
@@ -26,9 +31,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 from itertools import combinations
 
+import numpy as np
+
 from dclpp_dist.evaluation.markdown import table
-from dclpp_dist.evaluation.paired import PairedSeed, pair_at, shared_checkpoints
+from dclpp_dist.evaluation.paired import PairedSeed, pair_at, shared_checkpoints, task_successes
 from dclpp_dist.evaluation.runs import RunResults
+from dclpp_dist.evaluation.statistics import ExcessInterval, abs_diff_excess_bootstrap
 
 DISTRIBUTED_SUFFIX = "+distributed"
 """What `runs.split_by_trainer` appends to a distributed run's arm."""
@@ -78,6 +86,12 @@ class TrainerCheck:
     seed: int
     pairs: tuple[PairedSeed, ...]
     noise: tuple[SeedNoise, ...]
+    excess: ExcessInterval | None = None
+    """mean_abs_diff_points - noise_abs_diff_points with its interval over tasks (None without
+    a yardstick, or where the runs share no checkpoint and task)."""
+    other_seeds: tuple[tuple[int, float], ...] = ()
+    """(serial seed, mean |distributed - that seed| [points]) at the judged checkpoints, for
+    the serial arm's other seeds."""
 
     @property
     def mean_diff_points(self) -> float | None:
@@ -143,16 +157,53 @@ def trainer_checks(runs: list[RunResults]) -> list[TrainerCheck]:
             )
             for a, b in combinations(seeds, 2)
         )
+        noise = tuple(n for n in noise if n.pairs)
+        others = []
+        for r in seeds:
+            if r.run_seed != dist.run_seed:
+                d = [
+                    abs(diff_points(p))
+                    for p in checkpoint_pairs(dist, r)
+                    if p.env_steps in judged_steps
+                ]
+                if d:
+                    others.append((r.run_seed, sum(d) / len(d)))
         checks.append(
             TrainerCheck(
                 scenario=dist.scenario,
                 serial_label=partner.label,
                 seed=dist.run_seed,
                 pairs=pairs,
-                noise=tuple(n for n in noise if n.pairs),
+                noise=noise,
+                excess=_excess(dist, partner, seeds, judged_steps) if noise else None,
+                other_seeds=tuple(others),
             )
         )
     return checks
+
+
+def _excess(
+    dist: RunResults, partner: RunResults, seeds: list[RunResults], steps: set[int]
+) -> ExcessInterval | None:
+    """The excess over the yardstick on the judged checkpoints and tasks every run shares (the
+    bootstrap needs one task draw for all of them)."""
+    runs = [dist, partner, *seeds]
+    found = {(id(r), s): r.evaluation_at(s) for r in runs for s in steps}
+    shared = [s for s in sorted(steps) if all(found[(id(r), s)] is not None for r in runs)]
+    solved = {
+        key: task_successes(e) for key, e in found.items() if e is not None and key[1] in shared
+    }
+    tasks = sorted(set.intersection(*(set(v) for v in solved.values()))) if solved else []
+    if not tasks:
+        return None
+
+    def matrix(r: RunResults) -> np.ndarray:
+        return np.array([[solved[(id(r), s)][t] for t in tasks] for s in shared], dtype=float)
+
+    return abs_diff_excess_bootstrap(
+        (matrix(dist), matrix(partner)),
+        [(matrix(a), matrix(b)) for a, b in combinations(seeds, 2)],
+    )
 
 
 def _cell(value: float | None, fmt: str = "{:.1f}") -> str:
@@ -198,6 +249,21 @@ def trainer_check_markdown(check: TrainerCheck) -> str:
         f"({seeds}) at those checkpoints: mean |difference| "
         f"{_cell(check.noise_abs_diff_points)} points, "
         f"{_cell(check.noise_discordant_pct)} % of tasks solved by one only. "
-        f"**Verdict: {check.verdict}.**\n"
+        f"**Verdict: {check.verdict}.**"
     )
+    if check.excess is not None:
+        e = check.excess
+        summary += (
+            f" Beside the rule: the excess of the mean |difference| over the seeds' is "
+            f"{e.excess_points:+.1f} points [{e.low_points:+.1f}, {e.high_points:+.1f}] (95 % "
+            f"bootstrap over tasks, on the {e.n_checkpoints} checkpoints and {e.n_tasks} tasks every run "
+            f"shares)"
+        )
+        summary += "".join(
+            f"; distributed against serial seed {seed}: mean |difference| {d:.1f} points"
+            for seed, d in check.other_seeds
+        )
+        summary += "."
+    summary += "\n"
+
     return table(head, lines) + "\n" + summary

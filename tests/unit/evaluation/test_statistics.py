@@ -2,9 +2,11 @@
 
 import math
 
+import numpy as np
 import pytest
 
 from dclpp_dist.evaluation.statistics import (
+    abs_diff_excess_bootstrap,
     last_k_mean,
     mcnemar_exact,
     paired_bootstrap,
@@ -74,3 +76,37 @@ def test_last_k_mean_uses_the_newest_checkpoints():
     curve = [(30, 30.0), (10, 10.0), (20, 20.0), (40, 40.0), (50, 50.0), (60, 60.0)]
     assert last_k_mean(curve, 5) == (40.0, 5)
     assert last_k_mean(curve[:2], 5) == (20.0, 2)
+
+
+def test_abs_diff_excess_is_the_mean_abs_difference_less_the_reference_pairs_mean():
+    # Two checkpoints, four tasks. A - B: +1 task of 4 at the first, -2 at the second, so the
+    # mean |difference| is (25 + 50) / 2 = 37.5 points. Reference pairs: 25 and 0 points at both
+    # checkpoints, 12.5 on average over the pairs, so E = 37.5 - 12.5.
+    a = np.array([[1, 1, 0, 0], [1, 0, 0, 0]])
+    b = np.array([[1, 0, 0, 0], [1, 1, 1, 0]])
+    x = np.array([[1, 1, 0, 0], [1, 1, 0, 0]])
+    y = np.array([[1, 0, 0, 0], [1, 0, 0, 0]])
+    got = abs_diff_excess_bootstrap((a, b), [(x, y), (x, x)], n_resamples=2_000)
+    assert got.excess_points == pytest.approx(25.0)
+    assert (got.n_checkpoints, got.n_tasks) == (2, 4)
+    assert got.low_points < got.high_points
+    assert got == abs_diff_excess_bootstrap((a, b), [(x, y), (x, x)], n_resamples=2_000)
+
+
+def test_abs_diff_excess_draws_the_same_tasks_for_every_run_and_checkpoint():
+    # When the pair under test is the reference pair itself, the excess is 0 in every resample
+    # only if one task draw serves both; independent draws would spread it around 0.
+    rng = np.random.default_rng(1)
+    a, b = rng.integers(0, 2, (5, 50)), rng.integers(0, 2, (5, 50))
+    got = abs_diff_excess_bootstrap((a, b), [(a, b)], n_resamples=500)
+    assert (got.excess_points, got.low_points, got.high_points) == (0.0, 0.0, 0.0)
+
+
+def test_abs_diff_excess_refuses_mismatched_or_missing_inputs():
+    a = np.ones((2, 4))
+    with pytest.raises(ValueError):
+        abs_diff_excess_bootstrap((a, a), [])
+    with pytest.raises(ValueError):
+        abs_diff_excess_bootstrap((a, a), [(a, np.ones((2, 5)))])
+    with pytest.raises(ValueError):
+        abs_diff_excess_bootstrap((np.ones(4), np.ones(4)), [(np.ones(4), np.ones(4))])

@@ -1,5 +1,7 @@
 from pathlib import Path
 
+import pytest
+
 from dclpp_dist.evaluation.runs import RunResults
 from dclpp_dist.evaluation.trainer_check import (
     checkpoint_pairs,
@@ -74,6 +76,15 @@ def test_the_check_is_judged_against_the_serial_seed_to_seed_difference():
     # Serial seed 2 against seed 1: |70 - 50| and |40 - 60|.
     assert check.noise_abs_diff_points == 20.0
     assert check.verdict == "agree within seed-to-seed noise"
+    # Beside the rule: the excess 5 - 20 on both checkpoints and all 10 tasks, and the
+    # distributed run against serial seed 2: |40 - 70| and |60 - 40|.
+    assert check.excess is not None
+    assert check.excess.excess_points == pytest.approx(-15.0)
+    assert (check.excess.n_checkpoints, check.excess.n_tasks) == (2, 10)
+    assert check.other_seeds == ((2, 25.0),)
+    summary = trainer_check_markdown(check)
+    assert "the excess of the mean |difference| over the seeds' is -15.0 points [" in summary
+    assert "distributed against serial seed 2: mean |difference| 25.0 points." in summary
 
 
 def test_the_yardstick_takes_only_the_checkpoints_the_distributed_run_is_judged_at():
@@ -98,6 +109,7 @@ def test_without_a_second_serial_seed_there_is_no_verdict():
     (check,) = trainer_checks([SERIAL_1, DIST_1])
     assert check.noise_abs_diff_points is None
     assert check.verdict.startswith("no yardstick yet")
+    assert check.excess is None and check.other_seeds == ()
     md = trainer_check_markdown(check)
     assert "| 10,000 | 50.0 | 40.0 | -10.0 | 2 | 1 |" in md
     assert md.rstrip().endswith(
