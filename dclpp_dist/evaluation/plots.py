@@ -7,6 +7,7 @@ that every seed of the variant has evaluated, so it never averages over a changi
 
 from __future__ import annotations
 
+import textwrap
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -21,6 +22,16 @@ def mean_curve(curves: Sequence[Curve]) -> list[tuple[int, float]]:
     maps = [dict(c) for c in curves]
     common = sorted(set(maps[0]).intersection(*maps[1:]))
     return [(step, sum(m[step] for m in maps) / len(maps)) for step in common]
+
+
+TITLE_WIDTH_CHARS = 72
+"""The widest title line that fits the 8-inch figure at the default font: a longer scenario
+name is wrapped rather than cut off at both edges."""
+
+
+def wrapped_title(title: str, width: int = TITLE_WIDTH_CHARS) -> str:
+    """`title` broken at spaces into lines of at most `width` characters where it can be."""
+    return "\n".join(textwrap.wrap(title, width)) or title
 
 
 def legend_label(name: str, n_seeds: int) -> str:
@@ -68,7 +79,7 @@ def plot_success_curves(
     ax.set_ylim(0, 100)
     ax.grid(True, alpha=0.3)
     if title:
-        ax.set_title(title)
+        ax.set_title(wrapped_title(title))
     ax.xaxis.set_major_formatter(FuncFormatter(lambda x, _: f"{x:,.0f}"))
     if curves:
         ax.plot(
