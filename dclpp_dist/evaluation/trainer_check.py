@@ -161,13 +161,15 @@ def trainer_checks(runs: list[RunResults]) -> list[TrainerCheck]:
         others = []
         for r in seeds:
             if r.run_seed != dist.run_seed:
-                d = [
-                    abs(diff_points(p))
-                    for p in checkpoint_pairs(dist, r)
-                    if p.env_steps in judged_steps
-                ]
-                if d:
-                    others.append((r.run_seed, sum(d) / len(d)))
+                mean = _mean(
+                    [
+                        abs(diff_points(p))
+                        for p in checkpoint_pairs(dist, r)
+                        if p.env_steps in judged_steps
+                    ]
+                )
+                if mean is not None:
+                    others.append((r.run_seed, mean))
         checks.append(
             TrainerCheck(
                 scenario=dist.scenario,
@@ -256,8 +258,8 @@ def trainer_check_markdown(check: TrainerCheck) -> str:
         summary += (
             f" Beside the rule: the excess of the mean |difference| over the seeds' is "
             f"{e.excess_points:+.1f} points [{e.low_points:+.1f}, {e.high_points:+.1f}] (95 % "
-            f"bootstrap over tasks, on the {e.n_checkpoints} checkpoints and {e.n_tasks} tasks every run "
-            f"shares)"
+            f"bootstrap over tasks, on the {e.n_checkpoints} checkpoints and {e.n_tasks} tasks "
+            f"every run shares)"
         )
         summary += "".join(
             f"; distributed against serial seed {seed}: mean |difference| {d:.1f} points"
